@@ -1,0 +1,94 @@
+# Shadow light fields: sample -> builddb -> reconstruct (see README.md).
+#
+#   make            build bin/sample, bin/builddb, bin/reconstruct and tools
+#   make demo       install missing packages, build, render the grid scene
+#   make test       install missing packages, build, run all tests
+#
+# One set of flags for every target. WERROR=1 (CI) turns warnings into errors.
+
+CXX      ?= g++
+OPT      ?= -O2 -march=x86-64-v2
+WARN     := -Wall -Wextra -Wpedantic -Wshadow -Wno-missing-field-initializers
+ifeq ($(WERROR),1)
+WARN     += -Werror
+endif
+# -isystem: warnings in third-party headers are not ours to fix.
+EXR_CFLAGS := $(patsubst -I%,-isystem %,$(shell pkg-config --cflags OpenEXR 2>/dev/null))
+EXR_LIBS   := $(shell pkg-config --libs OpenEXR 2>/dev/null)
+CXXFLAGS ?=
+CXXFLAGS += -std=c++17 $(OPT) -g $(WARN) -pthread -MMD -MP -Iformats $(EXR_CFLAGS) $(EXTRA_CXXFLAGS)
+LDFLAGS  += -pthread $(EXTRA_LDFLAGS)
+
+BUILD := build
+BIN   := bin
+
+FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp
+SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
+BUILDDB_SRC := builddb/build.cpp
+RECON_SRC   := reconstruct/filter.cpp reconstruct/reconstruct.cpp
+TOOLS_SRC   := tools/imagetools.cpp
+TEST_SRC    := $(wildcard tests/*_test.cpp)
+
+obj = $(patsubst %.cpp,$(BUILD)/%.o,$(1))
+
+FORMATS_LIB := $(BUILD)/libslfformats.a
+SAMPLE_LIB  := $(BUILD)/libslfsample.a
+BUILDDB_LIB := $(BUILD)/libslfbuilddb.a
+RECON_LIB   := $(BUILD)/libslfreconstruct.a
+TOOLS_LIB   := $(BUILD)/libslftools.a
+
+LIBS_EMBREE := -lembree3 -ltbb
+LIBS_COMMON := $(EXR_LIBS) -ltbb
+
+PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
+
+.PHONY: all demo test check-deps clean tests-build
+all: $(PROGRAMS)
+
+$(BUILD)/%.o: %.cpp
+	@mkdir -p $(dir $@)
+	$(CXX) $(CXXFLAGS) -c $< -o $@
+
+$(FORMATS_LIB): $(call obj,$(FORMATS_SRC))
+	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
+$(SAMPLE_LIB): $(call obj,$(SAMPLE_SRC))
+	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
+$(BUILDDB_LIB): $(call obj,$(BUILDDB_SRC))
+	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
+$(RECON_LIB): $(call obj,$(RECON_SRC))
+	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
+$(TOOLS_LIB): $(call obj,$(TOOLS_SRC))
+	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
+
+$(BIN)/sample: $(BUILD)/sample/main.o $(SAMPLE_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_EMBREE) $(LIBS_COMMON) -lgmp
+$(BIN)/builddb: $(BUILD)/builddb/main.o $(BUILDDB_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON)
+$(BIN)/reconstruct: $(BUILD)/reconstruct/main.o $(RECON_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON)
+$(BIN)/slf-compare: $(BUILD)/tools/compare.o $(TOOLS_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -lpng
+$(BIN)/slf-png: $(BUILD)/tools/png.o $(TOOLS_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -lpng
+
+# One test binary for all unit tests (gtest), like pbrt.
+$(BIN)/unit_tests: $(call obj,$(TEST_SRC)) $(SAMPLE_LIB) $(BUILDDB_LIB) $(RECON_LIB) $(TOOLS_LIB) $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ -lgtest -lgtest_main $(LIBS_EMBREE) $(LIBS_COMMON) -lpng -lgmp
+
+check-deps:
+	@bash tests/install_deps.sh
+
+demo: check-deps
+	@$(MAKE) --no-print-directory all
+	@bash tests/demo.sh $(if $(RESOLUTION),$(RESOLUTION),256x256)
+
+test: check-deps
+	@$(MAKE) --no-print-directory all $(BIN)/unit_tests
+	$(BIN)/unit_tests
+	bash tests/cli_test.sh
+	bash tests/e2e_test.sh
+
+clean:
+	rm -rf $(BUILD) $(BIN) out
+
+-include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

@@ -1,0 +1,90 @@
+// builddb: stage 2. Sample file -> ray database; see `builddb --help`.
+#include <CLI/CLI.hpp>
+
+#include <chrono>
+
+#include "build.h"
+
+using namespace slf;
+
+int main(int argc, char **argv) {
+    CLI::App app{"usage: builddb SAMPLES.bin|- -o DB.raydb [options]\n\n"
+        
+        "builddb: stage 2 of the shadow light field pipeline (Egan et al. 2011).\n"
+        "Reads a sample file (formats/SAMPLES.md), computes each ray's light-field\n"
+        "coordinates (v1, v2, y1, y2) and occluder depth d2, the global depth bounds\n"
+        "[d2min, d2max] and a 2D grid index over (v1, v2), and writes the ray\n"
+        "database (formats/RAYDB.md).",
+        "builddb"};
+    std::string input, output, grid;
+    double occupancy = 8;
+    int64_t seed = 1;
+    bool quiet = false;
+    app.add_option("samples", input, "Input sample file, '-' for stdin")->required();
+    app.add_option("-o,--output", output, "Output ray database, '-' for stdout")->required();
+    app.add_option("--cell-occupancy", occupancy, "Target mean samples per grid cell")->capture_default_str();
+    app.add_option("--grid", grid, "Explicit grid size N1xN2 over (v1, v2), instead of --cell-occupancy");
+    app.add_option("--seed", seed, "Seed of the in-cell shuffle")->capture_default_str();
+    app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
+    try {
+        app.parse(argc, argv);
+    } catch (const CLI::CallForHelp &e) {
+        return app.exit(e);
+    } catch (const CLI::ParseError &e) {
+        fprintf(stderr, "builddb: %s\nTry 'builddb --help'.\n", e.what());
+        return 2;
+    }
+    BuildOptions opt;
+    opt.cellOccupancy = occupancy;
+    opt.shuffleSeed = uint64_t(seed);
+    if (!(occupancy >= 0.01 && occupancy <= 1e6)) {
+        fprintf(stderr, "builddb: --cell-occupancy must be within [0.01, 1e6]\nTry 'builddb --help'.\n");
+        return 2;
+    }
+    if (!grid.empty()) {
+        if (app.count("--cell-occupancy")) {
+            fprintf(stderr, "builddb: give --grid or --cell-occupancy, not both\nTry 'builddb --help'.\n");
+            return 2;
+        }
+        unsigned a = 0, b = 0;
+        char x = 0, extra = 0;
+        if (sscanf(grid.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || x != 'x' || a < 1 || b < 1 ||
+            a > kRayDbMaxGridSide || b > kRayDbMaxGridSide) {
+            fprintf(stderr, "builddb: --grid must be N1xN2 with 1 <= N <= %u\nTry 'builddb --help'.\n", kRayDbMaxGridSide);
+            return 2;
+        }
+        opt.gridN1 = a;
+        opt.gridN2 = b;
+    }
+    if (input != "-" && output != "-" && input == output) {
+        fprintf(stderr, "builddb: input and output are the same file\n");
+        return 2;
+    }
+    try {
+        auto t0 = std::chrono::steady_clock::now();
+        SampleFile sf = ReadSampleFile(input);
+        auto t1 = std::chrono::steady_clock::now();
+        RayDbContent db = BuildRayDatabase(sf, opt);
+        auto t2 = std::chrono::steady_clock::now();
+        std::vector<uint8_t> bytes = EncodeRayDatabase(db);
+        OutputFile out(output);
+        out.Write(bytes.data(), bytes.size());
+        out.Commit();
+        auto t3 = std::chrono::steady_clock::now();
+        if (!quiet) {
+            auto s = [](auto a, auto b) { return std::chrono::duration<double>(b - a).count(); };
+            const RayDbHeader &h = db.header;
+            size_t occluded = 0;
+            for (const RayRecord &r : db.records) occluded += r.d2 >= 0;
+            fprintf(stderr,
+                    "builddb: %llu samples (%zu occluded), %ux%u image, d2 in [%g, %g], grid %ux%u; "
+                    "read %.3f s, build %.3f s (%.1f Msamples/s), write %.3f s, %.1f MB\n",
+                    (unsigned long long)h.count, occluded, h.width, h.height, h.d2min, h.d2max, h.gridN1, h.gridN2,
+                    s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), bytes.size() / 1e6);
+        }
+    } catch (const std::exception &e) {
+        fprintf(stderr, "builddb: %s\n", e.what());
+        return 1;
+    }
+    return 0;
+}

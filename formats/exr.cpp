@@ -1,0 +1,275 @@
+#include "exr.h"
+
+#include <ImfChannelList.h>
+#include <ImfDoubleAttribute.h>
+#include <ImfFrameBuffer.h>
+#include <ImfHeader.h>
+#include <ImfIO.h>
+#include <ImfInputFile.h>
+#include <ImfOutputFile.h>
+#include <ImfStandardAttributes.h>
+#include <ImfStringAttribute.h>
+#include <ImfVecAttribute.h>
+
+#include <cmath>
+
+#include "io.h"
+
+namespace slf {
+
+namespace {
+
+// EXR writing seeks back to fill in the line offsets, so it cannot stream to
+// a pipe: encode into memory, then hand the bytes to an OutputFile.
+class MemoryOStream : public Imf::OStream {
+  public:
+    MemoryOStream() : Imf::OStream("memory") {}
+    void write(const char c[], int n) override {
+        if (pos_ + size_t(n) > bytes.size()) bytes.resize(pos_ + size_t(n));
+        std::memcpy(bytes.data() + pos_, c, size_t(n));
+        pos_ += size_t(n);
+    }
+    uint64_t tellp() override { return pos_; }
+    void seekp(uint64_t pos) override { pos_ = pos; }
+    std::vector<char> bytes;
+
+  private:
+    size_t pos_ = 0;
+};
+
+class MemoryIStream : public Imf::IStream {
+  public:
+    MemoryIStream(const std::vector<uint8_t> &data, const std::string &name)
+        : Imf::IStream(name.c_str()), data_(data) {}
+    bool read(char c[], int n) override {
+        if (n < 0 || pos_ + uint64_t(n) > data_.size()) throw Iex::InputExc("unexpected end of file");
+        std::memcpy(c, data_.data() + pos_, size_t(n));
+        pos_ += uint64_t(n);
+        return pos_ < data_.size();
+    }
+    uint64_t tellg() override { return pos_; }
+    void seekg(uint64_t pos) override { pos_ = pos; }
+
+  private:
+    const std::vector<uint8_t> &data_;
+    uint64_t pos_ = 0;
+};
+
+const char *kLightAttr = "slf.light";
+
+void PutLight(Imf::Header &h, const Light &l) {
+    h.insert(std::string(kLightAttr) + ".shape", Imf::StringAttribute(ToString(l.shape)));
+    h.insert(std::string(kLightAttr) + ".profile", Imf::StringAttribute(ToString(l.profile)));
+    auto v3 = [](Vec3 v) { return Imf::V3dAttribute(Imath::V3d(v.x, v.y, v.z)); };
+    h.insert(std::string(kLightAttr) + ".centre", v3(l.centre));
+    h.insert(std::string(kLightAttr) + ".e1", v3(l.e1));
+    h.insert(std::string(kLightAttr) + ".e2", v3(l.e2));
+    h.insert(std::string(kLightAttr) + ".n", v3(l.n));
+    h.insert(std::string(kLightAttr) + ".halfExtent",
+             Imf::V2dAttribute(Imath::V2d(l.halfExtent[0], l.halfExtent[1])));
+    h.insert(std::string(kLightAttr) + ".sigma", Imf::DoubleAttribute(l.profile == LightProfile::Gaussian ? l.sigma : 0));
+    h.insert(std::string(kLightAttr) + ".radiance", Imf::DoubleAttribute(l.radiance));
+}
+
+bool GetLight(const Imf::Header &h, const std::string &file, Light *out) {
+    auto name = [](const char *f) { return std::string(kLightAttr) + "." + f; };
+    if (!h.findTypedAttribute<Imf::StringAttribute>(name("shape"))) return false;
+    auto str = [&](const char *f) -> std::string {
+        auto *a = h.findTypedAttribute<Imf::StringAttribute>(name(f));
+        if (!a) Fail("%s: attribute %s missing or not a string", file.c_str(), name(f).c_str());
+        return a->value();
+    };
+    auto v3 = [&](const char *f) -> Vec3 {
+        auto *a = h.findTypedAttribute<Imf::V3dAttribute>(name(f));
+        if (!a) Fail("%s: attribute %s missing or not a v3d", file.c_str(), name(f).c_str());
+        return {a->value().x, a->value().y, a->value().z};
+    };
+    auto dbl = [&](const char *f) -> double {
+        auto *a = h.findTypedAttribute<Imf::DoubleAttribute>(name(f));
+        if (!a) Fail("%s: attribute %s missing or not a double", file.c_str(), name(f).c_str());
+        return a->value();
+    };
+    Light l;
+    std::string shape = str("shape"), profile = str("profile");
+    if (shape == "rectangle") l.shape = LightShape::Rectangle;
+    else if (shape == "disc") l.shape = LightShape::Disc;
+    else Fail("%s: attribute %s = \"%s\"; expected rectangle or disc", file.c_str(), name("shape").c_str(), shape.c_str());
+    if (profile == "uniform") l.profile = LightProfile::Uniform;
+    else if (profile == "gaussian") l.profile = LightProfile::Gaussian;
+    else Fail("%s: attribute %s = \"%s\"; expected uniform or gaussian", file.c_str(), name("profile").c_str(), profile.c_str());
+    l.centre = v3("centre");
+    l.e1 = v3("e1");
+    l.e2 = v3("e2");
+    l.n = v3("n");
+    auto *he = h.findTypedAttribute<Imf::V2dAttribute>(name("halfExtent"));
+    if (!he) Fail("%s: attribute %s missing or not a v2d", file.c_str(), name("halfExtent").c_str());
+    l.halfExtent[0] = he->value().x;
+    l.halfExtent[1] = he->value().y;
+    l.sigma = dbl("sigma");
+    l.radiance = dbl("radiance");
+    std::string problem = l.Validate();
+    if (!problem.empty()) Fail("%s: slf.light attributes: %s", file.c_str(), problem.c_str());
+    *out = l;
+    return true;
+}
+
+}  // namespace
+
+const std::vector<float> &FloatImage::Channel(const std::string &name, const std::string &fileName) const {
+    auto it = channels.find(name);
+    if (it == channels.end()) Fail("%s: missing channel %s", fileName.c_str(), name.c_str());
+    return it->second;
+}
+
+void WriteExr(const std::string &path, const FloatImage &image, const Light *light) {
+    const std::string name = DisplayName(path, true);
+    if (image.width == 0 || image.height == 0) Fail("%s: refusing to write an empty image", name.c_str());
+    const size_t n = size_t(image.width) * image.height;
+    Imf::Header header(int(image.width), int(image.height));
+    header.compression() = Imf::ZIP_COMPRESSION;
+    for (const auto &[key, value] : image.stringAttributes) header.insert(key, Imf::StringAttribute(value));
+    if (light) PutLight(header, *light);
+    Imf::FrameBuffer fb;
+    for (const auto &[ch, data] : image.channels) {
+        if (data.size() != n) Fail("internal: channel %s has %zu values for %zu pixels", ch.c_str(), data.size(), n);
+        header.channels().insert(ch, Imf::Channel(Imf::FLOAT));
+        fb.insert(ch, Imf::Slice(Imf::FLOAT, (char *)data.data(), sizeof(float), sizeof(float) * image.width));
+    }
+    MemoryOStream mem;
+    try {
+        Imf::OutputFile file(mem, header);
+        file.setFrameBuffer(fb);
+        file.writePixels(int(image.height));
+    } catch (const std::exception &e) {
+        Fail("%s: OpenEXR error: %s", name.c_str(), e.what());
+    }
+    OutputFile out(path);
+    out.Write(mem.bytes.data(), mem.bytes.size());
+    out.Commit();
+}
+
+FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
+    const std::string name = DisplayName(path, false);
+    std::vector<uint8_t> bytes = ReadWholeFile(path);
+    if (bytes.empty()) Fail("%s: empty file (expected OpenEXR)", name.c_str());
+    if (bytes.size() < 4 || !(bytes[0] == 0x76 && bytes[1] == 0x2f && bytes[2] == 0x31 && bytes[3] == 0x01))
+        Fail("%s: not an OpenEXR file (wrong magic number)", name.c_str());
+    FloatImage image;
+    try {
+        MemoryIStream stream(bytes, name);
+        Imf::InputFile file(stream);
+        const Imf::Header &h = file.header();
+        Imath::Box2i dw = h.dataWindow();
+        int64_t w = int64_t(dw.max.x) - dw.min.x + 1, ht = int64_t(dw.max.y) - dw.min.y + 1;
+        if (w <= 0 || ht <= 0 || w > kMaxImageSide || ht > kMaxImageSide)
+            Fail("%s: image size %lldx%lld out of range", name.c_str(), (long long)w, (long long)ht);
+        image.width = uint32_t(w);
+        image.height = uint32_t(ht);
+        for (auto it = h.begin(); it != h.end(); ++it)
+            if (auto *s = dynamic_cast<const Imf::StringAttribute *>(&it.attribute()))
+                image.stringAttributes[it.name()] = s->value();
+        if (light) {
+            bool found = GetLight(h, name, light);
+            if (hasLight) *hasLight = found;
+        }
+        Imf::FrameBuffer fb;
+        const size_t n = size_t(w) * size_t(ht);
+        for (auto it = h.channels().begin(); it != h.channels().end(); ++it) {
+            if (it.channel().xSampling != 1 || it.channel().ySampling != 1)
+                Fail("%s: channel %s is subsampled; only full-resolution channels are supported", name.c_str(), it.name());
+            std::vector<float> &data = image.channels[it.name()];
+            data.assign(n, 0.0f);
+            char *base = (char *)data.data() - (int64_t(dw.min.x) + int64_t(dw.min.y) * w) * int64_t(sizeof(float));
+            fb.insert(it.name(), Imf::Slice(Imf::FLOAT, base, sizeof(float), sizeof(float) * size_t(w)));
+        }
+        file.setFrameBuffer(fb);
+        file.readPixels(dw.min.y, dw.max.y);
+    } catch (const Error &) {
+        throw;
+    } catch (const std::exception &e) {
+        Fail("%s: OpenEXR error: %s", name.c_str(), e.what());
+    }
+    return image;
+}
+
+// ---- receivers ----
+namespace {
+const char *kPosition[3] = {"P.X", "P.Y", "P.Z"};
+const char *kNormal[3] = {"N.X", "N.Y", "N.Z"};
+const char *kAlbedo[3] = {"albedo.R", "albedo.G", "albedo.B"};
+const char *kFootprint[2] = {"footprint.U", "footprint.V"};
+const char *kReceiversFormat = "slf.format";
+const char *kReceiversTag = "receivers 1.0";
+}  // namespace
+
+void Receivers::Resize(uint32_t w, uint32_t h) {
+    width = w;
+    height = h;
+    const size_t n = size_t(w) * h;
+    mask.assign(n, 0);
+    for (auto *c : {&P[0], &P[1], &P[2], &N[0], &N[1], &N[2], &albedo[0], &albedo[1], &albedo[2], &footprint[0],
+                    &footprint[1]})
+        c->assign(n, 0);
+}
+
+void WriteReceivers(const std::string &path, const Receivers &r) {
+    FloatImage img;
+    img.width = r.width;
+    img.height = r.height;
+    img.stringAttributes[kReceiversFormat] = kReceiversTag;
+    img.channels["A"] = r.mask;
+    for (int i = 0; i < 3; ++i) {
+        img.channels[kPosition[i]] = r.P[i];
+        img.channels[kNormal[i]] = r.N[i];
+        img.channels[kAlbedo[i]] = r.albedo[i];
+    }
+    for (int i = 0; i < 2; ++i) img.channels[kFootprint[i]] = r.footprint[i];
+    WriteExr(path, img, &r.light);
+}
+
+Receivers ReadReceivers(const std::string &path) {
+    const std::string name = DisplayName(path, false);
+    Light light;
+    bool hasLight = false;
+    FloatImage img = ReadExr(path, &light, &hasLight);
+    if (!hasLight)
+        Fail("%s: no slf.light attributes: not a receivers G-buffer (see formats/RECEIVERS.md)", name.c_str());
+    auto tag = img.stringAttributes.find(kReceiversFormat);
+    if (tag != img.stringAttributes.end() && tag->second.rfind("receivers 1.", 0) != 0)
+        Fail("%s: %s = \"%s\"; this build reads receivers 1.x", name.c_str(), kReceiversFormat, tag->second.c_str());
+    Receivers r;
+    r.width = img.width;
+    r.height = img.height;
+    r.light = light;
+    r.mask = img.Channel("A", name);
+    for (int i = 0; i < 3; ++i) {
+        r.P[i] = img.Channel(kPosition[i], name);
+        r.N[i] = img.Channel(kNormal[i], name);
+        r.albedo[i] = img.Channel(kAlbedo[i], name);
+    }
+    for (int i = 0; i < 2; ++i) r.footprint[i] = img.Channel(kFootprint[i], name);
+    const size_t n = size_t(r.width) * r.height;
+    for (size_t i = 0; i < n; ++i) {
+        const float a = r.mask[i];
+        if (a != 0 && a != 1)
+            Fail("%s: pixel (%zu, %zu): A = %g; must be 0 (no receiver) or 1", name.c_str(), i % r.width,
+                 i / r.width, a);
+        if (a == 0) continue;
+        const Vec3 p = r.Position(i), nn = r.Normal(i);
+        if (!IsFinite(p))
+            Fail("%s: pixel (%zu, %zu): position P is not finite", name.c_str(), i % r.width, i / r.width);
+        if (!IsFinite(nn) || std::fabs(Length(nn) - 1) > 1e-3)
+            Fail("%s: pixel (%zu, %zu): normal N is not a unit vector", name.c_str(), i % r.width, i / r.width);
+        for (int k = 0; k < 2; ++k)
+            if (!(std::isfinite(r.footprint[k][i]) && r.footprint[k][i] > 0))
+                Fail("%s: pixel (%zu, %zu): %s = %g must be positive and finite", name.c_str(), i % r.width,
+                     i / r.width, kFootprint[k], r.footprint[k][i]);
+        for (int k = 0; k < 3; ++k)
+            if (!(std::isfinite(r.albedo[k][i]) && r.albedo[k][i] >= 0))
+                Fail("%s: pixel (%zu, %zu): %s must be finite and >= 0", name.c_str(), i % r.width, i / r.width,
+                     kAlbedo[k]);
+    }
+    return r;
+}
+
+}  // namespace slf

@@ -1,0 +1,149 @@
+#include "light.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+const char *ToString(LightShape s) { return s == LightShape::Rectangle ? "rectangle" : "disc"; }
+const char *ToString(LightProfile p) { return p == LightProfile::Uniform ? "uniform" : "gaussian"; }
+
+bool Light::Contains(double y1, double y2) const {
+    if (shape == LightShape::Rectangle) return std::fabs(y1) <= halfExtent[0] && std::fabs(y2) <= halfExtent[1];
+    return y1 * y1 + y2 * y2 <= halfExtent[0] * halfExtent[0];
+}
+
+double Light::Profile(double y1, double y2) const {
+    if (!Contains(y1, y2)) return 0;
+    if (profile == LightProfile::Uniform) return 1;
+    return std::exp(-(y1 * y1 + y2 * y2) / (2 * sigma * sigma));
+}
+
+double Light::Area() const {
+    if (shape == LightShape::Rectangle) return 4 * halfExtent[0] * halfExtent[1];
+    return M_PI * halfExtent[0] * halfExtent[0];
+}
+
+std::string Light::Validate() const {
+    for (const Vec3 &v : {centre, e1, e2, n})
+        if (!IsFinite(v)) return "light frame has a non-finite component";
+    const double tol = 1e-6;
+    if (std::fabs(Length(e1) - 1) > tol || std::fabs(Length(e2) - 1) > tol || std::fabs(Length(n) - 1) > tol)
+        return StringPrintf("light axes are not unit length (|e1|=%g |e2|=%g |n|=%g)", Length(e1), Length(e2),
+                            Length(n));
+    if (std::fabs(Dot(e1, e2)) > tol || std::fabs(Dot(e1, n)) > tol || std::fabs(Dot(e2, n)) > tol)
+        return "light axes e1, e2, n are not orthogonal";
+    if (Dot(Cross(e1, e2), n) < 0) return "light frame is left-handed (need e1 x e2 = n)";
+    if (shape != LightShape::Rectangle && shape != LightShape::Disc)
+        return StringPrintf("unknown light shape code %u", unsigned(shape));
+    if (profile != LightProfile::Uniform && profile != LightProfile::Gaussian)
+        return StringPrintf("unknown light profile code %u", unsigned(profile));
+    for (double h : halfExtent)
+        if (!std::isfinite(h) || h <= 0) return StringPrintf("light size %g must be positive and finite", h);
+    if (shape == LightShape::Disc && halfExtent[0] != halfExtent[1])
+        return "disc light needs equal half extents (its radius)";
+    if (profile == LightProfile::Gaussian && (!std::isfinite(sigma) || sigma <= 0))
+        return StringPrintf("gaussian light sigma %g must be positive and finite", sigma);
+    if (!std::isfinite(radiance) || radiance < 0)
+        return StringPrintf("light radiance %g must be finite and non-negative", radiance);
+    return {};
+}
+
+void WriteLightBlock(ByteWriter &w, const Light &l) {
+    w.U32(uint32_t(l.shape));
+    w.U32(uint32_t(l.profile));
+    for (const Vec3 &v : {l.centre, l.e1, l.e2, l.n})
+        for (int i = 0; i < 3; ++i) w.F64(v[i]);
+    w.F64(l.halfExtent[0]);
+    w.F64(l.halfExtent[1]);
+    w.F64(l.profile == LightProfile::Gaussian ? l.sigma : 0.0);
+    w.F64(l.radiance);
+}
+
+Light ReadLightBlock(ByteReader &r) {
+    const uint64_t start = r.Offset();
+    Light l;
+    uint32_t shape = r.U32(), profile = r.U32();
+    if (shape > 1) r.FailAt(start, StringPrintf("unknown light shape code %u (0 rectangle, 1 disc)", shape));
+    if (profile > 1) r.FailAt(start + 4, StringPrintf("unknown light profile code %u (0 uniform, 1 gaussian)", profile));
+    l.shape = LightShape(shape);
+    l.profile = LightProfile(profile);
+    for (Vec3 *v : {&l.centre, &l.e1, &l.e2, &l.n})
+        for (int i = 0; i < 3; ++i) (*v)[i] = r.F64();
+    l.halfExtent[0] = r.F64();
+    l.halfExtent[1] = r.F64();
+    l.sigma = r.F64();
+    l.radiance = r.F64();
+    if (l.profile == LightProfile::Uniform && l.sigma != 0)
+        r.FailAt(start + 120, "uniform light must store sigma = 0");
+    std::string problem = l.Validate();
+    if (!problem.empty()) r.FailAt(start, problem);
+    return l;
+}
+
+static bool Near(double a, double b, double tol) { return std::fabs(a - b) <= tol * std::max(1.0, std::max(std::fabs(a), std::fabs(b))); }
+
+bool SameLight(const Light &a, const Light &b, double relTol) {
+    if (a.shape != b.shape || a.profile != b.profile) return false;
+    double scale = std::max({1.0, a.halfExtent[0], a.halfExtent[1]});
+    for (int i = 0; i < 3; ++i) {
+        if (!Near(a.centre[i], b.centre[i], relTol * scale)) return false;
+        if (!Near(a.e1[i], b.e1[i], relTol) || !Near(a.e2[i], b.e2[i], relTol) || !Near(a.n[i], b.n[i], relTol))
+            return false;
+    }
+    return Near(a.halfExtent[0], b.halfExtent[0], relTol) && Near(a.halfExtent[1], b.halfExtent[1], relTol) &&
+           Near(a.sigma, b.sigma, relTol) && Near(a.radiance, b.radiance, relTol);
+}
+
+std::string Describe(const Light &l) {
+    return StringPrintf("%s %s light, centre (%g, %g, %g), normal (%g, %g, %g), half extents %g x %g, sigma %g",
+                        ToString(l.profile), ToString(l.shape), l.centre.x, l.centre.y, l.centre.z, l.n.x, l.n.y,
+                        l.n.z, l.halfExtent[0], l.halfExtent[1], l.sigma);
+}
+
+}  // namespace slf
+
+namespace slf {
+
+void WarpToLight(const Light &light, double u, double v, double *y1, double *y2) {
+    if (light.shape == LightShape::Rectangle) {
+        *y1 = (2 * u - 1) * light.halfExtent[0];
+        *y2 = (2 * v - 1) * light.halfExtent[1];
+        return;
+    }
+    double a = 2 * u - 1, b = 2 * v - 1, r, phi;
+    if (a == 0 && b == 0) {
+        *y1 = *y2 = 0;
+        return;
+    }
+    if (std::fabs(a) > std::fabs(b)) {
+        r = a;
+        phi = (M_PI / 4) * (b / a);
+    } else {
+        r = b;
+        phi = M_PI / 2 - (M_PI / 4) * (a / b);
+    }
+    *y1 = light.halfExtent[0] * r * std::cos(phi);
+    *y2 = light.halfExtent[0] * r * std::sin(phi);
+}
+
+double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm) {
+    constexpr int kGrid = 16;
+    const double cellArea = light.Area() / (kGrid * kGrid);
+    double sum = 0;
+    for (int i = 0; i < kGrid; ++i)
+        for (int j = 0; j < kGrid; ++j) {
+            double y1, y2;
+            WarpToLight(light, (i + 0.5) / kGrid, (j + 0.5) / kGrid, &y1, &y2);
+            Vec3 q = light.PointAt(y1, y2), d = p - q;
+            double r2 = Dot(d, d);
+            if (r2 <= 0) continue;
+            double r = std::sqrt(r2);
+            double cosLight = Dot(d, light.n) / r, cosRecv = -Dot(d, nrm) / r;
+            if (cosLight <= 0 || cosRecv <= 0) continue;
+            sum += light.Profile(y1, y2) * cosLight * cosRecv / r2;
+        }
+    return light.radiance * sum * cellArea;
+}
+
+}  // namespace slf

@@ -1,0 +1,81 @@
+// The planar area light and the light-frame ray parameterization that the
+// three stages share (METHOD.md section 1).
+//
+// Light frame: centre c, orthonormal in-plane axes e1, e2, unit normal n into
+// the scene. A world point p has depth d(p) = (p - c).n and lateral position
+// x(p) = ((p - c).e1, (p - c).e2). A shadow ray from a receiver (lateral x,
+// depth d1 > 0) to the light point with lateral y has the receiver-independent
+// coordinates v = (x - y) / d1 and y; it crosses depth z at lateral y + v z.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "io.h"
+#include "vec.h"
+
+namespace slf {
+
+enum class LightShape : uint32_t { Rectangle = 0, Disc = 1 };
+enum class LightProfile : uint32_t { Uniform = 0, Gaussian = 1 };
+
+const char *ToString(LightShape s);
+const char *ToString(LightProfile p);
+
+struct Light {
+    Vec3 centre{0, 0, 0};
+    Vec3 e1{1, 0, 0}, e2{0, 1, 0}, n{0, 0, -1};
+    LightShape shape = LightShape::Disc;
+    LightProfile profile = LightProfile::Gaussian;
+    // Rectangle: half extents along e1, e2. Disc: radius in both.
+    double halfExtent[2] = {1, 1};
+    // Gaussian profile exp(-|y|^2 / (2 sigma^2)); ignored (0) for uniform.
+    double sigma = 0.5;
+    // Emitted radiance where the profile is 1 (W / (m^2 sr)).
+    double radiance = 1;
+
+    double Depth(Vec3 p) const { return Dot(p - centre, n); }
+    double Lateral(Vec3 p, int axis) const { return Dot(p - centre, axis == 0 ? e1 : e2); }
+    Vec3 PointAt(double y1, double y2) const { return centre + e1 * y1 + e2 * y2; }
+    bool Contains(double y1, double y2) const;
+    // Intensity profile l(y): 1 at the centre for both profiles, 0 outside.
+    double Profile(double y1, double y2) const;
+    // Light extent along axis k (D_k in METHOD.md: 2 a_k, or 2 R).
+    double Diameter(int axis) const { return 2 * halfExtent[axis]; }
+    double Area() const;
+    // Empty if valid, else what is wrong (non-orthonormal frame, size <= 0, ...).
+    std::string Validate() const;
+};
+
+// The on-disk light block, identical in the sample file and the ray database
+// (formats/SAMPLES.md, "Light block"): 136 bytes.
+constexpr size_t kLightBlockSize = 136;
+void WriteLightBlock(ByteWriter &w, const Light &light);
+// Decodes and validates; errors name the file and offset.
+Light ReadLightBlock(ByteReader &r);
+
+// True if two lights agree to a relative tolerance (for checking that a
+// database and a receivers file describe the same light).
+bool SameLight(const Light &a, const Light &b, double relTol = 1e-6);
+std::string Describe(const Light &light);
+
+// Ray parameterization (METHOD.md section 1): v = (x - y) / d1.
+inline double RayV(double x, double y, double d1) { return (x - y) / d1; }
+// Lateral position where the ray (v, y) crosses depth z.
+inline double RayCrossing(double v, double y, double z) { return y + v * z; }
+
+}  // namespace slf
+
+namespace slf {
+
+// Maps a point of the unit square to the light with uniform area density,
+// preserving stratification (rectangle: linear; disc: Shirley-Chiu
+// concentric map).
+void WarpToLight(const Light &light, double u, double v, double *y1, double *y2);
+
+// Unshadowed irradiance E0 at p with normal nrm (W/m^2): the light's radiance
+// times the profile-weighted form factor, by deterministic 16x16 quadrature
+// over the light. Visibility is not included (METHOD.md section 2).
+double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm);
+
+}  // namespace slf

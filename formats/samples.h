@@ -1,0 +1,51 @@
+// The sample file: sparse shadow rays from any renderer (formats/SAMPLES.md).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "light.h"
+
+namespace slf {
+
+constexpr uint8_t kSampleMagic[8] = {0x89, 'S', 'L', 'F', 'S', '\r', '\n', 0x1a};
+constexpr uint16_t kSampleVersionMajor = 1;
+constexpr uint16_t kSampleVersionMinor = 0;
+constexpr uint32_t kSampleHeaderSize = 176;
+constexpr uint32_t kSampleRecordSize = 28;
+
+// Writers store d2 = -1 for a ray that reached the light unblocked.
+constexpr float kUnoccluded = -1.0f;
+
+struct SampleRecord {
+    uint32_t pixel;  // y * width + x of the pixel whose receiver cast the ray
+    float x1, x2;    // receiver lateral position in the light frame
+    float d1;        // receiver depth from the light, > 0
+    float y1, y2;    // where the ray left the light, inside the light shape
+    float d2;        // depth of the blocking hit nearest the LIGHT, or -1
+};
+
+struct SampleFileHeader {
+    uint32_t width = 0, height = 0;
+    uint64_t count = 0;
+    Light light;
+};
+
+struct SampleFile {
+    SampleFileHeader header;
+    std::vector<SampleRecord> records;
+};
+
+// Empty if the record is valid for the header, else what is wrong.
+std::string CheckSampleRecord(const SampleRecord &r, const SampleFileHeader &h);
+
+std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h);
+// Writes the whole file atomically (path "-" = stdout). header.count is set
+// from records.
+void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records);
+// Reads and validates the whole file (path "-" = stdin); never allocates more
+// than the data present.
+SampleFile ReadSampleFile(const std::string &path);
+
+}  // namespace slf

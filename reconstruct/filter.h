@@ -1,0 +1,65 @@
+// The sheared reconstruction filter (METHOD.md sections 3-6): its shape for
+// one receiver, and the weighted gather of database samples inside it.
+#pragma once
+
+#include <cstdint>
+
+#include "light.h"
+#include "raydb.h"
+
+namespace slf {
+
+struct FilterParams {
+    // Light bandlimit Omega in wavelengths per light diameter: Wy_max = Omega / D.
+    double bandlimit = 2;
+    // Near field: Monte Carlo at d1 <= d2max, blended linearly to the filter
+    // at d1 = blend * d2max.
+    double blend = 1.1;
+    // Cap on the filter half-width, in pixel footprints (the parallel-plane
+    // case has unbounded width; the data never covers more than the image).
+    double maxRadiusPixels = 32;
+    // Divide each sample's weight by the light coverage of its sheared light
+    // coordinate (see LightCoverage).
+    bool coverageCorrection = true;
+};
+
+struct FilterShape {
+    bool useFilter = false;    // false: receiver in the near field (d1 <= d2max)
+    bool sheared[2] = {false, false};
+    double halfWidth[2] = {0, 0};  // box half-width along x_k (world units)
+    double shear[2] = {0, 0};      // y' = y + shear * dx
+    double primalScale[2] = {0, 0};  // eq. 9, finite (clamped) for output
+    double blendT = 0;         // weight of the filtered estimate, in [0, 1]
+};
+
+// Filter for a receiver at depth d1 with the given pixel footprint along the
+// light axes, for occluders in [d2min, d2max] (d2max >= d2min >= 0).
+FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
+                               const FilterParams &params);
+
+// Fraction of the box of light-coordinate shifts u in [-h1, h1] x [-h2, h2]
+// for which y' - u lies on the light: the density, relative to the light's
+// centre, with which the sheared samples cover light coordinate y'. Samples
+// whose y' is poorly covered (near the rim when the shear is large) are
+// weighted up by its inverse so the estimate is not biased toward the
+// light's centre. Exact for rectangles (product of overlaps) and discs
+// (disc-rectangle intersection area).
+double LightCoverage(const Light &light, double y1, double y2, double h1, double h2);
+
+// Area of the disc of radius R centred at the origin intersected with the
+// rectangle [x0, x1] x [y0, y1].
+double DiscRectangleArea(double R, double x0, double x1, double y0, double y1);
+
+struct GatherStats {
+    uint64_t visited = 0;  // records examined
+    uint64_t inside = 0;   // records inside the filter with non-zero weight
+};
+
+// Weighted estimate sum(w vis) / sum(w) over the database samples inside the
+// filter centred on lateral x0 at depth d1. Only samples whose own receiver
+// lies beyond d2max are used: they alone observed every occluder depth.
+// Returns false if no sample had weight.
+bool GatherFiltered(const RayDatabase &db, const double x0[2], double d1, double d2max, const FilterShape &shape,
+                    const FilterParams &params, double *V, GatherStats *stats);
+
+}  // namespace slf

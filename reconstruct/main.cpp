@@ -1,0 +1,116 @@
+// reconstruct: stage 3. Ray database + receivers -> V and shaded image; see
+// `reconstruct --help`.
+#include <CLI/CLI.hpp>
+#include <tbb/global_control.h>
+#include <tbb/info.h>
+
+#include <chrono>
+#include <cmath>
+#include <memory>
+
+#include "reconstruct.h"
+
+using namespace slf;
+
+int main(int argc, char **argv) {
+    CLI::App app{"usage: reconstruct DB.raydb|- --receivers R.exr -o V.exr|- [options]\n\n"
+        
+        "reconstruct: stage 3 of the shadow light field pipeline (Egan et al. 2011).\n"
+        "For every receiver pixel computes the sheared filter from the receiver depth d1\n"
+        "and the occluder depth range [d2min, d2max], gathers the ray database samples\n"
+        "inside it and writes the visible light fraction V, the shaded diffuse image\n"
+        "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
+        "(samples in the filter, records visited, primalScale, d2min, d2max, blend\n"
+        "weight of the filter against Monte Carlo, own rays) as OpenEXR.",
+        "reconstruct"};
+    std::string dbPath, rcPath, outPath;
+    FilterParams params;
+    int64_t threads = 0;
+    bool quiet = false, noCoverage = false;
+    app.add_option("database", dbPath, "Ray database from builddb, '-' for stdin")->required();
+    app.add_option("--receivers", rcPath, "Receivers G-buffer from sample (OpenEXR)")->required();
+    app.add_option("-o,--output", outPath, "Output OpenEXR, '-' for stdout")->required();
+    app.add_option("--bandlimit", params.bandlimit,
+                   "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier)")
+        ->capture_default_str();
+    app.add_option("--blend", params.blend,
+                   "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
+                   "d1 = blend * d2max (1 = no blend)")
+        ->capture_default_str();
+    app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
+        ->capture_default_str();
+    app.add_flag("--no-coverage-correction", noCoverage,
+                 "Do not reweight samples by the light coverage of their sheared light coordinate");
+    app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
+    app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
+    try {
+        app.parse(argc, argv);
+    } catch (const CLI::CallForHelp &e) {
+        return app.exit(e);
+    } catch (const CLI::ParseError &e) {
+        fprintf(stderr, "reconstruct: %s\nTry 'reconstruct --help'.\n", e.what());
+        return 2;
+    }
+    auto usage = [](const char *msg) {
+        fprintf(stderr, "reconstruct: %s\nTry 'reconstruct --help'.\n", msg);
+        return 2;
+    };
+    params.coverageCorrection = !noCoverage;
+    if (!(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4)) return usage("--bandlimit must be within [0.001, 10000]");
+    if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
+    if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
+        return usage("--max-radius must be within [0.5, 4096]");
+    if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
+    if (rcPath == "-") return usage("--receivers must be a file");
+    if (outPath != "-" && (outPath == dbPath || outPath == rcPath)) return usage("output would overwrite an input");
+    std::unique_ptr<tbb::global_control> threadLimit;
+    if (threads > 0)
+        threadLimit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, size_t(threads));
+    try {
+        auto t0 = std::chrono::steady_clock::now();
+        std::unique_ptr<RayDatabase> db = RayDatabase::Load(dbPath);
+        Receivers rc = ReadReceivers(rcPath);
+        CheckCompatible(*db, rc, DisplayName(dbPath, false), rcPath);
+        double tLoad = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        ReconstructStats st;
+        ReconstructOutput r = Reconstruct(*db, rc, params, &st);
+        auto t1 = std::chrono::steady_clock::now();
+        FloatImage img;
+        img.width = rc.width;
+        img.height = rc.height;
+        img.stringAttributes["slf.method"] =
+            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px%s", params.bandlimit, params.blend,
+                         params.maxRadiusPixels, params.coverageCorrection ? "" : ", no coverage correction");
+        img.channels["V"] = std::move(r.V);
+        img.channels["R"] = std::move(r.R);
+        img.channels["G"] = std::move(r.G);
+        img.channels["B"] = std::move(r.B);
+        img.channels["A"] = std::move(r.A);
+        img.channels["diag.samples"] = std::move(r.samples);
+        img.channels["diag.visited"] = std::move(r.visited);
+        img.channels["diag.primalScale"] = std::move(r.primalScale);
+        img.channels["diag.d2min"] = std::move(r.d2min);
+        img.channels["diag.d2max"] = std::move(r.d2max);
+        img.channels["diag.blend"] = std::move(r.blend);
+        img.channels["diag.own"] = std::move(r.own);
+        WriteExr(outPath, img, &db->Header().light);
+        double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+        if (!quiet) {
+            fprintf(stderr,
+                    "reconstruct: %llu receivers (%llu filtered, %llu near-field blend, %llu fallbacks, %llu unlit); "
+                    "%.1f samples in filter and %.1f visited per filtered pixel (%.1f%% inside), %.1f ns per visit; "
+                    "load %.3f s, filter %.3f s, write %.3f s\n",
+                    (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
+                    (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
+                    double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
+                    double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
+                    100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
+                    st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
+                    tLoad, st.seconds, tWrite);
+        }
+    } catch (const std::exception &e) {
+        fprintf(stderr, "reconstruct: %s\n", e.what());
+        return 1;
+    }
+    return 0;
+}

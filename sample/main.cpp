@@ -1,0 +1,159 @@
+// sample: stage 1. Finds each pixel's receiver and traces sparse shadow rays
+// (or a Monte Carlo estimate) for a scene; see `sample --help`.
+#include <CLI/CLI.hpp>
+#include <tbb/global_control.h>
+
+#include <chrono>
+#include <cmath>
+#include <memory>
+
+#include "exr.h"
+#include "samples.h"
+#include "scene.h"
+#include "tracer.h"
+
+using namespace slf;
+
+namespace {
+bool ParseResolution(const std::string &s, uint32_t *w, uint32_t *h) {
+    unsigned a = 0, b = 0;
+    char x = 0, extra = 0;
+    if (sscanf(s.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || (x != 'x' && x != 'X')) return false;
+    if (a == 0 || b == 0 || a > kMaxImageSide || b > kMaxImageSide) return false;
+    *w = a;
+    *h = b;
+    return true;
+}
+
+double Seconds(std::chrono::steady_clock::time_point since) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
+}
+}  // namespace
+
+int main(int argc, char **argv) {
+    CLI::App app{"usage: sample SCENE.toml --receivers R.exr (--spp X --samples S.bin | --mc N -o V.exr) [options]\n\n"
+        
+        "sample: stage 1 of the shadow light field pipeline (Egan et al. 2011).\n"
+        "Traces one camera ray per pixel centre to find the receivers (written as an\n"
+        "OpenEXR G-buffer, formats/RECEIVERS.md), then either sparse shadow rays\n"
+        "(--spp, written as a sample file, formats/SAMPLES.md) or a stratified Monte\n"
+        "Carlo estimate of the visible light fraction V (--mc, written as OpenEXR).",
+        "sample"};
+    std::string scenePath, receiversPath, samplesPath, outPath, resolution;
+    double spp = -1, nearFactor = 1.1;
+    int64_t mc = -1, nearSpp = 16, seed = 1, threads = 0;
+    bool quiet = false;
+    app.add_option("scene", scenePath, "Scene description (TOML, scenes/README.md)")->required();
+    app.add_option("--resolution", resolution, "Image size WxH, overriding the scene's camera resolution");
+    app.add_option("--receivers", receiversPath, "Output: receivers G-buffer (OpenEXR)")->required();
+    app.add_option("--spp", spp, "Sparse shadow rays per pixel; fractions allowed (0.25 = one pixel in four)");
+    app.add_option("--samples", samplesPath, "Output with --spp: sample file, '-' for stdout");
+    app.add_option("--near-spp", nearSpp,
+                   "Rays per pixel, in all, for near-field pixels (receiver depth below\n"
+                   "--near-factor times the deepest occluder): reconstruct uses their own\n"
+                   "Monte Carlo estimate there")
+        ->capture_default_str();
+    app.add_option("--near-factor", nearFactor,
+                   "Near-field limit as a multiple of the deepest occluder depth d2max;\n"
+                   "keep it >= reconstruct's --blend")
+        ->capture_default_str();
+    app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
+    app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");
+    app.add_option("--seed", seed, "Seed of the light-position sequence")->capture_default_str();
+    app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
+    app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
+    try {
+        app.parse(argc, argv);
+    } catch (const CLI::CallForHelp &e) {
+        return app.exit(e);
+    } catch (const CLI::ParseError &e) {
+        fprintf(stderr, "sample: %s\nTry 'sample --help'.\n", e.what());
+        return 2;
+    }
+    auto usage = [](const char *msg) {
+        fprintf(stderr, "sample: %s\nTry 'sample --help'.\n", msg);
+        return 2;
+    };
+    const bool sparse = spp >= 0, monteCarlo = mc >= 0;
+    if (sparse == monteCarlo) return usage("give exactly one of --spp (sparse samples) and --mc (Monte Carlo)");
+    if (sparse && samplesPath.empty()) return usage("--spp needs --samples FILE (or '-' for stdout)");
+    if (sparse && !outPath.empty()) return usage("-o is for --mc; sparse samples go to --samples");
+    if (monteCarlo && outPath.empty()) return usage("--mc needs -o FILE");
+    if (monteCarlo && !samplesPath.empty()) return usage("--samples is for --spp, not --mc");
+    if (sparse && !(spp > 0 && spp <= 4096 && std::isfinite(spp))) return usage("--spp must be within (0, 4096]");
+    if (monteCarlo && (mc < 1 || mc > (1 << 20))) return usage("--mc must be within [1, 1048576]");
+    if (nearSpp < 0 || nearSpp > 65536) return usage("--near-spp must be within [0, 65536]");
+    if (!(nearFactor >= 1 && nearFactor < 100)) return usage("--near-factor must be within [1, 100)");
+    if (seed < 0 || seed > 0xffffffffLL) return usage("--seed must be within [0, 2^32)");
+    if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
+    if (receiversPath == "-") return usage("--receivers must be a file (stdout is kept for the samples)");
+    if (!samplesPath.empty() && samplesPath != "-" && samplesPath == receiversPath)
+        return usage("--samples and --receivers name the same file");
+
+    std::unique_ptr<tbb::global_control> threadLimit;
+    if (threads > 0)
+        threadLimit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, size_t(threads));
+    try {
+        auto t0 = std::chrono::steady_clock::now();
+        Scene scene = LoadScene(scenePath);
+        if (!resolution.empty() && !ParseResolution(resolution, &scene.camera.width, &scene.camera.height))
+            return usage("--resolution must be WxH with 1 <= W, H <= 65536");
+        Tracer tracer(scene);
+        double tLoad = Seconds(t0);
+        auto t1 = std::chrono::steady_clock::now();
+        Receivers rc = tracer.TraceReceivers(scene.camera, scene.light);
+        size_t hits = 0;
+        for (float a : rc.mask) hits += a > 0;
+        double tPrimary = Seconds(t1);
+        SampleStats stats;
+        if (sparse) {
+            SparseOptions opt;
+            opt.spp = spp;
+            opt.nearSpp = uint32_t(nearSpp);
+            opt.nearFactor = nearFactor;
+            opt.seed = uint32_t(seed);
+            std::vector<SampleRecord> records = TraceSparseSamples(tracer, rc, opt, &stats);
+            SampleFileHeader header;
+            header.width = rc.width;
+            header.height = rc.height;
+            header.light = scene.light;
+            WriteReceivers(receiversPath, rc);
+            WriteSampleFile(samplesPath, header, records);
+        } else {
+            std::vector<float> V = TraceMonteCarlo(tracer, rc, uint32_t(mc), uint32_t(seed), &stats);
+            FloatImage img;
+            img.width = rc.width;
+            img.height = rc.height;
+            img.stringAttributes["slf.method"] = StringPrintf("stratified Monte Carlo, %lld rays per pixel", (long long)mc);
+            std::vector<float> R(V.size(), 0), G(V.size(), 0), B(V.size(), 0);
+            for (size_t i = 0; i < V.size(); ++i) {
+                if (!rc.Hit(i)) continue;
+                double e0 = UnshadowedIrradiance(scene.light, rc.Position(i), rc.Normal(i)) / M_PI;
+                R[i] = float(rc.albedo[0][i] * e0 * V[i]);
+                G[i] = float(rc.albedo[1][i] * e0 * V[i]);
+                B[i] = float(rc.albedo[2][i] * e0 * V[i]);
+            }
+            img.channels["V"] = V;
+            img.channels["R"] = R;
+            img.channels["G"] = G;
+            img.channels["B"] = B;
+            img.channels["A"] = rc.mask;
+            WriteReceivers(receiversPath, rc);
+            WriteExr(outPath, img, &scene.light);
+        }
+        if (!quiet) {
+            fprintf(stderr, "sample: %s: %zu triangles, %ux%u, %zu receivers; load+BVH %.3f s, camera rays %.3f s\n",
+                    scenePath.c_str(), scene.TriangleCount(), rc.width, rc.height, hits, tLoad, tPrimary);
+            fprintf(stderr, "sample: %llu shadow rays in %.3f s (%.2f Mrays/s)", (unsigned long long)stats.shadowRays,
+                    stats.seconds, stats.shadowRays / std::max(stats.seconds, 1e-9) / 1e6);
+            if (sparse)
+                fprintf(stderr, ", of which %llu near-field rays for %llu pixels",
+                        (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels);
+            fprintf(stderr, "; total %.3f s\n", Seconds(t0));
+        }
+    } catch (const std::exception &e) {
+        fprintf(stderr, "sample: %s\n", e.what());
+        return 1;
+    }
+    return 0;
+}

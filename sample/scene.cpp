@@ -1,0 +1,418 @@
+#include "scene.h"
+
+#include <toml++/toml.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <random>
+#include <set>
+#include <sstream>
+
+#include "error.h"
+
+namespace slf {
+
+size_t Scene::TriangleCount() const {
+    size_t n = 0;
+    for (const auto &m : meshes) n += m.triangles.size();
+    return n;
+}
+
+void Scene::Bounds(Vec3 *lo, Vec3 *hi) const {
+    *lo = {INFINITY, INFINITY, INFINITY};
+    *hi = {-INFINITY, -INFINITY, -INFINITY};
+    for (const auto &m : meshes)
+        for (const Vec3 &v : m.vertices)
+            for (int i = 0; i < 3; ++i) {
+                (*lo)[i] = std::min((*lo)[i], v[i]);
+                (*hi)[i] = std::max((*hi)[i], v[i]);
+            }
+    if (meshes.empty()) *lo = *hi = {0, 0, 0};
+}
+
+// ---- generators ----
+namespace {
+void AddQuad(TriangleMesh &m, Vec3 a, Vec3 b, Vec3 c, Vec3 d) {
+    uint32_t base = uint32_t(m.vertices.size());
+    for (const Vec3 &v : {a, b, c, d}) m.vertices.push_back(v);
+    m.triangles.push_back({base, base + 1, base + 2});
+    m.triangles.push_back({base, base + 2, base + 3});
+}
+
+void AddBox(TriangleMesh &m, Vec3 lo, Vec3 hi) {
+    Vec3 p[8];
+    for (int i = 0; i < 8; ++i) p[i] = {(i & 1) ? hi.x : lo.x, (i & 2) ? hi.y : lo.y, (i & 4) ? hi.z : lo.z};
+    AddQuad(m, p[0], p[2], p[3], p[1]);  // bottom (z = lo), facing -z
+    AddQuad(m, p[4], p[5], p[7], p[6]);  // top
+    AddQuad(m, p[0], p[1], p[5], p[4]);  // y = lo
+    AddQuad(m, p[2], p[6], p[7], p[3]);  // y = hi
+    AddQuad(m, p[0], p[4], p[6], p[2]);  // x = lo
+    AddQuad(m, p[1], p[3], p[7], p[5]);  // x = hi
+}
+}  // namespace
+
+TriangleMesh MakePlane(Vec3 c, double sx, double sy) {
+    TriangleMesh m;
+    m.name = "plane";
+    AddQuad(m, c + Vec3(-sx / 2, -sy / 2, 0), c + Vec3(sx / 2, -sy / 2, 0), c + Vec3(sx / 2, sy / 2, 0),
+            c + Vec3(-sx / 2, sy / 2, 0));
+    return m;
+}
+
+TriangleMesh MakeBox(Vec3 lo, Vec3 hi) {
+    TriangleMesh m;
+    m.name = "box";
+    AddBox(m, lo, hi);
+    return m;
+}
+
+TriangleMesh MakeGrid(Vec3 c, double sx, double sy, int bars, double barWidth, double thickness, bool alongX,
+                      bool cross) {
+    TriangleMesh m;
+    m.name = "grid";
+    const double z0 = c.z - thickness / 2, z1 = c.z + thickness / 2;
+    auto addBars = [&](bool xDir) {
+        const double span = xDir ? sy : sx;  // bars are spread across this extent
+        for (int i = 0; i < bars; ++i) {
+            double t = bars == 1 ? 0 : -span / 2 + barWidth / 2 + (span - barWidth) * i / (bars - 1);
+            if (xDir)
+                AddBox(m, {c.x - sx / 2, c.y + t - barWidth / 2, z0}, {c.x + sx / 2, c.y + t + barWidth / 2, z1});
+            else
+                AddBox(m, {c.x + t - barWidth / 2, c.y - sy / 2, z0}, {c.x + t + barWidth / 2, c.y + sy / 2, z1});
+        }
+    };
+    addBars(alongX);
+    if (cross) addBars(!alongX);
+    return m;
+}
+
+TriangleMesh MakeLeaves(Vec3 lo, Vec3 hi, int count, double leafSize, uint64_t seed) {
+    TriangleMesh m;
+    m.name = "leaves";
+    std::mt19937_64 rng(seed);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int i = 0; i < count; ++i) {
+        Vec3 c{lo.x + (hi.x - lo.x) * u(rng), lo.y + (hi.y - lo.y) * u(rng), lo.z + (hi.z - lo.z) * u(rng)};
+        // Random orientation: two random perpendicular in-plane axes.
+        Vec3 a = Normalize(Vec3(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5) + Vec3(1e-9, 0, 0));
+        Vec3 r = Vec3(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5);
+        Vec3 b = Cross(a, r);
+        if (Length(b) < 1e-6) b = Cross(a, Vec3(0, 0, 1));
+        b = Normalize(b);
+        double s = leafSize * (0.5 + u(rng));
+        AddQuad(m, c - a * s - b * (s / 2), c + a * s - b * (s / 2), c + a * s + b * (s / 2), c - a * s + b * (s / 2));
+    }
+    return m;
+}
+
+size_t CleanMesh(TriangleMesh &mesh) {
+    for (size_t i = 0; i < mesh.vertices.size(); ++i)
+        if (!IsFinite(mesh.vertices[i])) Fail("%s: vertex %zu is not finite", mesh.name.c_str(), i);
+    size_t before = mesh.triangles.size();
+    std::vector<std::array<uint32_t, 3>> kept;
+    kept.reserve(before);
+    for (const auto &t : mesh.triangles) {
+        if (t[0] >= mesh.vertices.size() || t[1] >= mesh.vertices.size() || t[2] >= mesh.vertices.size())
+            Fail("%s: triangle refers to a missing vertex", mesh.name.c_str());
+        Vec3 a = mesh.vertices[t[0]], b = mesh.vertices[t[1]], c = mesh.vertices[t[2]];
+        Vec3 n = Cross(b - a, c - a);
+        double scale = std::max({Length(b - a), Length(c - a), 1e-300});
+        if (Length(n) > 1e-12 * scale * scale) kept.push_back(t);
+    }
+    mesh.triangles.swap(kept);
+    return before - mesh.triangles.size();
+}
+
+// ---- TOML parsing ----
+namespace {
+
+class SceneParser {
+  public:
+    explicit SceneParser(std::string path) : path_(std::move(path)) {}
+
+    [[noreturn]] void FailAt(const toml::node &node, const std::string &what) const {
+        FailAtRegion(node.source(), what);
+    }
+    [[noreturn]] void FailAtRegion(const toml::source_region &src, const std::string &what) const {
+        if (src.begin.line == 0) Fail("%s: %s", path_.c_str(), what.c_str());
+        Fail("%s:%u:%u: %s", path_.c_str(), unsigned(src.begin.line), unsigned(src.begin.column), what.c_str());
+    }
+
+    // Rejects keys not in the allowed set, naming the first unknown one.
+    void CheckKeys(const toml::table &t, const std::string &where, std::initializer_list<const char *> allowed) const {
+        std::set<std::string> ok(allowed.begin(), allowed.end());
+        for (auto &&[key, value] : t) {
+            if (!ok.count(std::string(key.str()))) {
+                std::string list;
+                for (const char *a : allowed) list += std::string(list.empty() ? "" : ", ") + a;
+                FailAtRegion(key.source(), StringPrintf("unknown key '%s' in %s (allowed: %s)",
+                                                        std::string(key.str()).c_str(), where.c_str(), list.c_str()));
+            }
+        }
+    }
+
+    const toml::table &Table(const toml::table &parent, const char *key, const std::string &where) const {
+        const toml::node *n = parent.get(key);
+        if (!n) FailAtRegion(parent.source(), StringPrintf("%s: missing table [%s]", where.c_str(), key));
+        if (!n->is_table()) FailAt(*n, StringPrintf("'%s' must be a table", key));
+        return *n->as_table();
+    }
+
+    double Number(const toml::node &n, const char *key) const {
+        if (auto v = n.value<double>()) {
+            if (!std::isfinite(*v)) FailAt(n, StringPrintf("'%s' must be finite", key));
+            return *v;
+        }
+        FailAt(n, StringPrintf("'%s' must be a number", key));
+    }
+
+    double GetNumber(const toml::table &t, const char *key, double fallback, bool required = false) const {
+        const toml::node *n = t.get(key);
+        if (!n) {
+            if (required) FailAtRegion(t.source(), StringPrintf("missing key '%s'", key));
+            return fallback;
+        }
+        return Number(*n, key);
+    }
+
+    double GetPositive(const toml::table &t, const char *key, double fallback, bool required = false) const {
+        double v = GetNumber(t, key, fallback, required);
+        if (!(v > 0)) FailAt(t.get(key) ? *t.get(key) : t, StringPrintf("'%s' must be > 0", key));
+        return v;
+    }
+
+    int64_t GetInt(const toml::table &t, const char *key, int64_t fallback, int64_t lo, int64_t hi) const {
+        const toml::node *n = t.get(key);
+        if (!n) return fallback;
+        auto v = n->value_exact<int64_t>();
+        if (!v) FailAt(*n, StringPrintf("'%s' must be an integer", key));
+        if (*v < lo || *v > hi) FailAt(*n, StringPrintf("'%s' = %lld out of range [%lld, %lld]", key, (long long)*v, (long long)lo, (long long)hi));
+        return *v;
+    }
+
+    std::vector<double> Numbers(const toml::table &t, const char *key, size_t count, bool required,
+                                std::vector<double> fallback) const {
+        const toml::node *n = t.get(key);
+        if (!n) {
+            if (required) FailAtRegion(t.source(), StringPrintf("missing key '%s'", key));
+            return fallback;
+        }
+        const toml::array *a = n->as_array();
+        if (!a || a->size() != count) FailAt(*n, StringPrintf("'%s' must be an array of %zu numbers", key, count));
+        std::vector<double> out;
+        for (const toml::node &e : *a) out.push_back(Number(e, key));
+        return out;
+    }
+
+    Vec3 GetVec3(const toml::table &t, const char *key, bool required, Vec3 fallback = {}) const {
+        auto v = Numbers(t, key, 3, required, {fallback.x, fallback.y, fallback.z});
+        return {v[0], v[1], v[2]};
+    }
+
+    std::string GetString(const toml::table &t, const char *key, const std::string &fallback,
+                          std::initializer_list<const char *> choices) const {
+        const toml::node *n = t.get(key);
+        if (!n) return fallback;
+        auto s = n->value<std::string>();
+        if (!s) FailAt(*n, StringPrintf("'%s' must be a string", key));
+        std::string list;
+        for (const char *c : choices) {
+            if (*s == c) return *s;
+            list += std::string(list.empty() ? "" : ", ") + "\"" + c + "\"";
+        }
+        FailAt(*n, StringPrintf("'%s' = \"%s\"; expected one of %s", key, s->c_str(), list.c_str()));
+    }
+
+    Scene Parse(const std::string &text) {
+        toml::table root;
+        try {
+            root = toml::parse(text, path_);
+        } catch (const toml::parse_error &e) {
+            FailAtRegion(e.source(), std::string(e.description()));
+        }
+        Scene scene;
+        scene.path = path_;
+        CheckKeys(root, "the scene", {"seed", "camera", "light", "object"});
+        scene.seed = uint64_t(GetInt(root, "seed", 1, 0, INT64_MAX));
+        ParseCamera(Table(root, "camera", "scene"), scene.camera);
+        ParseLight(Table(root, "light", "scene"), scene.light);
+        const toml::node *objects = root.get("object");
+        if (objects) {
+            const toml::array *arr = objects->as_array();
+            if (!arr) FailAt(*objects, "'object' must be an array of tables ([[object]])");
+            int index = 0;
+            for (const toml::node &o : *arr) {
+                ++index;
+                if (!o.is_table()) FailAt(o, "each [[object]] must be a table");
+                scene.meshes.push_back(ParseObject(*o.as_table(), index, scene.seed));
+            }
+        }
+        return scene;
+    }
+
+    void ParseCamera(const toml::table &t, Camera &c) {
+        CheckKeys(t, "[camera]", {"position", "look_at", "up", "fov", "resolution"});
+        c.position = GetVec3(t, "position", true);
+        c.lookAt = GetVec3(t, "look_at", true);
+        c.up = GetVec3(t, "up", false, {0, 0, 1});
+        c.fovYDegrees = GetNumber(t, "fov", 40);
+        if (!(c.fovYDegrees > 0 && c.fovYDegrees < 179)) FailAt(*t.get("fov"), "'fov' must be within (0, 179) degrees");
+        if (Length(c.lookAt - c.position) == 0) FailAtRegion(t.source(), "camera position equals look_at");
+        if (Length(Cross(c.lookAt - c.position, c.up)) < 1e-9 * Length(c.lookAt - c.position) * Length(c.up))
+            FailAtRegion(t.source(), "camera 'up' is parallel to the viewing direction");
+        if (const toml::node *r = t.get("resolution")) {
+            const toml::array *a = r->as_array();
+            if (!a || a->size() != 2) FailAt(*r, "'resolution' must be [width, height]");
+            int64_t wh[2];
+            for (int i = 0; i < 2; ++i) {
+                auto v = (*a)[size_t(i)].value_exact<int64_t>();
+                if (!v || *v < 1 || *v > kMaxImageSide) FailAt(*r, StringPrintf("'resolution' entries must be integers in [1, %u]", kMaxImageSide));
+                wh[i] = *v;
+            }
+            c.width = uint32_t(wh[0]);
+            c.height = uint32_t(wh[1]);
+        }
+    }
+
+    void ParseLight(const toml::table &t, Light &l) {
+        CheckKeys(t, "[light]", {"shape", "centre", "normal", "axis", "radius", "size", "profile", "sigma", "radiance"});
+        std::string shape = GetString(t, "shape", "disc", {"disc", "rectangle"});
+        l.shape = shape == "disc" ? LightShape::Disc : LightShape::Rectangle;
+        l.centre = GetVec3(t, "centre", true);
+        Vec3 n = GetVec3(t, "normal", true);
+        if (Length(n) == 0) FailAt(*t.get("normal"), "light 'normal' must be non-zero");
+        l.n = Normalize(n);
+        Vec3 axis = GetVec3(t, "axis", false, std::fabs(l.n.x) < 0.9 ? Vec3(1, 0, 0) : Vec3(0, 1, 0));
+        Vec3 e1 = axis - l.n * Dot(axis, l.n);  // project into the light plane
+        if (Length(e1) < 1e-6 * std::max(Length(axis), 1e-300))
+            FailAt(t.get("axis") ? *t.get("axis") : t, "light 'axis' is parallel to its normal");
+        l.e1 = Normalize(e1);
+        l.e2 = Cross(l.n, l.e1);
+        if (l.shape == LightShape::Disc) {
+            if (t.get("size")) FailAt(*t.get("size"), "a disc light takes 'radius', not 'size'");
+            double r = GetPositive(t, "radius", 0, true);
+            l.halfExtent[0] = l.halfExtent[1] = r;
+        } else {
+            if (t.get("radius")) FailAt(*t.get("radius"), "a rectangle light takes 'size', not 'radius'");
+            auto s = Numbers(t, "size", 2, true, {});
+            if (!(s[0] > 0 && s[1] > 0)) FailAt(*t.get("size"), "light 'size' entries must be > 0");
+            l.halfExtent[0] = s[0] / 2;
+            l.halfExtent[1] = s[1] / 2;
+        }
+        std::string profile = GetString(t, "profile", "gaussian", {"gaussian", "uniform"});
+        l.profile = profile == "gaussian" ? LightProfile::Gaussian : LightProfile::Uniform;
+        // The paper's light: two standard deviations within the radius.
+        double defaultSigma = std::min(l.halfExtent[0], l.halfExtent[1]) / 2;
+        if (l.profile == LightProfile::Gaussian) l.sigma = GetPositive(t, "sigma", defaultSigma);
+        else if (t.get("sigma")) FailAt(*t.get("sigma"), "'sigma' applies only to profile = \"gaussian\"");
+        else l.sigma = 0;
+        l.radiance = GetNumber(t, "radiance", 1);
+        if (l.radiance < 0) FailAt(*t.get("radiance"), "'radiance' must be >= 0");
+        std::string problem = l.Validate();
+        if (!problem.empty()) FailAtRegion(t.source(), problem);
+    }
+
+    TriangleMesh ParseObject(const toml::table &t, int index, uint64_t sceneSeed) {
+        const std::string where = StringPrintf("object %d", index);
+        const toml::node *typeNode = t.get("type");
+        if (!typeNode) FailAtRegion(t.source(), where + ": missing key 'type'");
+        std::string type = GetString(t, "type", "", {"plane", "box", "grid", "leaves", "mesh"});
+        TriangleMesh m;
+        const auto common = {"type", "albedo", "translate", "rotate", "scale"};
+        auto keys = [&](std::initializer_list<const char *> extra) {
+            std::vector<const char *> all(common);
+            all.insert(all.end(), extra.begin(), extra.end());
+            std::set<std::string> ok(all.begin(), all.end());
+            for (auto &&[key, value] : t)
+                if (!ok.count(std::string(key.str()))) {
+                    std::string list;
+                    for (const char *a : all) list += std::string(list.empty() ? "" : ", ") + a;
+                    FailAtRegion(key.source(), StringPrintf("unknown key '%s' in %s (type \"%s\"; allowed: %s)",
+                                                            std::string(key.str()).c_str(), where.c_str(),
+                                                            type.c_str(), list.c_str()));
+                }
+        };
+        if (type == "plane") {
+            keys({"centre", "size"});
+            auto s = Numbers(t, "size", 2, true, {});
+            m = MakePlane(GetVec3(t, "centre", false), s[0], s[1]);
+        } else if (type == "box") {
+            keys({"min", "max"});
+            Vec3 lo = GetVec3(t, "min", true), hi = GetVec3(t, "max", true);
+            if (!(hi.x > lo.x && hi.y > lo.y && hi.z > lo.z)) FailAtRegion(t.source(), where + ": box needs max > min");
+            m = MakeBox(lo, hi);
+        } else if (type == "grid") {
+            keys({"centre", "size", "bars", "bar_width", "thickness", "direction"});
+            auto s = Numbers(t, "size", 2, true, {});
+            int bars = int(GetInt(t, "bars", 10, 1, 100000));
+            double w = GetPositive(t, "bar_width", 0.05), th = GetPositive(t, "thickness", 0.02);
+            std::string dir = GetString(t, "direction", "x", {"x", "y", "both"});
+            m = MakeGrid(GetVec3(t, "centre", false), s[0], s[1], bars, w, th, dir != "y", dir == "both");
+        } else if (type == "leaves") {
+            keys({"min", "max", "count", "leaf_size", "seed"});
+            Vec3 lo = GetVec3(t, "min", true), hi = GetVec3(t, "max", true);
+            int count = int(GetInt(t, "count", 1000, 1, 50000000));
+            uint64_t seed = uint64_t(GetInt(t, "seed", int64_t(sceneSeed + uint64_t(index)), 0, INT64_MAX));
+            m = MakeLeaves(lo, hi, count, GetPositive(t, "leaf_size", 0.05), seed);
+        } else {  // mesh
+            keys({"file"});
+            const toml::node *f = t.get("file");
+            if (!f || !f->value<std::string>()) FailAtRegion(t.source(), where + ": mesh needs 'file' (a string)");
+            std::string file = *f->value<std::string>();
+            if (!file.empty() && file[0] != '/') {
+                size_t slash = path_.find_last_of('/');
+                if (slash != std::string::npos) file = path_.substr(0, slash + 1) + file;
+            }
+            try {
+                m = ReadMeshFile(file);
+            } catch (const Error &e) {
+                FailAt(*f, e.what());
+            }
+        }
+        m.name = StringPrintf("%s: %s (%s)", path_.c_str(), where.c_str(), type.c_str());
+        Vec3 albedo = GetVec3(t, "albedo", false, {0.8, 0.8, 0.8});
+        for (int i = 0; i < 3; ++i)
+            if (albedo[i] < 0 || albedo[i] > 1) FailAt(*t.get("albedo"), "'albedo' entries must be within [0, 1]");
+        m.albedo = albedo;
+        ApplyTransform(t, m);
+        try {
+            CleanMesh(m);
+        } catch (const Error &e) {
+            FailAtRegion(t.source(), e.what());
+        }
+        if (m.triangles.empty()) FailAtRegion(t.source(), where + ": no non-degenerate triangles");
+        return m;
+    }
+
+    // scale, then rotate about x, y, z (degrees), then translate.
+    void ApplyTransform(const toml::table &t, TriangleMesh &m) {
+        double s = t.get("scale") ? GetPositive(t, "scale", 1) : 1;
+        Vec3 r = GetVec3(t, "rotate", false) * (M_PI / 180);
+        Vec3 d = GetVec3(t, "translate", false);
+        for (Vec3 &v : m.vertices) {
+            Vec3 p = v * s;
+            p = {p.x, p.y * std::cos(r.x) - p.z * std::sin(r.x), p.y * std::sin(r.x) + p.z * std::cos(r.x)};
+            p = {p.x * std::cos(r.y) + p.z * std::sin(r.y), p.y, -p.x * std::sin(r.y) + p.z * std::cos(r.y)};
+            p = {p.x * std::cos(r.z) - p.y * std::sin(r.z), p.x * std::sin(r.z) + p.y * std::cos(r.z), p.z};
+            v = p + d;
+        }
+    }
+
+  private:
+    std::string path_;
+};
+
+}  // namespace
+
+Scene ParseScene(const std::string &text, const std::string &path) { return SceneParser(path).Parse(text); }
+
+Scene LoadScene(const std::string &path) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) Fail("%s: cannot open scene file", path.c_str());
+    std::stringstream ss;
+    ss << in.rdbuf();
+    return ParseScene(ss.str(), path);
+}
+
+}  // namespace slf

@@ -1,0 +1,339 @@
+#include "tracer.h"
+
+#include <embree3/rtcore.h>
+#include <pmmintrin.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <xmmintrin.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+#include "progress.h"
+#include "sequence.h"
+
+namespace slf {
+
+namespace {
+
+void EmbreeError(void *, RTCError code, const char *message) {
+    fprintf(stderr, "sample: Embree error %d: %s\n", int(code), message ? message : "");
+}
+
+// Embree wants flush-to-zero and denormals-are-zero in every thread that
+// traces; setting them per task is cheap and covers TBB's worker threads.
+void SetFloatModes() {
+    _MM_SET_FLUSH_ZERO_MODE(_MM_FLUSH_ZERO_ON);
+    _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
+}
+
+RTCRay MakeRay(Vec3 org, Vec3 dir, double tnear, double tfar) {
+    RTCRay r;
+    r.org_x = float(org.x);
+    r.org_y = float(org.y);
+    r.org_z = float(org.z);
+    r.dir_x = float(dir.x);
+    r.dir_y = float(dir.y);
+    r.dir_z = float(dir.z);
+    r.tnear = float(tnear);
+    r.tfar = float(tfar);
+    r.time = 0;
+    r.mask = 0xffffffffu;
+    r.id = 0;
+    r.flags = 0;
+    return r;
+}
+
+}  // namespace
+
+Tracer::Tracer(const Scene &scene) {
+    device_ = rtcNewDevice(nullptr);
+    if (!device_) Fail("cannot create an Embree device (error %d)", int(rtcGetDeviceError(nullptr)));
+    rtcSetDeviceErrorFunction(device_, EmbreeError, nullptr);
+    scene_ = rtcNewScene(device_);
+    rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
+    Vec3 lo, hi;
+    scene.Bounds(&lo, &hi);
+    // Offsets must scale with the scene and with its distance from the origin
+    // (float positions lose absolute precision far away).
+    double extent = Length(hi - lo), far = std::max({std::fabs(lo.x), std::fabs(lo.y), std::fabs(lo.z),
+                                                     std::fabs(hi.x), std::fabs(hi.y), std::fabs(hi.z)});
+    sceneScale_ = std::max(extent, 1e-30);
+    sceneScale_ = std::max(sceneScale_, far * 1e-2);
+    for (const TriangleMesh &m : scene.meshes) {
+        RTCGeometry geom = rtcNewGeometry(device_, RTC_GEOMETRY_TYPE_TRIANGLE);
+        float *v = static_cast<float *>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
+                                                                3 * sizeof(float), m.vertices.size()));
+        unsigned *idx = static_cast<unsigned *>(rtcSetNewGeometryBuffer(
+            geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), m.triangles.size()));
+        if (!v || !idx) Fail("Embree could not allocate buffers for %s", m.name.c_str());
+        for (size_t i = 0; i < m.vertices.size(); ++i)
+            for (int k = 0; k < 3; ++k) v[3 * i + k] = float(m.vertices[i][k]);
+        for (size_t i = 0; i < m.triangles.size(); ++i)
+            for (int k = 0; k < 3; ++k) idx[3 * i + k] = m.triangles[i][k];
+        rtcCommitGeometry(geom);
+        unsigned id = rtcAttachGeometry(scene_, geom);
+        rtcReleaseGeometry(geom);
+        if (albedo_.size() <= id) albedo_.resize(id + 1);
+        albedo_[id] = m.albedo;
+    }
+    rtcCommitScene(scene_);
+    RTCError err = rtcGetDeviceError(device_);
+    if (err != RTC_ERROR_NONE) Fail("Embree failed to build the scene (error %d)", int(err));
+}
+
+Tracer::~Tracer() {
+    if (scene_) rtcReleaseScene(scene_);
+    if (device_) rtcReleaseDevice(device_);
+}
+
+Vec3 Tracer::Offset(Vec3 p, Vec3 n) const {
+    double eps = 1e-5 * sceneScale_ + 1e-6 * std::max({std::fabs(p.x), std::fabs(p.y), std::fabs(p.z)});
+    return p + n * eps;
+}
+
+double Tracer::ClosestHit(Vec3 org, Vec3 dir, double tfar) const {
+    RTCRayHit rh;
+    rh.ray = MakeRay(org, dir, 0, tfar);
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    rtcIntersect1(scene_, &ctx, &rh);
+    return rh.hit.geomID == RTC_INVALID_GEOMETRY_ID ? -1.0 : double(rh.ray.tfar);
+}
+
+bool Tracer::Occluded(Vec3 org, Vec3 dir, double tfar) const {
+    RTCRay r = MakeRay(org, dir, 0, tfar);
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    rtcOccluded1(scene_, &ctx, &r);
+    return r.tfar == -std::numeric_limits<float>::infinity();
+}
+
+Receivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
+    Receivers rc;
+    rc.Resize(cam.width, cam.height);
+    rc.light = light;
+    const Vec3 fwd = Normalize(cam.lookAt - cam.position);
+    const Vec3 right = Normalize(Cross(fwd, cam.up));
+    const Vec3 up = Cross(right, fwd);
+    const double tanHalf = std::tan(cam.fovYDegrees * M_PI / 360);
+    const double aspect = double(cam.width) / cam.height;
+    auto dirAt = [&](double px, double py) {
+        double sx = (2 * px / cam.width - 1) * tanHalf * aspect;
+        double sy = (1 - 2 * py / cam.height) * tanHalf;
+        return fwd + right * sx + up * sy;
+    };
+    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, cam.height), [&](const tbb::blocked_range<uint32_t> &rows) {
+        SetFloatModes();
+        for (uint32_t y = rows.begin(); y < rows.end(); ++y)
+            for (uint32_t x = 0; x < cam.width; ++x) {
+                const size_t i = size_t(y) * cam.width + x;
+                Vec3 d = dirAt(x + 0.5, y + 0.5);
+                RTCRayHit rh;
+                rh.ray = MakeRay(cam.position, d, 0, std::numeric_limits<float>::infinity());
+                rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+                rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+                RTCIntersectContext ctx;
+                rtcInitIntersectContext(&ctx);
+                rtcIntersect1(scene_, &ctx, &rh);
+                if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) continue;
+                Vec3 ng{rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z};
+                if (!(Length(ng) > 0)) continue;
+                ng = Normalize(ng);
+                if (Dot(ng, d) > 0) ng = -ng;  // face the camera
+                const Vec3 p = cam.position + d * double(rh.ray.tfar);
+                // Footprint: neighbouring pixel rays meet the tangent plane at
+                // p; project the pixel's parallelogram onto each light axis.
+                auto onTangent = [&](Vec3 dn) {
+                    double denom = Dot(dn, ng);
+                    double t = std::fabs(denom) > 1e-12 ? Dot(p - cam.position, ng) / denom : -1;
+                    Vec3 q = t > 0 ? cam.position + dn * t : p + Normalize(dn) * sceneScale_;
+                    Vec3 dp = q - p;
+                    double len = Length(dp);
+                    return len > sceneScale_ ? dp * (sceneScale_ / len) : dp;  // edge-on: clamp
+                };
+                Vec3 dpdx = onTangent(dirAt(x + 1.5, y + 0.5)), dpdy = onTangent(dirAt(x + 0.5, y + 1.5));
+                const double floorF = 1e-6 * (Length(dpdx) + Length(dpdy)) + 1e-12 * sceneScale_;
+                rc.mask[i] = 1;
+                for (int k = 0; k < 3; ++k) {
+                    rc.P[k][i] = float(p[k]);
+                    rc.N[k][i] = float(ng[k]);
+                    rc.albedo[k][i] = float(albedo_[rh.hit.geomID][k]);
+                }
+                for (int k = 0; k < 2; ++k) {
+                    Vec3 e = k == 0 ? light.e1 : light.e2;
+                    rc.footprint[k][i] = float(std::max(std::fabs(Dot(dpdx, e)) + std::fabs(Dot(dpdy, e)), floorF));
+                }
+            }
+    });
+    return rc;
+}
+
+namespace {
+struct ReceiverPoint {
+    bool valid;
+    Vec3 origin;  // offset off the surface
+    double x1, x2, d1;
+};
+
+ReceiverPoint ReceiverAt(const Tracer &tracer, const Receivers &rc, size_t i) {
+    ReceiverPoint r{false, {}, 0, 0, 0};
+    if (!rc.Hit(i)) return r;
+    const Light &L = rc.light;
+    Vec3 p = rc.Position(i);
+    r.origin = tracer.Offset(p, rc.Normal(i));
+    r.d1 = L.Depth(p);
+    r.x1 = L.Lateral(p, 0);
+    r.x2 = L.Lateral(p, 1);
+    // Receivers on or behind the light plane get no light and no rays.
+    r.valid = r.d1 > 1e-7 * tracer.SceneScale() && float(r.d1) > 0;
+    return r;
+}
+
+// One shadow ray from the light point toward the receiver; d2 is the depth
+// of the hit nearest the light.
+SampleRecord TraceOne(const Tracer &tracer, const Light &L, const ReceiverPoint &r, uint32_t pixel, double u,
+                      double v) {
+    double y1, y2;
+    WarpToLight(L, u, v, &y1, &y2);
+    Vec3 q = L.PointAt(y1, y2);
+    double t = tracer.ClosestHit(q, r.origin - q, 1.0);
+    SampleRecord rec;
+    rec.pixel = pixel;
+    rec.x1 = float(r.x1);
+    rec.x2 = float(r.x2);
+    rec.d1 = float(r.d1);
+    rec.y1 = float(y1);
+    rec.y2 = float(y2);
+    // Depth is linear along the segment: the light point has depth 0.
+    rec.d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
+    return rec;
+}
+}  // namespace
+
+std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receivers &rc, const SparseOptions &opt,
+                                             SampleStats *stats) {
+    auto start = std::chrono::steady_clock::now();
+    const uint32_t W = rc.width, H = rc.height;
+    const Light &L = rc.light;
+    std::vector<std::vector<SampleRecord>> rows(H);
+    {
+        Progress progress("sample: sparse rays", H);
+        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
+            SetFloatModes();
+            for (uint32_t y = range.begin(); y < range.end(); ++y) {
+                for (uint32_t x = 0; x < W; ++x) {
+                    const size_t i = size_t(y) * W + x;
+                    ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                    if (!r.valid) continue;
+                    uint64_t first;
+                    uint32_t count;
+                    SparseShare(MortonIndex(x, y), opt.spp, &first, &count);
+                    for (uint32_t j = 0; j < count; ++j) {
+                        double u, v;
+                        SobolPoint2D(uint32_t(first + j), opt.seed, &u, &v);
+                        rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
+                    }
+                }
+                progress.Add(1);
+            }
+        });
+    }
+    // Near field (METHOD.md section 6): receivers within nearFactor * d2max
+    // of the light are reconstructed by their own Monte Carlo samples, so
+    // they get nearSpp rays of their own in all.
+    double d2max = -1;
+    for (const auto &row : rows)
+        for (const SampleRecord &s : row) d2max = std::max(d2max, double(s.d2));
+    std::atomic<uint64_t> nearPixels{0}, extra{0};
+    if (d2max >= 0 && opt.nearSpp > 0) {
+        const double limit = opt.nearFactor * d2max;
+        Progress progress("sample: near-field rays", H);
+        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
+            SetFloatModes();
+            for (uint32_t y = range.begin(); y < range.end(); ++y) {
+                std::vector<uint32_t> have(W, 0);
+                for (const SampleRecord &s : rows[y]) ++have[s.pixel - size_t(y) * W];
+                for (uint32_t x = 0; x < W; ++x) {
+                    const size_t i = size_t(y) * W + x;
+                    ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                    if (!r.valid || r.d1 >= limit || have[x] >= opt.nearSpp) continue;
+                    ++nearPixels;
+                    const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
+                    for (uint32_t j = have[x]; j < opt.nearSpp; ++j) {
+                        double u, v;
+                        SobolPoint2D(j, seed, &u, &v);
+                        rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
+                        ++extra;
+                    }
+                }
+                std::stable_sort(rows[y].begin(), rows[y].end(),
+                                 [](const SampleRecord &a, const SampleRecord &b) { return a.pixel < b.pixel; });
+                progress.Add(1);
+            }
+        });
+    }
+    std::vector<SampleRecord> all;
+    size_t total = 0;
+    for (const auto &row : rows) total += row.size();
+    all.reserve(total);
+    for (auto &row : rows) all.insert(all.end(), row.begin(), row.end());
+    if (stats) {
+        stats->shadowRays = all.size();
+        stats->nearFieldPixels = nearPixels;
+        stats->extraRays = extra;
+        stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    }
+    return all;
+}
+
+std::vector<float> TraceMonteCarlo(const Tracer &tracer, const Receivers &rc, uint32_t n, uint32_t seed,
+                                   SampleStats *stats) {
+    auto start = std::chrono::steady_clock::now();
+    const uint32_t W = rc.width, H = rc.height;
+    const Light &L = rc.light;
+    std::vector<float> V(size_t(W) * H, 0.0f);
+    std::atomic<uint64_t> rays{0};
+    Progress progress("sample: monte carlo", H);
+    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
+        SetFloatModes();
+        uint64_t local = 0;
+        for (uint32_t y = range.begin(); y < range.end(); ++y) {
+            for (uint32_t x = 0; x < W; ++x) {
+                const size_t i = size_t(y) * W + x;
+                ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                if (!r.valid) continue;
+                const uint32_t pixelSeed = Hash32(uint32_t(i) ^ Hash32(seed + 0x3c6ef372u));
+                double weighted = 0, total = 0;
+                for (uint32_t j = 0; j < n; ++j) {
+                    double u, v, y1, y2;
+                    SobolPoint2D(j, pixelSeed, &u, &v);
+                    WarpToLight(L, u, v, &y1, &y2);
+                    const double w = L.Profile(y1, y2);
+                    if (w <= 0) continue;
+                    Vec3 q = L.PointAt(y1, y2);
+                    bool blocked = tracer.Occluded(r.origin, q - r.origin, 1.0);
+                    ++local;
+                    total += w;
+                    if (!blocked) weighted += w;
+                }
+                V[i] = total > 0 ? float(weighted / total) : 0.0f;
+            }
+            progress.Add(1);
+        }
+        rays += local;
+    });
+    if (stats) {
+        stats->shadowRays = rays;
+        stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    }
+    return V;
+}
+
+}  // namespace slf

@@ -1,0 +1,66 @@
+// Embree ray tracing for the sampler: camera rays to find each pixel's
+// receiver, and shadow rays between receivers and the light.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "exr.h"
+#include "samples.h"
+#include "scene.h"
+
+struct RTCDeviceTy;
+struct RTCSceneTy;
+
+namespace slf {
+
+class Tracer {
+  public:
+    explicit Tracer(const Scene &scene);
+    ~Tracer();
+    Tracer(const Tracer &) = delete;
+    Tracer &operator=(const Tracer &) = delete;
+
+    // One camera ray through each pixel centre: position, normal (facing the
+    // camera), albedo and footprint along the light axes.
+    Receivers TraceReceivers(const Camera &camera, const Light &light) const;
+
+    // Parameter t in (0, tfar] of the closest hit on org + t dir, or -1.
+    double ClosestHit(Vec3 org, Vec3 dir, double tfar) const;
+    bool Occluded(Vec3 org, Vec3 dir, double tfar) const;
+
+    // Receiver point moved off its surface along the normal, so shadow rays
+    // do not hit the receiver itself. Scale-relative.
+    Vec3 Offset(Vec3 p, Vec3 n) const;
+    double SceneScale() const { return sceneScale_; }
+
+  private:
+    RTCDeviceTy *device_ = nullptr;
+    RTCSceneTy *scene_ = nullptr;
+    std::vector<Vec3> albedo_;  // per geometry ID
+    double sceneScale_ = 1;
+};
+
+struct SampleStats {
+    uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0;
+    double seconds = 0;
+};
+
+struct SparseOptions {
+    double spp = 1;           // rays per pixel, fractional allowed
+    uint32_t nearSpp = 16;    // rays of their own for near-field pixels
+    double nearFactor = 1.1;  // near field: receiver depth d1 < nearFactor * d2max
+    uint32_t seed = 1;
+};
+
+// The sparse shadow rays of every receiver, stratified across pixels; rays
+// go from the light point to the receiver so d2 is the hit nearest the light.
+std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receivers &receivers,
+                                             const SparseOptions &options, SampleStats *stats);
+
+// Stratified Monte Carlo estimate of the light-weighted visible fraction V
+// with n rays per pixel (each pixel its own scrambled (0,2)-net).
+std::vector<float> TraceMonteCarlo(const Tracer &tracer, const Receivers &receivers, uint32_t n, uint32_t seed,
+                                   SampleStats *stats);
+
+}  // namespace slf
