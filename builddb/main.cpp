@@ -1,5 +1,5 @@
 // builddb: stage 2. Sample file -> ray database; see `builddb --help`.
-#include <CLI/CLI.hpp>
+#include "cli.h"
 
 #include <chrono>
 
@@ -26,39 +26,28 @@ int main(int argc, char **argv) {
     app.add_option("--grid", grid, "Explicit grid size N1xN2 over (v1, v2), instead of --cell-occupancy");
     app.add_option("--seed", seed, "Seed of the in-cell shuffle")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::CallForHelp &e) {
-        return app.exit(e);
-    } catch (const CLI::ParseError &e) {
-        fprintf(stderr, "builddb: %s\nTry 'builddb --help'.\n", e.what());
-        return 2;
-    }
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     BuildOptions opt;
     opt.cellOccupancy = occupancy;
     opt.shuffleSeed = uint64_t(seed);
     if (!(occupancy >= 0.01 && occupancy <= 1e6)) {
-        fprintf(stderr, "builddb: --cell-occupancy must be within [0.01, 1e6]\nTry 'builddb --help'.\n");
-        return 2;
+        return UsageError(app, "--cell-occupancy must be within [0.01, 1e6]");
     }
     if (!grid.empty()) {
         if (app.count("--cell-occupancy")) {
-            fprintf(stderr, "builddb: give --grid or --cell-occupancy, not both\nTry 'builddb --help'.\n");
-            return 2;
+            return UsageError(app, "give --grid or --cell-occupancy, not both");
         }
         unsigned a = 0, b = 0;
         char x = 0, extra = 0;
         if (sscanf(grid.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || x != 'x' || a < 1 || b < 1 ||
             a > kRayDbMaxGridSide || b > kRayDbMaxGridSide) {
-            fprintf(stderr, "builddb: --grid must be N1xN2 with 1 <= N <= %u\nTry 'builddb --help'.\n", kRayDbMaxGridSide);
-            return 2;
+            return UsageError(app, StringPrintf("--grid must be N1xN2 with 1 <= N <= %u", kRayDbMaxGridSide));
         }
         opt.gridN1 = a;
         opt.gridN2 = b;
     }
     if (input != "-" && output != "-" && input == output) {
-        fprintf(stderr, "builddb: input and output are the same file\n");
-        return 2;
+        return UsageError(app, "input and output are the same file");
     }
     try {
         auto t0 = std::chrono::steady_clock::now();

@@ -122,7 +122,13 @@ const std::vector<float> &FloatImage::Channel(const std::string &name, const std
 }
 
 void WriteExr(const std::string &path, const FloatImage &image, const Light *light) {
-    const std::string name = DisplayName(path, true);
+    OutputFile out(path);
+    WriteExr(out, image, light);
+    out.Commit();
+}
+
+void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
+    const std::string name = DisplayName(out.Path(), true);
     if (image.width == 0 || image.height == 0) Fail("%s: refusing to write an empty image", name.c_str());
     const size_t n = size_t(image.width) * image.height;
     Imf::Header header(int(image.width), int(image.height));
@@ -143,9 +149,7 @@ void WriteExr(const std::string &path, const FloatImage &image, const Light *lig
     } catch (const std::exception &e) {
         Fail("%s: OpenEXR error: %s", name.c_str(), e.what());
     }
-    OutputFile out(path);
     out.Write(mem.bytes.data(), mem.bytes.size());
-    out.Commit();
 }
 
 FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
@@ -161,7 +165,7 @@ FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
         const Imf::Header &h = file.header();
         Imath::Box2i dw = h.dataWindow();
         int64_t w = int64_t(dw.max.x) - dw.min.x + 1, ht = int64_t(dw.max.y) - dw.min.y + 1;
-        if (w <= 0 || ht <= 0 || w > kMaxImageSide || ht > kMaxImageSide)
+        if (w <= 0 || ht <= 0 || w > kMaxImageSide || ht > kMaxImageSide || uint64_t(w) * uint64_t(ht) > kMaxPixels)
             Fail("%s: image size %lldx%lld out of range", name.c_str(), (long long)w, (long long)ht);
         image.width = uint32_t(w);
         image.height = uint32_t(ht);
@@ -213,6 +217,12 @@ void Receivers::Resize(uint32_t w, uint32_t h) {
 }
 
 void WriteReceivers(const std::string &path, const Receivers &r) {
+    OutputFile out(path);
+    WriteReceivers(out, r);
+    out.Commit();
+}
+
+void WriteReceivers(OutputFile &out, const Receivers &r) {
     FloatImage img;
     img.width = r.width;
     img.height = r.height;
@@ -224,7 +234,7 @@ void WriteReceivers(const std::string &path, const Receivers &r) {
         img.channels[kAlbedo[i]] = r.albedo[i];
     }
     for (int i = 0; i < 2; ++i) img.channels[kFootprint[i]] = r.footprint[i];
-    WriteExr(path, img, &r.light);
+    WriteExr(out, img, &r.light);
 }
 
 Receivers ReadReceivers(const std::string &path) {

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "io.h"
 #include "light.h"
 
 namespace slf {
@@ -25,6 +26,9 @@ struct FloatImage {
 // Writes all channels as 32-bit float, ZIP compressed. Light, if given, is
 // stored as slf.light* attributes.
 void WriteExr(const std::string &path, const FloatImage &image, const Light *light = nullptr);
+// Writes into an open output without committing it (for tools that commit
+// several outputs only once all are written).
+void WriteExr(OutputFile &out, const FloatImage &image, const Light *light = nullptr);
 // Reads every channel as float. If light is non-null and the file has the
 // slf.light* attributes, they are decoded into *light and *hasLight set.
 FloatImage ReadExr(const std::string &path, Light *light = nullptr, bool *hasLight = nullptr);
@@ -45,6 +49,7 @@ struct Receivers {
 };
 
 void WriteReceivers(const std::string &path, const Receivers &r);
+void WriteReceivers(OutputFile &out, const Receivers &r);
 // Reads and validates: every channel present, the light attributes present
 // and valid, finite P, N, footprint > 0 where A = 1.
 Receivers ReadReceivers(const std::string &path);

@@ -171,7 +171,10 @@ InputStream::InputStream(const std::string &path) : name_(DisplayName(path, fals
     }
     struct stat st {};
     if (fstat(fd_, &st) == 0 && S_ISREG(st.st_mode)) size_ = st.st_size;
-    if (ownFd_ && fstat(fd_, &st) == 0 && S_ISDIR(st.st_mode)) Fail("%s: is a directory", name_.c_str());
+    if (ownFd_ && fstat(fd_, &st) == 0 && S_ISDIR(st.st_mode)) {
+        close(fd_);  // the destructor does not run when the constructor throws
+        Fail("%s: is a directory", name_.c_str());
+    }
 }
 
 InputStream::~InputStream() {

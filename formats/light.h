@@ -24,7 +24,9 @@ const char *ToString(LightProfile p);
 
 struct Light {
     Vec3 centre{0, 0, 0};
-    Vec3 e1{1, 0, 0}, e2{0, 1, 0}, n{0, 0, -1};
+    // Default: a light facing down -z, right-handed (e1 x e2 = n) as Validate
+    // requires.
+    Vec3 e1{1, 0, 0}, e2{0, -1, 0}, n{0, 0, -1};
     LightShape shape = LightShape::Disc;
     LightProfile profile = LightProfile::Gaussian;
     // Rectangle: half extents along e1, e2. Disc: radius in both.

@@ -41,10 +41,15 @@ std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h) {
 }
 
 void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records) {
+    OutputFile out(path);
+    WriteSampleFile(out, header, records);
+    out.Commit();
+}
+
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records) {
     header.count = records.size();
     std::string problem = header.light.Validate();
-    if (!problem.empty()) Fail("%s: refusing to write: %s", DisplayName(path, true).c_str(), problem.c_str());
-    OutputFile out(path);
+    if (!problem.empty()) Fail("%s: refusing to write: %s", DisplayName(out.Path(), true).c_str(), problem.c_str());
     std::vector<uint8_t> head = EncodeSampleHeader(header);
     out.Write(head.data(), head.size());
     std::vector<uint8_t> buf;
@@ -60,7 +65,6 @@ void WriteSampleFile(const std::string &path, SampleFileHeader header, const std
             buf.clear();
         }
     }
-    out.Commit();
 }
 
 SampleFile ReadSampleFile(const std::string &path) {

@@ -44,6 +44,8 @@ std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h);
 // Writes the whole file atomically (path "-" = stdout). header.count is set
 // from records.
 void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records);
+// Writes into an open output without committing it.
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records);
 // Reads and validates the whole file (path "-" = stdin); never allocates more
 // than the data present.
 SampleFile ReadSampleFile(const std::string &path);

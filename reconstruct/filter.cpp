@@ -1,6 +1,7 @@
 #include "filter.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 namespace slf {
@@ -95,8 +96,127 @@ double LightCoverage(const Light &light, double y1, double y2, double h1, double
     return DiscRectangleArea(R, -h1 - y1, h1 - y1, -h2 - y2, h2 - y2) / (4 * h1 * h2);
 }
 
-bool GatherFiltered(const RayDatabase &db, const double x0[2], double d1, double d2max, const FilterShape &f,
-                    const FilterParams &params, double *V, GatherStats *stats) {
+DepthBoundsMap::DepthBoundsMap(const RayDatabase &db) : light_(db.Header().light) {
+    const RayDbHeader &h = db.Header();
+    globalMin_ = h.d2min;
+    globalMax_ = h.d2max;
+    std::vector<std::array<float, 3>> hits;  // lateral position and depth of every occluder hit
+    const RayRecord *rec = db.Records();
+    double hi[2] = {-INFINITY, -INFINITY};
+    lo_[0] = lo_[1] = INFINITY;
+    for (uint64_t i = 0; i < h.count; ++i) {
+        const RayRecord &r = rec[i];
+        if (r.d2 < 0) continue;
+        float p0 = float(RayCrossing(r.v1, r.y1, r.d2)), p1 = float(RayCrossing(r.v2, r.y2, r.d2));
+        hits.push_back({p0, p1, r.d2});
+        lo_[0] = std::min(lo_[0], double(p0));
+        lo_[1] = std::min(lo_[1], double(p1));
+        hi[0] = std::max(hi[0], double(p0));
+        hi[1] = std::max(hi[1], double(p1));
+    }
+    if (hits.empty()) {
+        start_.assign(2, 0);
+        return;
+    }
+    // About 8 hits per cell, at most 256 cells per side.
+    const double cells = std::max(1.0, hits.size() / 8.0);
+    const double span0 = std::max(hi[0] - lo_[0], 1e-9), span1 = std::max(hi[1] - lo_[1], 1e-9);
+    const double side = std::sqrt(span0 * span1 / cells);
+    for (int k = 0; k < 2; ++k) {
+        const double span = k == 0 ? span0 : span1;
+        n_[k] = uint32_t(std::clamp(std::ceil(span / side), 1.0, 256.0));
+        cell_[k] = span / n_[k] * (1 + 1e-9);
+    }
+    auto cellOf = [&](const std::array<float, 3> &p) {
+        uint32_t c0 = std::min(n_[0] - 1, uint32_t(std::max(0.0, (p[0] - lo_[0]) / cell_[0])));
+        uint32_t c1 = std::min(n_[1] - 1, uint32_t(std::max(0.0, (p[1] - lo_[1]) / cell_[1])));
+        return c1 * n_[0] + c0;
+    };
+    start_.assign(size_t(n_[0]) * n_[1] + 1, 0);
+    for (const auto &p : hits) ++start_[cellOf(p) + 1];
+    for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
+    std::vector<uint32_t> fill(start_.begin(), start_.end() - 1);
+    depth_.resize(hits.size());
+    for (const auto &p : hits) depth_[fill[cellOf(p)]++] = p[2];
+    for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
+}
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, const double margin[2], double *d2min,
+                           double *d2max) const {
+    if (depth_.empty() || !(d1 > 0)) return false;
+    const float below = float(d1 * (1 - kOwnSurfaceTolerance));
+    // Frustum cross-section at depth z: centred on x0 z / d1, half-size
+    // a (1 - z/d1) + margin z / d1 (light centre at lateral 0).
+    auto box = [&](double z, int k, double *blo, double *bhi) {
+        const double t = std::clamp(z / d1, 0.0, 1.0);
+        const double c = x0[k] * t, r = light_.halfExtent[k] * (1 - t) + margin[k] * t;
+        *blo = c - r;
+        *bhi = c + r;
+    };
+    const double zLo = globalMin_, zHi = std::min(globalMax_, d1);
+    if (zHi < zLo) return false;
+    uint32_t cLo[2], cHi[2];
+    for (int k = 0; k < 2; ++k) {
+        double a0, a1, b0, b1;
+        box(zLo, k, &a0, &a1);
+        box(zHi, k, &b0, &b1);
+        const double l = (std::min(a0, b0) - lo_[k]) / cell_[k], u = (std::max(a1, b1) - lo_[k]) / cell_[k];
+        if (u < 0 || l >= n_[k]) return false;
+        cLo[k] = uint32_t(std::max(l, 0.0));
+        cHi[k] = uint32_t(std::min(u, double(n_[k] - 1)));
+    }
+    double mn = INFINITY, mx = -INFINITY;
+    for (uint32_t c1 = cLo[1]; c1 <= cHi[1]; ++c1)
+        for (uint32_t c0 = cLo[0]; c0 <= cHi[0]; ++c0) {
+            const uint32_t c = c1 * n_[0] + c0;
+            const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
+            if (first == last || *first >= below) continue;
+            const float *end = std::lower_bound(first, last, below);  // hits in front of the receiver
+            const double a = *first, b = *(end - 1);
+            // The cell must meet the frustum somewhere in its depth range
+            // [a, b]: test against the bounding box of the sections at a and b.
+            bool meets = true;
+            for (int k = 0; k < 2 && meets; ++k) {
+                double a0, a1, b0, b1;
+                box(a, k, &a0, &a1);
+                box(b, k, &b0, &b1);
+                const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
+                meets = cellHi >= std::min(a0, b0) && cellLo <= std::max(a1, b1);
+            }
+            if (!meets) continue;
+            mn = std::min(mn, a);
+            mx = std::max(mx, b);
+        }
+    if (!(mx >= mn)) return false;
+    *d2min = mn;
+    *d2max = mx;
+    return true;
+}
+
+namespace {
+struct Gathered {
+    float y0, y1, w;
+    bool visible;
+};
+thread_local std::vector<Gathered> tGathered;
+
+}  // namespace
+
+LightStrata ComputeLightStrata(const Light &L) {
+    LightStrata bw{};
+    constexpr int kQ = 96;
+    for (int B = 1; B <= 4; ++B)
+        for (int i = 0; i < kQ; ++i)
+            for (int j = 0; j < kQ; ++j) {
+                const double y0 = ((i + 0.5) / kQ * 2 - 1) * L.halfExtent[0], y1 = ((j + 0.5) / kQ * 2 - 1) * L.halfExtent[1];
+                const int b0 = i * B / kQ, b1 = j * B / kQ;
+                bw.w[B - 1][b1 * B + b0] += L.Profile(y0, y1);
+            }
+    return bw;
+}
+
+bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const double x0[2], double d1, double d2max,
+                    const FilterShape &f, const FilterParams &params, double *V, GatherStats *stats) {
     const RayDbHeader &h = db.Header();
     const Light &L = h.light;
     // v range of rays that cross depth d1 within the box: dx = y + v d1 - x0.
@@ -111,11 +231,13 @@ bool GatherFiltered(const RayDatabase &db, const double x0[2], double d1, double
         hi[k] = GridCell(vhi, *vmin[k], *vmax[k], n[k]);
     }
     const float validDepth = float(d2max);
+    const double blockedBefore = d1 * (1 - kOwnSurfaceTolerance);
     const double hw0 = f.halfWidth[0], hw1 = f.halfWidth[1];
     const double sh0 = f.shear[0], sh1 = f.shear[1];
     const bool correct = params.coverageCorrection && (sh0 * hw0 > 0 || sh1 * hw1 > 0);
-    double sumW = 0, sumWV = 0;
-    uint64_t visited = 0, inside = 0;
+    std::vector<Gathered> &buf = tGathered;
+    buf.clear();
+    uint64_t visited = 0;
     const RayRecord *rec = db.Records();
     for (uint32_t c2 = lo[1]; c2 <= hi[1]; ++c2) {
         const uint32_t rowBase = c2 * h.gridN1;
@@ -136,18 +258,35 @@ bool GatherFiltered(const RayDatabase &db, const double x0[2], double d1, double
                 if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
                 w /= cov;
             }
-            const bool visible = r.d2 < 0 || r.d2 >= d1;
-            sumW += w;
-            if (visible) sumWV += w;
-            ++inside;
+            buf.push_back({float(yp0), float(yp1), float(w), r.d2 < 0 || r.d2 >= blockedBefore});
         }
     }
     if (stats) {
         stats->visited += visited;
-        stats->inside += inside;
+        stats->inside += buf.size();
     }
-    if (!(sumW > 0)) return false;
-    *V = std::clamp(sumWV / sumW, 0.0, 1.0);
+    if (buf.empty()) return false;
+    // Post-stratify over the light: the weighted visibility of each cell of a
+    // B x B partition of the light, combined with the cells' light weights.
+    // Where samples cover the light unevenly (holes in the receivers, image
+    // borders, large shears) this removes the bias toward the covered part.
+    const int B = std::clamp(int(std::sqrt(buf.size() / 8.0)), 1, std::clamp(params.lightStrata, 1, 4));
+    double sw[16] = {0}, swv[16] = {0};
+    const double inv0 = B / (2 * L.halfExtent[0]), inv1 = B / (2 * L.halfExtent[1]);
+    for (const Gathered &g : buf) {
+        const int b0 = std::clamp(int((g.y0 + L.halfExtent[0]) * inv0), 0, B - 1);
+        const int b1 = std::clamp(int((g.y1 + L.halfExtent[1]) * inv1), 0, B - 1);
+        sw[b1 * B + b0] += g.w;
+        if (g.visible) swv[b1 * B + b0] += g.w;
+    }
+    double num = 0, den = 0;
+    for (int b = 0; b < B * B; ++b) {
+        if (!(sw[b] > 0)) continue;
+        num += strata.w[B - 1][b] * swv[b] / sw[b];
+        den += strata.w[B - 1][b];
+    }
+    if (!(den > 0)) return false;
+    *V = std::clamp(num / den, 0.0, 1.0);
     return true;
 }
 

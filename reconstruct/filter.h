@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include "light.h"
 #include "raydb.h"
@@ -11,7 +12,7 @@ namespace slf {
 
 struct FilterParams {
     // Light bandlimit Omega in wavelengths per light diameter: Wy_max = Omega / D.
-    double bandlimit = 2;
+    double bandlimit = 1.5;
     // Near field: Monte Carlo at d1 <= d2max, blended linearly to the filter
     // at d1 = blend * d2max.
     double blend = 1.1;
@@ -21,6 +22,13 @@ struct FilterParams {
     // Divide each sample's weight by the light coverage of its sheared light
     // coordinate (see LightCoverage).
     bool coverageCorrection = true;
+    // Post-stratification of the gathered samples over the light: up to this
+    // many strata per axis (1 = plain weighted mean).
+    int lightStrata = 4;
+    // Depth bounds per receiver (DepthBoundsMap) or the database's global ones.
+    bool localBounds = true;
+    // Widen the local-bounds frustum to the filter's support and recompute.
+    bool frustumFromSupport = false;
 };
 
 struct FilterShape {
@@ -50,16 +58,51 @@ double LightCoverage(const Light &light, double y1, double y2, double h1, double
 // rectangle [x0, x1] x [y0, y1].
 double DiscRectangleArea(double R, double x0, double x1, double y0, double y1);
 
+// Depth bounds [d2min, d2max] of the occluders that matter to one receiver
+// (METHOD.md section 6): the occluder hit points of the database's own rays
+// that lie inside the frustum from the light to the receiver's footprint.
+// A uniform grid over the hits' lateral positions, each cell holding its hit
+// depths sorted, so a query takes the hits below the receiver's own depth.
+class DepthBoundsMap {
+  public:
+    explicit DepthBoundsMap(const RayDatabase &db);
+    // margin: half-size of the receiver end of the frustum along each light
+    // axis (the pixel footprint, or the filter's support). Returns false if
+    // no hit lies in the frustum in front of the receiver.
+    bool Query(const double x0[2], double d1, const double margin[2], double *d2min, double *d2max) const;
+    size_t HitCount() const { return depth_.size(); }
+
+  private:
+    Light light_;
+    double lo_[2] = {0, 0}, cell_[2] = {1, 1};
+    uint32_t n_[2] = {1, 1};
+    double globalMin_ = -1, globalMax_ = -1;
+    std::vector<uint32_t> start_;  // CSR: hits of cell c are [start_[c], start_[c+1])
+    std::vector<float> depth_;     // sorted within each cell
+};
+
+// Hits within this relative distance of the receiver's depth are taken to be
+// the receiver's own surface, neither an occluder nor a block.
+constexpr double kOwnSurfaceTolerance = 1e-5;
+
 struct GatherStats {
     uint64_t visited = 0;  // records examined
     uint64_t inside = 0;   // records inside the filter with non-zero weight
 };
 
+// Light weight of each cell of a B x B partition (B = 1..4) of the light's
+// bounding box: the profile's integral over cell and light.
+struct LightStrata {
+    double w[4][16];  // [B - 1][cell]
+};
+LightStrata ComputeLightStrata(const Light &light);
+
 // Weighted estimate sum(w vis) / sum(w) over the database samples inside the
 // filter centred on lateral x0 at depth d1. Only samples whose own receiver
 // lies beyond d2max are used: they alone observed every occluder depth.
+// The weighted samples are post-stratified over the light (LightStrata).
 // Returns false if no sample had weight.
-bool GatherFiltered(const RayDatabase &db, const double x0[2], double d1, double d2max, const FilterShape &shape,
-                    const FilterParams &params, double *V, GatherStats *stats);
+bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const double x0[2], double d1, double d2max,
+                    const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats);
 
 }  // namespace slf

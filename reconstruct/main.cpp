@@ -1,6 +1,6 @@
 // reconstruct: stage 3. Ray database + receivers -> V and shaded image; see
 // `reconstruct --help`.
-#include <CLI/CLI.hpp>
+#include "cli.h"
 #include <tbb/global_control.h>
 #include <tbb/info.h>
 
@@ -41,21 +41,26 @@ int main(int argc, char **argv) {
         ->capture_default_str();
     app.add_flag("--no-coverage-correction", noCoverage,
                  "Do not reweight samples by the light coverage of their sheared light coordinate");
+    std::string bounds = "local";
+    app.add_option("--bounds", bounds,
+                   "Occluder depth bounds per receiver from the hits in its light frustum\n"
+                   "(local) or the database's global [d2min, d2max] (global)")
+        ->check(CLI::IsMember({"local", "global"}))
+        ->capture_default_str();
+    app.add_flag("--frustum-from-support", params.frustumFromSupport,
+                 "With local bounds: widen each receiver's frustum from its pixel to the\n"
+                 "filter's support and recompute the bounds (conservative, narrower filters)");
+    app.add_option("--light-strata", params.lightStrata,
+                   "Post-stratify each filter's samples over the light in up to N x N\n"
+                   "cells (1..4; 1 = plain weighted mean)")
+        ->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::CallForHelp &e) {
-        return app.exit(e);
-    } catch (const CLI::ParseError &e) {
-        fprintf(stderr, "reconstruct: %s\nTry 'reconstruct --help'.\n", e.what());
-        return 2;
-    }
-    auto usage = [](const char *msg) {
-        fprintf(stderr, "reconstruct: %s\nTry 'reconstruct --help'.\n", msg);
-        return 2;
-    };
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
+    auto usage = [&](const std::string &message) { return UsageError(app, message); };
     params.coverageCorrection = !noCoverage;
+    params.localBounds = bounds == "local";
+    if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
     if (!(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4)) return usage("--bandlimit must be within [0.001, 10000]");
     if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
     if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
@@ -79,8 +84,9 @@ int main(int argc, char **argv) {
         img.width = rc.width;
         img.height = rc.height;
         img.stringAttributes["slf.method"] =
-            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px%s", params.bandlimit, params.blend,
-                         params.maxRadiusPixels, params.coverageCorrection ? "" : ", no coverage correction");
+            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px, %s bounds, light strata %d%s",
+                         params.bandlimit, params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
+                         params.coverageCorrection ? "" : ", no coverage correction");
         img.channels["V"] = std::move(r.V);
         img.channels["R"] = std::move(r.R);
         img.channels["G"] = std::move(r.G);

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <memory>
 
 #include "progress.h"
 
@@ -51,6 +52,9 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     &out.d2max, &out.blend, &out.own})
         c->assign(n, 0.0f);
     const bool anyOccluder = h.d2max >= 0;
+    const LightStrata strata = ComputeLightStrata(L);
+    std::unique_ptr<DepthBoundsMap> boundsMap;
+    if (params.localBounds && anyOccluder) boundsMap = std::make_unique<DepthBoundsMap>(db);
     std::atomic<uint64_t> filtered{0}, nearField{0}, fallbacks{0}, unlit{0}, visitedAll{0}, insideAll{0}, pixels{0};
     Progress progress("reconstruct", H);
     tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &rows) {
@@ -64,25 +68,44 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                 out.A[i] = 1;
                 const Vec3 p = rc.Position(i);
                 const double d1 = L.Depth(p);
-                out.d2min[i] = float(h.d2min);
-                out.d2max[i] = float(h.d2max);
+                const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
+                const double fp[2] = {rc.footprint[0][i], rc.footprint[1][i]};
+                double d2lo = h.d2min, d2hi = h.d2max;
+                bool occluderInRange = anyOccluder;
+                if (boundsMap && d1 > 0) {
+                    // Frustum from the light to the pixel and its neighbours
+                    // (a dilation that keeps bounds from jumping between pixels).
+                    const double margin[2] = {2 * fp[0], 2 * fp[1]};
+                    occluderInRange = boundsMap->Query(x0, d1, margin, &d2lo, &d2hi);
+                }
+                out.d2min[i] = occluderInRange ? float(d2lo) : -1.0f;
+                out.d2max[i] = occluderInRange ? float(d2hi) : -1.0f;
                 double V;
                 if (!(d1 > 0)) {
                     V = 0;  // on or behind the light plane: no light arrives
                     ++nUnlit;
-                } else if (!anyOccluder) {
-                    V = 1;  // no ray was blocked anywhere: exactly lit
+                } else if (!occluderInRange) {
+                    V = 1;  // no sampled occluder between the light and this receiver: exactly lit
                     out.blend[i] = 1;
                 } else {
-                    const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
-                    const double fp[2] = {rc.footprint[0][i], rc.footprint[1][i]};
-                    FilterShape shape = ComputeFilterShape(d1, fp, h.d2min, h.d2max, L, params);
+                    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+                    if (boundsMap && shape.useFilter && params.frustumFromSupport) {
+                        // The filter gathers rays that reach anywhere in its
+                        // support: widen the frustum to it and recompute (the
+                        // range can only grow, so the filter only narrows).
+                        const double margin[2] = {std::max(2 * fp[0], shape.halfWidth[0]),
+                                                  std::max(2 * fp[1], shape.halfWidth[1])};
+                        boundsMap->Query(x0, d1, margin, &d2lo, &d2hi);
+                        out.d2min[i] = float(d2lo);
+                        out.d2max[i] = float(d2hi);
+                        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+                    }
                     out.primalScale[i] = float(std::min(shape.primalScale[0], shape.primalScale[1]));
                     double Vf = 0, t = 0;
                     bool haveFilter = false;
                     if (shape.useFilter) {
                         GatherStats one;
-                        haveFilter = GatherFiltered(db, x0, d1, h.d2max, shape, params, &Vf, &one);
+                        haveFilter = GatherFiltered(db, strata, x0, d1, d2hi, shape, params, &Vf, &one);
                         out.samples[i] = float(one.inside);
                         out.visited[i] = float(one.visited);
                         gs.visited += one.visited;

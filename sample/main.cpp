@@ -1,6 +1,6 @@
 // sample: stage 1. Finds each pixel's receiver and traces sparse shadow rays
 // (or a Monte Carlo estimate) for a scene; see `sample --help`.
-#include <CLI/CLI.hpp>
+#include "cli.h"
 #include <tbb/global_control.h>
 
 #include <chrono>
@@ -62,18 +62,8 @@ int main(int argc, char **argv) {
     app.add_option("--seed", seed, "Seed of the light-position sequence")->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::CallForHelp &e) {
-        return app.exit(e);
-    } catch (const CLI::ParseError &e) {
-        fprintf(stderr, "sample: %s\nTry 'sample --help'.\n", e.what());
-        return 2;
-    }
-    auto usage = [](const char *msg) {
-        fprintf(stderr, "sample: %s\nTry 'sample --help'.\n", msg);
-        return 2;
-    };
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
+    auto usage = [&](const std::string &message) { return UsageError(app, message); };
     const bool sparse = spp >= 0, monteCarlo = mc >= 0;
     if (sparse == monteCarlo) return usage("give exactly one of --spp (sparse samples) and --mc (Monte Carlo)");
     if (sparse && samplesPath.empty()) return usage("--spp needs --samples FILE (or '-' for stdout)");
@@ -96,6 +86,10 @@ int main(int argc, char **argv) {
     try {
         auto t0 = std::chrono::steady_clock::now();
         Scene scene = LoadScene(scenePath);
+        // Open every output before any work, and commit them together at the
+        // end, so a bad path or a failure never leaves one without the other.
+        OutputFile receiversOut(receiversPath);
+        OutputFile dataOut(sparse ? samplesPath : outPath);
         if (!resolution.empty() && !ParseResolution(resolution, &scene.camera.width, &scene.camera.height))
             return usage("--resolution must be WxH with 1 <= W, H <= 65536");
         Tracer tracer(scene);
@@ -117,8 +111,7 @@ int main(int argc, char **argv) {
             header.width = rc.width;
             header.height = rc.height;
             header.light = scene.light;
-            WriteReceivers(receiversPath, rc);
-            WriteSampleFile(samplesPath, header, records);
+            WriteSampleFile(dataOut, header, records);
         } else {
             std::vector<float> V = TraceMonteCarlo(tracer, rc, uint32_t(mc), uint32_t(seed), &stats);
             FloatImage img;
@@ -138,9 +131,11 @@ int main(int argc, char **argv) {
             img.channels["G"] = G;
             img.channels["B"] = B;
             img.channels["A"] = rc.mask;
-            WriteReceivers(receiversPath, rc);
-            WriteExr(outPath, img, &scene.light);
+            WriteExr(dataOut, img, &scene.light);
         }
+        WriteReceivers(receiversOut, rc);
+        receiversOut.Commit();
+        dataOut.Commit();
         if (!quiet) {
             fprintf(stderr, "sample: %s: %zu triangles, %ux%u, %zu receivers; load+BVH %.3f s, camera rays %.3f s\n",
                     scenePath.c_str(), scene.TriangleCount(), rc.width, rc.height, hits, tLoad, tPrimary);

@@ -1,5 +1,6 @@
 #include "scene.h"
 
+#include <sys/stat.h>
 #include <toml++/toml.h>
 
 #include <algorithm>
@@ -408,6 +409,8 @@ class SceneParser {
 Scene ParseScene(const std::string &text, const std::string &path) { return SceneParser(path).Parse(text); }
 
 Scene LoadScene(const std::string &path) {
+    struct stat st {};
+    if (stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) Fail("%s: is a directory, not a scene file", path.c_str());
     std::ifstream in(path, std::ios::binary);
     if (!in) Fail("%s: cannot open scene file", path.c_str());
     std::stringstream ss;

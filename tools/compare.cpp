@@ -1,6 +1,6 @@
 // slf-compare: error of one V image against a reference (RMSE, maximum,
 // 99th percentile, fraction of pixels off by more than 0.05).
-#include <CLI/CLI.hpp>
+#include "cli.h"
 
 #include <cmath>
 
@@ -24,14 +24,7 @@ int main(int argc, char **argv) {
     app.add_option("--heat-full", full, "Error shown as white in the heat map")->capture_default_str();
     app.add_option("--label", label, "Name printed at the start of the line");
     app.add_flag("--csv", csv, "Print label,rmse,max,p99,frac05,pixels as CSV");
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::CallForHelp &e) {
-        return app.exit(e);
-    } catch (const CLI::ParseError &e) {
-        fprintf(stderr, "slf-compare: %s\nTry 'slf-compare --help'.\n", e.what());
-        return 2;
-    }
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     try {
         FloatImage ref = ReadExr(refPath), test = ReadExr(testPath);
         if (ref.width != test.width || ref.height != test.height)

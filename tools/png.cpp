@@ -1,5 +1,5 @@
 // slf-png: PNG preview of an OpenEXR channel (V, or the shaded RGB).
-#include <CLI/CLI.hpp>
+#include "cli.h"
 
 #include <algorithm>
 #include <cmath>
@@ -22,14 +22,7 @@ int main(int argc, char **argv) {
     app.add_option("--channel", channel, "Channel shown in grey")->capture_default_str();
     app.add_flag("--rgb", rgb, "Show R G B instead of one channel");
     app.add_option("--exposure", exposure, "Scale for --rgb (0 = automatic)")->capture_default_str();
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::CallForHelp &e) {
-        return app.exit(e);
-    } catch (const CLI::ParseError &e) {
-        fprintf(stderr, "slf-png: %s\nTry 'slf-png --help'.\n", e.what());
-        return 2;
-    }
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     if (rgb && app.count("--channel")) {
         fprintf(stderr, "slf-png: give --channel or --rgb, not both\n");
         return 2;

@@ -1,0 +1,1269 @@
+// Unit tests of the formats library: the committed tiny files read field by
+// field, round trips, and every rejection the readers promise
+// (formats/SAMPLES.md, formats/RAYDB.md, formats/RECEIVERS.md).
+//
+// Run from the repository root: bin/unit_tests --gtest_filter='Formats*'
+// (or set SLF_TEST_DATA to the folder holding tiny.slfs and tiny.raydb).
+// Temporary files go to a fresh mkdtemp folder under $TMPDIR or /tmp.
+#include <gtest/gtest.h>
+
+#include <fcntl.h>
+#include <pthread.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <limits>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "exr.h"
+#include "io.h"
+#include "light.h"
+#include "raydb.h"
+#include "samples.h"
+
+namespace {
+
+using slf::Light;
+using slf::LightProfile;
+using slf::LightShape;
+
+// Expects stmt to throw slf::Error whose message contains phrase. Any other
+// exception escapes and fails the test.
+#define EXPECT_SLF_ERROR(stmt, phrase)                                                               \
+    do {                                                                                             \
+        try {                                                                                        \
+            stmt;                                                                                    \
+            ADD_FAILURE() << "expected slf::Error containing \"" << (phrase) << "\"; nothing thrown"; \
+        } catch (const slf::Error &slfError) {                                                       \
+            EXPECT_NE(std::string(slfError.what()).find(phrase), std::string::npos)                 \
+                << "message: " << slfError.what() << "\nexpected phrase: " << (phrase);              \
+        }                                                                                            \
+    } while (0)
+
+std::string DataDir() {
+    if (const char *d = std::getenv("SLF_TEST_DATA")) return d;
+    std::string f = __FILE__;
+    size_t slash = f.find_last_of('/');
+    return (slash == std::string::npos ? std::string(".") : f.substr(0, slash)) + "/data";
+}
+std::string TinySamples() { return DataDir() + "/tiny.slfs"; }
+std::string TinyRayDb() { return DataDir() + "/tiny.raydb"; }
+
+// A fresh directory, removed with its contents at the end of the test.
+class TempDir {
+  public:
+    TempDir() {
+        const char *base = std::getenv("TMPDIR");
+        std::string pattern = std::string(base && *base ? base : "/tmp") + "/slf-formats-test-XXXXXX";
+        std::vector<char> buf(pattern.begin(), pattern.end());
+        buf.push_back('\0');
+        if (!mkdtemp(buf.data())) throw std::runtime_error("mkdtemp failed");
+        path_ = buf.data();
+    }
+    ~TempDir() {
+        std::error_code ec;
+        std::filesystem::remove_all(path_, ec);
+    }
+    std::string operator/(const std::string &name) const { return path_ + "/" + name; }
+    const std::string &Path() const { return path_; }
+    std::vector<std::string> List() const {
+        std::vector<std::string> names;
+        for (const auto &e : std::filesystem::directory_iterator(path_)) names.push_back(e.path().filename());
+        return names;
+    }
+
+  private:
+    std::string path_;
+};
+
+std::vector<uint8_t> ReadBytes(const std::string &path) { return slf::ReadWholeFile(path); }
+
+void WriteBytes(const std::string &path, const std::vector<uint8_t> &bytes) {
+    // A fresh file each time: truncating one in place makes ext4 flush it to
+    // disk on close (auto_da_alloc), which is slow in the loops below.
+    unlink(path.c_str());
+    FILE *f = fopen(path.c_str(), "wb");
+    ASSERT_NE(f, nullptr) << path;
+    if (!bytes.empty()) {
+        ASSERT_EQ(fwrite(bytes.data(), 1, bytes.size(), f), bytes.size());
+    }
+    ASSERT_EQ(fclose(f), 0);
+}
+
+template <typename T>
+void PutAt(std::vector<uint8_t> &bytes, size_t offset, T value) {
+    ASSERT_LE(offset + sizeof(T), bytes.size());
+    std::memcpy(bytes.data() + offset, &value, sizeof(T));
+}
+
+template <typename T>
+T GetAt(const std::vector<uint8_t> &bytes, size_t offset) {
+    T v{};
+    if (offset + sizeof(T) <= bytes.size()) std::memcpy(&v, bytes.data() + offset, sizeof(T));
+    return v;
+}
+
+bool SameBits(float a, float b) { return std::memcmp(&a, &b, sizeof a) == 0; }
+
+// Reads a sample file from bytes through a regular file.
+slf::SampleFile ReadSampleBytes(const TempDir &dir, const std::vector<uint8_t> &bytes) {
+    const std::string path = dir / "input.slfs";
+    WriteBytes(path, bytes);
+    return slf::ReadSampleFile(path);
+}
+
+// Reads a sample file from bytes through a FIFO, so the reader takes its
+// streaming path (unknown size) as it would for stdin.
+slf::SampleFile ReadSampleViaPipe(const TempDir &dir, const std::vector<uint8_t> &bytes) {
+    const std::string path = dir / "input.fifo";
+    unlink(path.c_str());
+    if (mkfifo(path.c_str(), 0600) != 0) throw std::runtime_error("mkfifo failed");
+    std::thread writer([&] {
+        // A reader that gives up early must not kill the test with SIGPIPE:
+        // block it in this thread so write() just fails with EPIPE.
+        sigset_t set;
+        sigemptyset(&set);
+        sigaddset(&set, SIGPIPE);
+        pthread_sigmask(SIG_BLOCK, &set, nullptr);
+        int fd = open(path.c_str(), O_WRONLY);
+        if (fd < 0) return;
+        size_t done = 0;
+        while (done < bytes.size()) {
+            ssize_t n = write(fd, bytes.data() + done, bytes.size() - done);
+            if (n <= 0) break;
+            done += size_t(n);
+        }
+        close(fd);
+    });
+    struct Join {
+        std::thread &t;
+        ~Join() { t.join(); }
+    } join{writer};
+    return slf::ReadSampleFile(path);
+}
+
+// ---------------------------------------------------------------------------
+// The values tests/make_tiny_data.cpp wrote into tests/data/tiny.slfs.
+
+Light TinyLight() {
+    Light L;
+    L.shape = LightShape::Disc;
+    L.profile = LightProfile::Gaussian;
+    L.centre = {0, 0, 4};
+    L.e1 = {1, 0, 0};
+    L.e2 = {0, -1, 0};
+    L.n = {0, 0, -1};
+    L.halfExtent[0] = L.halfExtent[1] = 0.5;
+    L.sigma = 0.25;
+    L.radiance = 2;
+    return L;
+}
+
+const slf::SampleRecord kTinyRecords[3] = {
+    {0, 0.25f, 0.5f, 4.0f, 0.125f, -0.25f, -1.0f},
+    {0, 0.25f, 0.5f, 4.0f, -0.25f, 0.0f, 2.5f},
+    {1, 0.75f, 0.5f, 4.0f, 0.0f, 0.25f, 1.5f},
+};
+
+void ExpectSameLight(const Light &a, const Light &b) {
+    EXPECT_EQ(a.shape, b.shape);
+    EXPECT_EQ(a.profile, b.profile);
+    for (int i = 0; i < 3; ++i) {
+        EXPECT_EQ(a.centre[i], b.centre[i]) << "centre " << i;
+        EXPECT_EQ(a.e1[i], b.e1[i]) << "e1 " << i;
+        EXPECT_EQ(a.e2[i], b.e2[i]) << "e2 " << i;
+        EXPECT_EQ(a.n[i], b.n[i]) << "n " << i;
+    }
+    EXPECT_EQ(a.halfExtent[0], b.halfExtent[0]);
+    EXPECT_EQ(a.halfExtent[1], b.halfExtent[1]);
+    EXPECT_EQ(a.sigma, b.sigma);
+    EXPECT_EQ(a.radiance, b.radiance);
+}
+
+void ExpectSameRecord(const slf::SampleRecord &a, const slf::SampleRecord &b, size_t i) {
+    EXPECT_EQ(a.pixel, b.pixel) << "record " << i;
+    EXPECT_TRUE(SameBits(a.x1, b.x1)) << "record " << i << " x1 " << a.x1 << " vs " << b.x1;
+    EXPECT_TRUE(SameBits(a.x2, b.x2)) << "record " << i << " x2 " << a.x2 << " vs " << b.x2;
+    EXPECT_TRUE(SameBits(a.d1, b.d1)) << "record " << i << " d1 " << a.d1 << " vs " << b.d1;
+    EXPECT_TRUE(SameBits(a.y1, b.y1)) << "record " << i << " y1 " << a.y1 << " vs " << b.y1;
+    EXPECT_TRUE(SameBits(a.y2, b.y2)) << "record " << i << " y2 " << a.y2 << " vs " << b.y2;
+    EXPECT_TRUE(SameBits(a.d2, b.d2)) << "record " << i << " d2 " << a.d2 << " vs " << b.d2;
+}
+
+// Byte offsets (formats/SAMPLES.md).
+constexpr size_t kLight = 40;                 // light block in both headers
+constexpr size_t kRecord0 = 176;              // first sample record
+constexpr size_t kFieldOffset[6] = {4, 8, 12, 16, 20, 24};  // x1 x2 d1 y1 y2 d2 in a record
+const char *const kFieldName[6] = {"x1", "x2", "d1", "y1", "y2", "d2"};
+
+// ---------------------------------------------------------------------------
+// Layout constants the specs state.
+
+TEST(FormatsLayout, ConstantsMatchTheSpecs) {
+    EXPECT_EQ(slf::kSampleHeaderSize, 176u);
+    EXPECT_EQ(slf::kSampleRecordSize, 28u);
+    EXPECT_EQ(slf::kLightBlockSize, 136u);
+    EXPECT_EQ(slf::kRayDbHeaderSize, 272u);
+    EXPECT_EQ(slf::kRayDbRecordSize, 24u);
+    EXPECT_EQ(sizeof(slf::RayRecord), 24u);
+    const uint8_t sampleMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x53, 0x0d, 0x0a, 0x1a};
+    const uint8_t dbMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x44, 0x0d, 0x0a, 0x1a};
+    EXPECT_EQ(std::memcmp(slf::kSampleMagic, sampleMagic, 8), 0);
+    EXPECT_EQ(std::memcmp(slf::kRayDbMagic, dbMagic, 8), 0);
+    slf::ByteWriter w;
+    slf::WriteLightBlock(w, TinyLight());
+    EXPECT_EQ(w.bytes.size(), slf::kLightBlockSize);
+}
+
+TEST(FormatsLayout, DefaultLightIsValid) { EXPECT_EQ(Light().Validate(), ""); }
+
+// ---------------------------------------------------------------------------
+// tests/data/tiny.slfs, field by field.
+
+TEST(FormatsTinySamples, RawHeaderBytes) {
+    std::vector<uint8_t> b = ReadBytes(TinySamples());
+    ASSERT_EQ(b.size(), 176u + 3 * 28u);
+    EXPECT_EQ(std::memcmp(b.data(), slf::kSampleMagic, 8), 0);
+    EXPECT_EQ(GetAt<uint16_t>(b, 8), 1);     // major
+    EXPECT_EQ(GetAt<uint16_t>(b, 10), 0);    // minor
+    EXPECT_EQ(GetAt<uint32_t>(b, 12), 176u);  // header size
+    EXPECT_EQ(GetAt<uint32_t>(b, 16), 2u);    // width
+    EXPECT_EQ(GetAt<uint32_t>(b, 20), 1u);    // height
+    EXPECT_EQ(GetAt<uint64_t>(b, 24), 3u);    // count
+    EXPECT_EQ(GetAt<uint32_t>(b, 32), 28u);   // record size
+    EXPECT_EQ(GetAt<uint32_t>(b, 36), 0u);    // flags
+    // Light block.
+    EXPECT_EQ(GetAt<uint32_t>(b, kLight + 0), 1u);  // disc
+    EXPECT_EQ(GetAt<uint32_t>(b, kLight + 4), 1u);  // gaussian
+    const double frame[12] = {0, 0, 4, 1, 0, 0, 0, -1, 0, 0, 0, -1};
+    for (int i = 0; i < 12; ++i) EXPECT_EQ(GetAt<double>(b, kLight + 8 + 8 * i), frame[i]) << "frame " << i;
+    EXPECT_EQ(GetAt<double>(b, kLight + 104), 0.5);
+    EXPECT_EQ(GetAt<double>(b, kLight + 112), 0.5);
+    EXPECT_EQ(GetAt<double>(b, kLight + 120), 0.25);
+    EXPECT_EQ(GetAt<double>(b, kLight + 128), 2.0);
+    // Records, raw.
+    for (int r = 0; r < 3; ++r) {
+        size_t at = kRecord0 + 28 * r;
+        EXPECT_EQ(GetAt<uint32_t>(b, at), kTinyRecords[r].pixel);
+        const float f[6] = {kTinyRecords[r].x1, kTinyRecords[r].x2, kTinyRecords[r].d1,
+                            kTinyRecords[r].y1, kTinyRecords[r].y2, kTinyRecords[r].d2};
+        for (int k = 0; k < 6; ++k) EXPECT_EQ(GetAt<float>(b, at + kFieldOffset[k]), f[k]) << r << kFieldName[k];
+    }
+}
+
+TEST(FormatsTinySamples, ReadsEveryField) {
+    slf::SampleFile sf = slf::ReadSampleFile(TinySamples());
+    EXPECT_EQ(sf.header.width, 2u);
+    EXPECT_EQ(sf.header.height, 1u);
+    EXPECT_EQ(sf.header.count, 3u);
+    ExpectSameLight(sf.header.light, TinyLight());
+    ASSERT_EQ(sf.records.size(), 3u);
+    for (size_t i = 0; i < 3; ++i) ExpectSameRecord(sf.records[i], kTinyRecords[i], i);
+    // The three cases the file is meant to show.
+    EXPECT_EQ(sf.records[0].d2, slf::kUnoccluded);
+    EXPECT_GE(sf.records[1].d2, 0.0f);
+    EXPECT_EQ(sf.records[2].pixel, 1u);
+}
+
+TEST(FormatsTinySamples, WriterReproducesTheCommittedBytes) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 2;
+    h.height = 1;
+    h.light = TinyLight();
+    slf::WriteSampleFile(dir / "t.slfs", h, std::vector<slf::SampleRecord>(kTinyRecords, kTinyRecords + 3));
+    EXPECT_EQ(ReadBytes(dir / "t.slfs"), ReadBytes(TinySamples()));
+}
+
+// ---------------------------------------------------------------------------
+// tests/data/tiny.raydb (bin/builddb tiny.slfs --grid 2x1).
+
+TEST(FormatsTinyRayDb, LoadsAndChecks) {
+    auto db = slf::RayDatabase::Load(TinyRayDb());
+    const slf::RayDbHeader &h = db->Header();
+    EXPECT_EQ(db->FileSize(), 588u);
+    EXPECT_EQ(h.width, 2u);
+    EXPECT_EQ(h.height, 1u);
+    EXPECT_EQ(h.count, 3u);
+    ExpectSameLight(h.light, TinyLight());
+    EXPECT_EQ(h.d2min, 1.5);
+    EXPECT_EQ(h.d2max, 2.5);
+    EXPECT_EQ(h.gridN1, 2u);
+    EXPECT_EQ(h.gridN2, 1u);
+    // Grid bounds enclose every v strictly: v1 in [1/32, 3/16], v2 in [1/16, 3/16].
+    EXPECT_LT(h.v1min, 0.03125);
+    EXPECT_GT(h.v1min, 0.03);
+    EXPECT_GT(h.v1max, 0.1875);
+    EXPECT_LT(h.v1max, 0.19);
+    EXPECT_LT(h.v2min, 0.0625);
+    EXPECT_GT(h.v2max, 0.1875);
+    // Cell table: cell 0 holds the v1 = 1/32 ray, cell 1 the other two.
+    EXPECT_EQ(db->CellBegin(0), 0u);
+    EXPECT_EQ(db->CellEnd(0), 1u);
+    EXPECT_EQ(db->CellBegin(1), 1u);
+    EXPECT_EQ(db->CellEnd(1), 3u);
+    for (uint32_t c = 0; c < 2; ++c)
+        for (uint64_t i = db->CellBegin(c); i < db->CellEnd(c); ++i) {
+            const slf::RayRecord &r = db->Records()[i];
+            EXPECT_EQ(slf::GridCell(r.v1, h.v1min, h.v1max, h.gridN1) +
+                          h.gridN1 * slf::GridCell(r.v2, h.v2min, h.v2max, h.gridN2),
+                      c)
+                << "record " << i;
+        }
+    // d2 bounds: attained, and every occluded record inside them.
+    std::set<float> occluded;
+    for (uint64_t i = 0; i < h.count; ++i) {
+        const slf::RayRecord &r = db->Records()[i];
+        if (r.d2 >= 0) {
+            occluded.insert(r.d2);
+            EXPECT_GE(r.d2, h.d2min);
+            EXPECT_LE(r.d2, h.d2max);
+        } else {
+            EXPECT_EQ(r.d2, slf::kUnoccluded);
+        }
+    }
+    EXPECT_EQ(occluded, (std::set<float>{1.5f, 2.5f}));
+    // Own index: a permutation of the records; pixel 0 cast samples 0 and 1,
+    // pixel 1 sample 2, in sample-file order; each record carries the 4D
+    // coordinates of its sample.
+    ASSERT_EQ(db->OwnEnd(0) - db->OwnBegin(0), 2);
+    ASSERT_EQ(db->OwnEnd(1) - db->OwnBegin(1), 1);
+    std::set<uint32_t> seen;
+    const int sampleOf[2][2] = {{0, 1}, {2, -1}};
+    for (uint32_t p = 0; p < 2; ++p) {
+        int k = 0;
+        for (const uint32_t *it = db->OwnBegin(p); it != db->OwnEnd(p); ++it, ++k) {
+            ASSERT_LT(*it, 3u);
+            seen.insert(*it);
+            const slf::SampleRecord &s = kTinyRecords[sampleOf[p][k]];
+            const slf::RayRecord &r = db->Records()[*it];
+            EXPECT_EQ(r.v1, float(slf::RayV(s.x1, s.y1, s.d1)));
+            EXPECT_EQ(r.v2, float(slf::RayV(s.x2, s.y2, s.d1)));
+            EXPECT_EQ(r.y1, s.y1);
+            EXPECT_EQ(r.y2, s.y2);
+            EXPECT_EQ(r.d2, s.d2);
+            EXPECT_EQ(r.d1, s.d1);
+        }
+    }
+    EXPECT_EQ(seen.size(), 3u);
+}
+
+TEST(FormatsTinyRayDb, RawHeaderBytes) {
+    std::vector<uint8_t> b = ReadBytes(TinyRayDb());
+    ASSERT_EQ(b.size(), 588u);
+    EXPECT_EQ(std::memcmp(b.data(), slf::kRayDbMagic, 8), 0);
+    EXPECT_EQ(GetAt<uint16_t>(b, 8), 1);
+    EXPECT_EQ(GetAt<uint16_t>(b, 10), 0);
+    EXPECT_EQ(GetAt<uint32_t>(b, 12), 272u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 32), 24u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 36), 0u);
+    // The light block is byte-identical to the sample file's.
+    std::vector<uint8_t> s = ReadBytes(TinySamples());
+    EXPECT_EQ(std::memcmp(b.data() + kLight, s.data() + kLight, 136), 0);
+    // Section offsets follow from the counts (64-byte aligned).
+    EXPECT_EQ(GetAt<uint64_t>(b, 232), 320u);  // cells: align64(272)
+    EXPECT_EQ(GetAt<uint64_t>(b, 240), 384u);  // records: align64(320 + 3 * 8)
+    EXPECT_EQ(GetAt<uint64_t>(b, 248), 512u);  // pixels: align64(384 + 3 * 24)
+    EXPECT_EQ(GetAt<uint64_t>(b, 256), 576u);  // own: align64(512 + 3 * 8)
+    EXPECT_EQ(GetAt<uint64_t>(b, 264), 588u);  // file size: 576 + 3 * 4
+    // Padding is zero.
+    for (size_t i = 272; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 344; i < 384; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 456; i < 512; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 536; i < 576; ++i) EXPECT_EQ(b[i], 0) << i;
+}
+
+// ---------------------------------------------------------------------------
+// Sample file round trips.
+
+std::vector<slf::SampleRecord> ManyRecords(const Light &L, uint32_t w, uint32_t h, size_t n) {
+    std::vector<slf::SampleRecord> rs(n);
+    uint64_t state = 12345;
+    auto rnd = [&] {  // [0, 1)
+        state = state * 6364136223846793005ull + 1442695040888963407ull;
+        return double(state >> 11) / double(uint64_t(1) << 53);
+    };
+    for (size_t i = 0; i < n; ++i) {
+        slf::SampleRecord &r = rs[i];
+        r.pixel = uint32_t(rnd() * w * h);
+        r.x1 = float(rnd() * 10 - 5);
+        r.x2 = float(rnd() * 10 - 5);
+        r.d1 = float(0.1 + rnd() * 10);
+        double y1, y2;
+        slf::WarpToLight(L, rnd(), rnd(), &y1, &y2);
+        r.y1 = float(y1 * 0.999);
+        r.y2 = float(y2 * 0.999);
+        r.d2 = i % 3 == 0 ? slf::kUnoccluded : float(rnd()) * r.d1;
+    }
+    return rs;
+}
+
+Light RectUniformLight() {
+    Light L;
+    L.shape = LightShape::Rectangle;
+    L.profile = LightProfile::Uniform;
+    L.centre = {1.5, -2, 7.25};
+    L.e1 = {0, 1, 0};
+    L.e2 = {0, 0, 1};
+    L.n = {1, 0, 0};
+    L.halfExtent[0] = 0.75;
+    L.halfExtent[1] = 0.125;
+    L.sigma = 0;
+    L.radiance = 12.5;
+    return L;
+}
+
+TEST(FormatsSamples, RoundTripRectangleUniformManyRecords) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 7;
+    h.height = 5;
+    h.light = RectUniformLight();
+    // More than one 65536-record read chunk.
+    std::vector<slf::SampleRecord> rs = ManyRecords(h.light, h.width, h.height, 70001);
+    slf::WriteSampleFile(dir / "r.slfs", h, rs);
+    slf::SampleFile sf = slf::ReadSampleFile(dir / "r.slfs");
+    EXPECT_EQ(sf.header.width, 7u);
+    EXPECT_EQ(sf.header.height, 5u);
+    EXPECT_EQ(sf.header.count, rs.size());
+    ExpectSameLight(sf.header.light, h.light);
+    ASSERT_EQ(sf.records.size(), rs.size());
+    for (size_t i = 0; i < rs.size(); ++i) {
+        ExpectSameRecord(sf.records[i], rs[i], i);
+        if (HasFailure()) break;
+    }
+    // The streaming path (a pipe) reads the same.
+    slf::SampleFile piped = ReadSampleViaPipe(dir, ReadBytes(dir / "r.slfs"));
+    ASSERT_EQ(piped.records.size(), rs.size());
+    EXPECT_EQ(std::memcmp(piped.records.data(), sf.records.data(), rs.size() * sizeof(slf::SampleRecord)), 0);
+}
+
+TEST(FormatsSamples, RoundTripNoRecords) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 1;
+    h.height = 1;
+    h.light = TinyLight();
+    slf::WriteSampleFile(dir / "e.slfs", h, {});
+    EXPECT_EQ(ReadBytes(dir / "e.slfs").size(), 176u);
+    slf::SampleFile sf = slf::ReadSampleFile(dir / "e.slfs");
+    EXPECT_EQ(sf.header.count, 0u);
+    EXPECT_TRUE(sf.records.empty());
+}
+
+TEST(FormatsSamples, WriterSetsCountAndRefusesInvalidLight) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 2;
+    h.height = 1;
+    h.count = 99;  // ignored: the writer counts
+    h.light = TinyLight();
+    slf::WriteSampleFile(dir / "c.slfs", h, std::vector<slf::SampleRecord>(kTinyRecords, kTinyRecords + 3));
+    EXPECT_EQ(GetAt<uint64_t>(ReadBytes(dir / "c.slfs"), 24), 3u);
+    h.light.halfExtent[0] = h.light.halfExtent[1] = 0;
+    EXPECT_SLF_ERROR(slf::WriteSampleFile(dir / "bad.slfs", h, {}), "refusing to write");
+    EXPECT_FALSE(std::filesystem::exists(dir / "bad.slfs"));
+}
+
+TEST(FormatsSamples, AcceptsAnyMinorVersion) {
+    TempDir dir;
+    std::vector<uint8_t> b = ReadBytes(TinySamples());
+    PutAt<uint16_t>(b, 10, 7);
+    EXPECT_EQ(ReadSampleBytes(dir, b).records.size(), 3u);
+}
+
+TEST(FormatsSamples, AcceptsTheEdgesOfTheValidityRules) {
+    slf::SampleFileHeader h;
+    h.width = 2;
+    h.height = 1;
+    h.light = TinyLight();
+    slf::SampleRecord r = kTinyRecords[0];
+    r.y1 = 0.5f;  // on the rim of the disc
+    r.y2 = 0;
+    EXPECT_EQ(slf::CheckSampleRecord(r, h), "");
+    r.d2 = r.d1;  // blocker at the receiver's own depth
+    EXPECT_EQ(slf::CheckSampleRecord(r, h), "");
+    r.d2 = 0;  // blocker on the light plane
+    EXPECT_EQ(slf::CheckSampleRecord(r, h), "");
+    h.light = RectUniformLight();
+    r.y1 = 0.75f;
+    r.y2 = -0.125f;  // rectangle corner
+    EXPECT_EQ(slf::CheckSampleRecord(r, h), "");
+    r.y2 = -0.13f;
+    EXPECT_NE(slf::CheckSampleRecord(r, h).find("outside the light"), std::string::npos);
+}
+
+// ---------------------------------------------------------------------------
+// Sample file rejections.
+
+class FormatsSamplesReject : public ::testing::Test {
+  protected:
+    void SetUp() override { tiny = ReadBytes(TinySamples()); }
+    void Expect(const std::vector<uint8_t> &bytes, const std::string &phrase) {
+        EXPECT_SLF_ERROR(ReadSampleBytes(dir, bytes), phrase);
+    }
+    TempDir dir;
+    std::vector<uint8_t> tiny;
+};
+
+TEST_F(FormatsSamplesReject, EmptyFile) { Expect({}, "empty file"); }
+
+TEST_F(FormatsSamplesReject, WrongMagic) {
+    std::vector<uint8_t> b = tiny;
+    b[4] = 'D';  // a ray database's magic
+    Expect(b, "wrong magic number");
+    Expect(ReadBytes(TinyRayDb()), "not a sample file");
+    b = tiny;
+    b[0] = 'S';  // a text file
+    Expect(b, "wrong magic number");
+    b = tiny;
+    b[6] = '\r';  // CR LF translated to CR CR
+    Expect(b, "wrong magic number");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 5), "wrong magic number");
+}
+
+TEST_F(FormatsSamplesReject, UnknownMajorVersion) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint16_t>(b, 8, 2);
+    Expect(b, "format version 2.0; this build reads 1.x");
+    PutAt<uint16_t>(b, 8, 0);
+    Expect(b, "format version 0.0");
+}
+
+TEST_F(FormatsSamplesReject, WrongHeaderSize) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, 12, 184);
+    Expect(b, "header size 184; version 1.0 has 176");
+}
+
+TEST_F(FormatsSamplesReject, TruncatedHeader) {
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 100), "truncated header (100 of 176 bytes)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 175), "truncated header (175 of 176 bytes)");
+}
+
+TEST_F(FormatsSamplesReject, TruncatedMidRecord) {
+    // Regular file: the size check names the count and both sizes.
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 250), "needs a file of 260 bytes, file has 250");
+    // Pipe: the reader finds the end inside a record.
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, std::vector<uint8_t>(tiny.begin(), tiny.begin() + 250)),
+                     "truncated: header promises 3 records, data ends inside record 2");
+}
+
+TEST_F(FormatsSamplesReject, EveryTruncationThrows) {
+    for (size_t n = 0; n < tiny.size(); ++n) {
+        std::vector<uint8_t> b(tiny.begin(), tiny.begin() + n);
+        EXPECT_THROW(ReadSampleBytes(dir, b), slf::Error) << "file truncated to " << n << " bytes";
+        EXPECT_THROW(ReadSampleViaPipe(dir, b), slf::Error) << "pipe truncated to " << n << " bytes";
+    }
+}
+
+TEST_F(FormatsSamplesReject, CountLargerThanTheFile) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint64_t>(b, 24, 4);
+    Expect(b, "record count 4 needs a file of 288 bytes, file has 260");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "header promises 4 records");
+    PutAt<uint64_t>(b, 24, uint64_t(1) << 60);
+    Expect(b, "impossibly large");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "impossibly large");
+    PutAt<uint64_t>(b, 24, std::numeric_limits<uint64_t>::max());
+    Expect(b, "impossibly large");
+}
+
+TEST_F(FormatsSamplesReject, TrailingGarbage) {
+    std::vector<uint8_t> b = tiny;
+    b.push_back(0);
+    Expect(b, "record count 3 needs a file of 260 bytes, file has 261");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "unexpected data after the last of 3 records");
+}
+
+TEST_F(FormatsSamplesReject, BadImageSizeRecordSizeFlags) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, 16, 0);
+    Expect(b, "image size 0x1 out of range");
+    b = tiny;
+    PutAt<uint32_t>(b, 20, 65537);
+    Expect(b, "out of range");
+    b = tiny;
+    PutAt<uint32_t>(b, 16, 65536);
+    PutAt<uint32_t>(b, 20, 65536);  // 2^32 pixels > 2^31
+    Expect(b, "out of range");
+    b = tiny;
+    PutAt<uint32_t>(b, 32, 32);
+    Expect(b, "record size 32; version 1 records are 28 bytes");
+    b = tiny;
+    PutAt<uint32_t>(b, 36, 1);
+    Expect(b, "reserved flags 0x1 must be zero");
+    b = tiny;
+    PutAt<uint32_t>(b, 36, 0x80000000u);
+    Expect(b, "reserved flags 0x80000000 must be zero");
+}
+
+TEST_F(FormatsSamplesReject, NonFiniteInEveryRecordField) {
+    const float bad[3] = {std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity(),
+                          -std::numeric_limits<float>::infinity()};
+    for (int rec = 0; rec < 3; ++rec)
+        for (int k = 0; k < 6; ++k)
+            for (float v : bad) {
+                std::vector<uint8_t> b = tiny;
+                PutAt<float>(b, kRecord0 + 28 * rec + kFieldOffset[k], v);
+                Expect(b, "record " + std::to_string(rec) + ": field " + kFieldName[k] + " is not finite");
+            }
+}
+
+TEST_F(FormatsSamplesReject, PixelOutsideTheImage) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, kRecord0 + 28 * 2, 2);
+    Expect(b, "record 2: pixel index 2 outside the 2x1 image");
+    PutAt<uint32_t>(b, kRecord0 + 28 * 2, 0xffffffffu);
+    Expect(b, "pixel index 4294967295 outside");
+}
+
+TEST_F(FormatsSamplesReject, ReceiverBehindTheLight) {
+    for (float d1 : {0.0f, -0.0f, -1.0f}) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<float>(b, kRecord0 + 12, d1);
+        PutAt<float>(b, kRecord0 + 24, -1.0f);
+        Expect(b, "record 0: receiver depth d1");
+    }
+}
+
+TEST_F(FormatsSamplesReject, LightPointOutsideTheLight) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<float>(b, kRecord0 + 16, 0.6f);  // y1 beyond radius 0.5
+    Expect(b, "record 0: light point (0.6, -0.25) lies outside the light");
+    b = tiny;
+    PutAt<float>(b, kRecord0 + 16, 0.4f);  // |(0.4, -0.4)| = 0.566 > 0.5
+    PutAt<float>(b, kRecord0 + 20, -0.4f);
+    Expect(b, "lies outside the light");
+}
+
+TEST_F(FormatsSamplesReject, OccluderDepthOutOfRange) {
+    for (float d2 : {4.5f, -0.5f, -2.0f}) {  // d2 > d1 = 4; negative but not -1
+        std::vector<uint8_t> b = tiny;
+        PutAt<float>(b, kRecord0 + 28 + 24, d2);
+        Expect(b, "record 1: occluder depth d2");
+    }
+}
+
+TEST_F(FormatsSamplesReject, BadLightBlock) {
+    auto with = [&](size_t offset, double v) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<double>(b, kLight + offset, v);
+        return b;
+    };
+    // Zero and negative size (a disc needs both half extents equal).
+    {
+        std::vector<uint8_t> b = with(104, 0);
+        PutAt<double>(b, kLight + 112, 0);
+        Expect(b, "light size 0 must be positive and finite");
+        b = with(104, -0.5);
+        PutAt<double>(b, kLight + 112, -0.5);
+        Expect(b, "light size -0.5 must be positive");
+    }
+    Expect(with(104, 0.75), "disc light needs equal half extents");
+    Expect(with(104, std::numeric_limits<double>::infinity()), "positive and finite");
+    // Non-orthonormal frames.
+    Expect(with(32, 2.0), "light axes are not unit length");
+    {
+        std::vector<uint8_t> b = with(32, 0.6);  // e1 = (0.6, 0.8, 0): unit, not orthogonal to e2
+        PutAt<double>(b, kLight + 40, 0.8);
+        Expect(b, "not orthogonal");
+    }
+    Expect(with(64, 1.0), "left-handed");  // e2 = (0, +1, 0)
+    Expect(with(8, std::numeric_limits<double>::quiet_NaN()), "non-finite");
+    // Profile parameters.
+    Expect(with(120, 0), "gaussian light sigma 0 must be positive");
+    Expect(with(128, -1), "light radiance -1 must be finite and non-negative");
+    {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint32_t>(b, kLight + 4, 0);  // uniform, but sigma is 0.25
+        Expect(b, "uniform light must store sigma = 0");
+        PutAt<uint32_t>(b, kLight + 4, 2);
+        Expect(b, "unknown light profile code 2");
+        PutAt<uint32_t>(b, kLight, 5);
+        Expect(b, "unknown light shape code 5");
+    }
+}
+
+TEST_F(FormatsSamplesReject, MessagesNameFileAndOffset) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<float>(b, kRecord0 + 28 + 24, 9.0f);
+    try {
+        ReadSampleBytes(dir, b);
+        ADD_FAILURE() << "no error";
+    } catch (const slf::Error &e) {
+        EXPECT_EQ(std::string(e.what()).rfind(dir / "input.slfs: offset 0xcc: record 1:", 0), 0u) << e.what();
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Ray database round trips.
+
+slf::RayDbContent HandMadeDb() {
+    slf::RayDbContent db;
+    slf::RayDbHeader &h = db.header;
+    h.width = 3;
+    h.height = 2;
+    h.light = RectUniformLight();
+    h.gridN1 = 2;
+    h.gridN2 = 2;
+    h.v1min = -1;
+    h.v1max = 1;
+    h.v2min = -2;
+    h.v2max = 2;
+    h.d2min = 0.5;
+    h.d2max = 3;
+    // Cells: 0 = (v1 < 0, v2 < 0), 1 = (v1 >= 0, v2 < 0), 2, 3 likewise for v2 >= 0.
+    db.records = {
+        {-0.5f, -1.0f, 0.1f, 0.0f, -1.0f, 2.0f},   // cell 0
+        {-0.25f, -0.5f, 0.2f, 0.1f, 0.5f, 1.0f},   // cell 0
+        {0.5f, 1.5f, -0.7f, 0.1f, 3.0f, 3.0f},     // cell 3
+        {0.75f, 0.25f, 0.0f, -0.125f, -1.0f, 9.0f},  // cell 3
+        {0.1f, 0.1f, 0.3f, 0.05f, 1.25f, 4.0f},    // cell 3
+    };
+    h.count = db.records.size();
+    db.cellStart = {0, 2, 2, 2, 5};
+    // Pixels 0..5: pixel 1 cast records 4 and 0, pixel 4 records 1, 2, 3.
+    db.pixelStart = {0, 0, 2, 2, 2, 5, 5};
+    db.ownIndex = {4, 0, 1, 2, 3};
+    return db;
+}
+
+void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
+    const slf::RayDbHeader &g = got.Header(), &w = want.header;
+    EXPECT_EQ(g.width, w.width);
+    EXPECT_EQ(g.height, w.height);
+    EXPECT_EQ(g.count, w.count);
+    ExpectSameLight(g.light, w.light);
+    EXPECT_EQ(g.d2min, w.d2min);
+    EXPECT_EQ(g.d2max, w.d2max);
+    EXPECT_EQ(g.gridN1, w.gridN1);
+    EXPECT_EQ(g.gridN2, w.gridN2);
+    EXPECT_EQ(g.v1min, w.v1min);
+    EXPECT_EQ(g.v1max, w.v1max);
+    EXPECT_EQ(g.v2min, w.v2min);
+    EXPECT_EQ(g.v2max, w.v2max);
+    if (w.count) {
+        EXPECT_EQ(std::memcmp(got.Records(), want.records.data(), w.count * sizeof(slf::RayRecord)), 0);
+    }
+    for (uint32_t c = 0; c + 1 < want.cellStart.size(); ++c) {
+        EXPECT_EQ(got.CellBegin(c), want.cellStart[c]);
+        EXPECT_EQ(got.CellEnd(c), want.cellStart[c + 1]);
+    }
+    for (uint32_t p = 0; p + 1 < want.pixelStart.size(); ++p) {
+        std::vector<uint32_t> own(got.OwnBegin(p), got.OwnEnd(p));
+        std::vector<uint32_t> expect(want.ownIndex.begin() + long(want.pixelStart[p]),
+                                     want.ownIndex.begin() + long(want.pixelStart[p + 1]));
+        EXPECT_EQ(own, expect) << "pixel " << p;
+    }
+}
+
+TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
+    slf::RayDbContent db = HandMadeDb();
+    std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    // 272 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
+    // (7 x 8) -> own 576 (5 x 4) -> 596.
+    EXPECT_EQ(bytes.size(), 596u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 232), 320u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 384u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 512u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 576u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 596u);
+    auto got = slf::RayDatabase::FromBytes(bytes, "hand-made");
+    ExpectSameDb(*got, db);
+    EXPECT_EQ(got->FileSize(), 596u);
+
+    TempDir dir;
+    slf::WriteRayDatabase(dir / "h.raydb", db);
+    EXPECT_EQ(ReadBytes(dir / "h.raydb"), bytes);
+    auto loaded = slf::RayDatabase::Load(dir / "h.raydb");
+    ExpectSameDb(*loaded, db);
+}
+
+TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
+    slf::RayDbContent db;
+    db.header.width = 4;
+    db.header.height = 4;
+    db.header.light = TinyLight();
+    db.header.count = 0;
+    db.cellStart = {0, 0};  // 1x1 grid
+    db.pixelStart.assign(17, 0);
+    std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    auto got = slf::RayDatabase::FromBytes(bytes, "empty");
+    ExpectSameDb(*got, db);
+    EXPECT_EQ(got->Header().d2min, -1);
+    EXPECT_EQ(got->Header().d2max, -1);
+
+    // Only unoccluded rays: bounds stay -1.
+    db.records = {{0.5f, 0.5f, 0, 0, -1, 1}};
+    db.header.count = 1;
+    db.cellStart = {0, 1};
+    db.pixelStart.assign(17, 1);
+    db.pixelStart[0] = 0;
+    db.ownIndex = {0};
+    ExpectSameDb(*slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "unoccluded"), db);
+}
+
+TEST(FormatsRayDb, EncoderRefusesInconsistentContent) {
+    slf::RayDbContent db = HandMadeDb();
+    db.ownIndex.pop_back();
+    EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
+    db = HandMadeDb();
+    db.cellStart.push_back(5);
+    EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
+}
+
+TEST(FormatsRayDb, GridCellClamps) {
+    EXPECT_EQ(slf::GridCell(-5, 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(std::nan(""), 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(0.0, 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(0.25, 0, 1, 4), 1u);
+    EXPECT_EQ(slf::GridCell(0.99, 0, 1, 4), 3u);
+    EXPECT_EQ(slf::GridCell(1.0, 0, 1, 4), 3u);
+    EXPECT_EQ(slf::GridCell(7.0, 0, 1, 4), 3u);
+}
+
+// ---------------------------------------------------------------------------
+// Ray database rejections (on tiny.raydb: cells at 320, records at 384,
+// pixels at 512, own index at 576, 588 bytes).
+
+class FormatsRayDbReject : public ::testing::Test {
+  protected:
+    void SetUp() override { tiny = ReadBytes(TinyRayDb()); }
+    static void Expect(const std::vector<uint8_t> &bytes, const std::string &phrase) {
+        EXPECT_SLF_ERROR(slf::RayDatabase::FromBytes(bytes, "db"), phrase);
+    }
+    std::vector<uint8_t> tiny;
+    static constexpr size_t kCells = 320, kRecords = 384, kPixels = 512, kOwn = 576;
+};
+
+TEST_F(FormatsRayDbReject, TinyIsAccepted) { EXPECT_NO_THROW(slf::RayDatabase::FromBytes(tiny, "db")); }
+
+TEST_F(FormatsRayDbReject, EmptyMagicVersionHeaderSize) {
+    Expect({}, "empty file (expected a ray database)");
+    Expect(ReadBytes(TinySamples()), "not a ray database (wrong magic number");
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint16_t>(b, 8, 2);
+    Expect(b, "format version 2.0; this build reads 1.x");
+    b = tiny;
+    PutAt<uint32_t>(b, 12, 176);
+    Expect(b, "header size 176; version 1.0 has 272");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 272 bytes)");
+}
+
+TEST_F(FormatsRayDbReject, EveryTruncationThrows) {
+    for (size_t n = 0; n < tiny.size(); ++n)
+        EXPECT_THROW(slf::RayDatabase::FromBytes(std::vector<uint8_t>(tiny.begin(), tiny.begin() + n), "db"),
+                     slf::Error)
+            << "truncated to " << n << " bytes";
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 587), "file is 587 bytes; header counts (3 samples) need 588 (truncated)");
+}
+
+TEST_F(FormatsRayDbReject, TrailingGarbage) {
+    std::vector<uint8_t> b = tiny;
+    b.push_back(0);
+    Expect(b, "file is 589 bytes; header counts (3 samples) need 588");
+}
+
+TEST_F(FormatsRayDbReject, HeaderFields) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, 20, 0);
+    Expect(b, "image size 2x0 out of range");
+    b = tiny;
+    PutAt<uint64_t>(b, 24, uint64_t(1) << 32);
+    Expect(b, "exceeds the format limit 2^32 - 1");
+    b = tiny;
+    PutAt<uint64_t>(b, 24, 4);  // offsets still agree, the file size does not
+    Expect(b, "file size 588, but the counts give 592");
+    b = tiny;
+    PutAt<uint32_t>(b, 32, 28);
+    Expect(b, "record size 28; version 1 records are 24 bytes");
+    b = tiny;
+    PutAt<uint32_t>(b, 36, 2);
+    Expect(b, "reserved flags 0x2 must be zero");
+    b = tiny;
+    PutAt<double>(b, kLight + 104, -1);
+    Expect(b, "light size -1");
+}
+
+TEST_F(FormatsRayDbReject, DepthBounds) {
+    auto with = [&](double lo, double hi) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<double>(b, 176, lo);
+        PutAt<double>(b, 184, hi);
+        return b;
+    };
+    Expect(with(-0.5, 2.5), "depth bounds [-0.5, 2.5] invalid");
+    Expect(with(2.5, 1.5), "depth bounds [2.5, 1.5] invalid");
+    Expect(with(-1, 2.5), "depth bounds");
+    Expect(with(1.5, std::numeric_limits<double>::infinity()), "depth bounds");
+    Expect(with(1.5, std::nan("")), "depth bounds");
+    // Valid bounds that a record lies outside.
+    Expect(with(1.5, 2.0), "record 1: d2 = 2.5 lies outside the header's depth bounds [1.5, 2]");
+    Expect(with(2.0, 2.5), "record 2: d2 = 1.5 lies outside the header's depth bounds [2, 2.5]");
+    Expect(with(-1, -1), "lies outside the header's depth bounds [-1, -1]");
+}
+
+TEST_F(FormatsRayDbReject, GridSizeAndBounds) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, 192, 0);
+    Expect(b, "grid size 0x1 out of range (1..16384 per side)");
+    b = tiny;
+    PutAt<uint32_t>(b, 196, 16385);
+    Expect(b, "grid size 2x16385 out of range");
+    b = tiny;
+    PutAt<double>(b, 208, GetAt<double>(b, 200));  // v1max = v1min
+    Expect(b, "grid bounds must be finite with max > min");
+    b = tiny;
+    PutAt<double>(b, 216, -std::numeric_limits<double>::infinity());
+    Expect(b, "grid bounds must be finite");
+    b = tiny;
+    PutAt<uint32_t>(b, 192, 8);  // 8 cells: the table grows to 72 bytes, records move
+    Expect(b, "records offset 384, but the counts give 448");
+}
+
+TEST_F(FormatsRayDbReject, SectionOffsets) {
+    const char *what[5] = {"cell table offset", "records offset", "pixel table offset", "own-index offset",
+                           "file size"};
+    for (int i = 0; i < 5; ++i) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint64_t>(b, 232 + 8 * i, GetAt<uint64_t>(b, 232 + 8 * i) + 64);
+        Expect(b, what[i]);
+    }
+}
+
+TEST_F(FormatsRayDbReject, CorruptCellTable) {
+    auto with = [&](uint64_t a, uint64_t b1, uint64_t c) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint64_t>(b, kCells, a);
+        PutAt<uint64_t>(b, kCells + 8, b1);
+        PutAt<uint64_t>(b, kCells + 16, c);
+        return b;
+    };
+    Expect(with(0, 2, 1), "cell table entry 2 (1) is out of order");
+    Expect(with(0, 4, 3), "cell table entry 1 (4) is out of order or exceeds 3");
+    Expect(with(1, 1, 3), "cell table must start at 0");
+    Expect(with(0, 1, 2), "cell table must end at the sample count");
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(0, 0, 3), "db"));  // empty cell 0: consistent
+}
+
+TEST_F(FormatsRayDbReject, CorruptPixelTable) {
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint64_t>(b, kPixels + 8, 4);
+    Expect(b, "pixel table entry 1 (4) is out of order or exceeds 3");
+    b = tiny;
+    PutAt<uint64_t>(b, kPixels + 16, 1);
+    Expect(b, "pixel table entry 2 (1) is out of order");
+}
+
+TEST_F(FormatsRayDbReject, OwnIndexOutOfRange) {
+    for (uint32_t v : {3u, 0xffffffffu}) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint32_t>(b, kOwn + 4 * 2, v);
+        Expect(b, "own-index entry 2 (" + std::to_string(v) + ") exceeds the sample count");
+    }
+}
+
+TEST_F(FormatsRayDbReject, BadRecords) {
+    for (int rec = 0; rec < 3; ++rec)
+        for (int k = 0; k < 6; ++k) {
+            std::vector<uint8_t> b = tiny;
+            PutAt<float>(b, kRecords + 24 * rec + 4 * k, std::numeric_limits<float>::quiet_NaN());
+            Expect(b, "record " + std::to_string(rec) + " has a non-finite field");
+            PutAt<float>(b, kRecords + 24 * rec + 4 * k, std::numeric_limits<float>::infinity());
+            Expect(b, "record " + std::to_string(rec) + " has a non-finite field");
+        }
+    std::vector<uint8_t> b = tiny;
+    PutAt<float>(b, kRecords + 20, 0.0f);  // record 0: d1 = 0
+    Expect(b, "record 0: receiver depth d1 = 0 must be > 0");
+    b = tiny;
+    PutAt<float>(b, kRecords + 24 + 16, 4.5f);  // record 1: d2 > d1 = 4
+    Expect(b, "record 1: d2 = 4.5 must be -1 or within [0, d1]");
+    b = tiny;
+    PutAt<float>(b, kRecords + 16, -0.5f);  // record 0: negative, not -1
+    Expect(b, "record 0: d2 = -0.5 must be -1 or within [0, d1]");
+}
+
+// ---------------------------------------------------------------------------
+// Receivers G-buffer.
+
+slf::Receivers SomeReceivers() {
+    slf::Receivers r;
+    r.Resize(3, 2);
+    r.light = TinyLight();
+    for (size_t i = 0; i < 6; ++i) {
+        if (i == 4) continue;  // a miss: A = 0, everything else 0
+        r.mask[i] = 1;
+        r.P[0][i] = 0.5f * float(i);
+        r.P[1][i] = -0.25f * float(i);
+        r.P[2][i] = 0.125f;
+        r.N[0][i] = 0;
+        r.N[1][i] = i % 2 ? 0.6f : 0.0f;
+        r.N[2][i] = i % 2 ? 0.8f : 1.0f;
+        r.albedo[0][i] = 0.5f;
+        r.albedo[1][i] = 0.25f * float(i);
+        r.albedo[2][i] = 0;
+        r.footprint[0][i] = 0.01f * float(i + 1);
+        r.footprint[1][i] = 0.02f;
+    }
+    return r;
+}
+
+// The same channels WriteReceivers writes, as a plain image.
+slf::FloatImage AsImage(const slf::Receivers &r) {
+    slf::FloatImage img;
+    img.width = r.width;
+    img.height = r.height;
+    img.stringAttributes["slf.format"] = "receivers 1.0";
+    img.channels["A"] = r.mask;
+    const char *xyz[3] = {"X", "Y", "Z"}, *rgb[3] = {"R", "G", "B"};
+    for (int k = 0; k < 3; ++k) {
+        img.channels[std::string("P.") + xyz[k]] = r.P[k];
+        img.channels[std::string("N.") + xyz[k]] = r.N[k];
+        img.channels[std::string("albedo.") + rgb[k]] = r.albedo[k];
+    }
+    img.channels["footprint.U"] = r.footprint[0];
+    img.channels["footprint.V"] = r.footprint[1];
+    return img;
+}
+
+TEST(FormatsReceivers, RoundTrip) {
+    TempDir dir;
+    slf::Receivers r = SomeReceivers();
+    r.light = RectUniformLight();
+    slf::WriteReceivers(dir / "r.exr", r);
+    slf::Receivers g = slf::ReadReceivers(dir / "r.exr");
+    EXPECT_EQ(g.width, 3u);
+    EXPECT_EQ(g.height, 2u);
+    ExpectSameLight(g.light, r.light);
+    EXPECT_EQ(g.mask, r.mask);
+    for (int k = 0; k < 3; ++k) {
+        EXPECT_EQ(g.P[k], r.P[k]);
+        EXPECT_EQ(g.N[k], r.N[k]);
+        EXPECT_EQ(g.albedo[k], r.albedo[k]);
+    }
+    EXPECT_EQ(g.footprint[0], r.footprint[0]);
+    EXPECT_EQ(g.footprint[1], r.footprint[1]);
+    EXPECT_FALSE(g.Hit(4));
+    EXPECT_TRUE(g.Hit(5));
+}
+
+TEST(FormatsReceivers, ChannelNamesAndAttributes) {
+    TempDir dir;
+    slf::WriteReceivers(dir / "r.exr", SomeReceivers());
+    Light light;
+    bool hasLight = false;
+    slf::FloatImage img = slf::ReadExr(dir / "r.exr", &light, &hasLight);
+    EXPECT_TRUE(hasLight);
+    ExpectSameLight(light, TinyLight());
+    std::set<std::string> names;
+    for (const auto &c : img.channels) names.insert(c.first);
+    EXPECT_EQ(names, (std::set<std::string>{"A", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "albedo.R", "albedo.G",
+                                            "albedo.B", "footprint.U", "footprint.V"}));
+    EXPECT_EQ(img.stringAttributes["slf.format"], "receivers 1.0");
+    EXPECT_EQ(img.stringAttributes["slf.light.shape"], "disc");
+    EXPECT_EQ(img.stringAttributes["slf.light.profile"], "gaussian");
+}
+
+TEST(FormatsReceivers, FormatTagIsOptionalButMustBeVersion1) {
+    TempDir dir;
+    slf::FloatImage img = AsImage(SomeReceivers());
+    const Light L = TinyLight();
+    img.stringAttributes.erase("slf.format");
+    slf::WriteExr(dir / "untagged.exr", img, &L);
+    EXPECT_NO_THROW(slf::ReadReceivers(dir / "untagged.exr"));
+    img.stringAttributes["slf.format"] = "receivers 1.3";
+    slf::WriteExr(dir / "minor.exr", img, &L);
+    EXPECT_NO_THROW(slf::ReadReceivers(dir / "minor.exr"));
+    img.stringAttributes["slf.format"] = "receivers 2.0";
+    slf::WriteExr(dir / "v2.exr", img, &L);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "v2.exr"), "slf.format = \"receivers 2.0\"; this build reads receivers 1.x");
+}
+
+TEST(FormatsReceivers, MissesAreNotChecked) {
+    TempDir dir;
+    slf::Receivers r = SomeReceivers();
+    r.P[0][4] = std::numeric_limits<float>::quiet_NaN();  // pixel 4 has A = 0
+    r.footprint[0][4] = -1;
+    slf::WriteReceivers(dir / "r.exr", r);
+    EXPECT_NO_THROW(slf::ReadReceivers(dir / "r.exr"));
+}
+
+TEST(FormatsReceivers, RejectsMissingChannel) {
+    TempDir dir;
+    const Light L = TinyLight();
+    for (const char *missing : {"A", "P.Z", "N.X", "albedo.G", "footprint.V"}) {
+        slf::FloatImage img = AsImage(SomeReceivers());
+        img.channels.erase(missing);
+        slf::WriteExr(dir / "m.exr", img, &L);
+        EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "m.exr"), std::string("missing channel ") + missing);
+    }
+}
+
+TEST(FormatsReceivers, RejectsBadPixels) {
+    TempDir dir;
+    auto expect = [&](const slf::Receivers &r, const std::string &phrase) {
+        slf::WriteReceivers(dir / "b.exr", r);
+        EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "b.exr"), phrase);
+    };
+    slf::Receivers r = SomeReceivers();
+    r.mask[4] = 0.5f;
+    expect(r, "pixel (1, 1): A = 0.5; must be 0 (no receiver) or 1");
+    r = SomeReceivers();
+    r.mask[0] = std::numeric_limits<float>::quiet_NaN();
+    expect(r, "pixel (0, 0): A = nan");
+    r = SomeReceivers();
+    r.P[1][2] = std::numeric_limits<float>::quiet_NaN();
+    expect(r, "pixel (2, 0): position P is not finite");
+    r = SomeReceivers();
+    r.P[2][3] = std::numeric_limits<float>::infinity();
+    expect(r, "pixel (0, 1): position P is not finite");
+    r = SomeReceivers();
+    r.N[2][0] = 0.5f;
+    expect(r, "pixel (0, 0): normal N is not a unit vector");
+    for (float f : {0.0f, -0.01f, std::numeric_limits<float>::quiet_NaN(), std::numeric_limits<float>::infinity()}) {
+        r = SomeReceivers();
+        r.footprint[0][5] = f;
+        expect(r, "pixel (2, 1): footprint.U = ");
+        r = SomeReceivers();
+        r.footprint[1][1] = f;
+        expect(r, "pixel (1, 0): footprint.V = ");
+    }
+    r = SomeReceivers();
+    r.albedo[2][1] = -0.1f;
+    expect(r, "pixel (1, 0): albedo.B must be finite and >= 0");
+}
+
+TEST(FormatsReceivers, RejectsMissingOrBadLightAttributes) {
+    TempDir dir;
+    slf::FloatImage img = AsImage(SomeReceivers());
+    slf::WriteExr(dir / "nolight.exr", img);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "nolight.exr"), "no slf.light attributes");
+    // Only some of the attributes: the first missing one is named.
+    img.stringAttributes["slf.light.shape"] = "disc";
+    slf::WriteExr(dir / "partial.exr", img);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "partial.exr"), "attribute slf.light.profile missing or not a string");
+    img.stringAttributes["slf.light.profile"] = "gaussian";
+    slf::WriteExr(dir / "partial2.exr", img);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "partial2.exr"), "attribute slf.light.centre missing or not a v3d");
+    img = AsImage(SomeReceivers());
+    // An invalid light in complete attributes.
+    Light L = TinyLight();
+    L.e2 = {0, 1, 0};
+    slf::WriteExr(dir / "lefthanded.exr", img, &L);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "lefthanded.exr"), "slf.light attributes: light frame is left-handed");
+    L = TinyLight();
+    L.halfExtent[0] = L.halfExtent[1] = 0;
+    slf::WriteExr(dir / "zero.exr", img, &L);
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "zero.exr"), "light size 0");
+}
+
+TEST(FormatsReceivers, RejectsNonExr) {
+    TempDir dir;
+    WriteBytes(dir / "empty.exr", {});
+    EXPECT_SLF_ERROR(slf::ReadReceivers(dir / "empty.exr"), "empty file (expected OpenEXR)");
+    EXPECT_SLF_ERROR(slf::ReadReceivers(TinySamples()), "not an OpenEXR file");
+    // A truncated EXR is an slf::Error too, not an OpenEXR exception.
+    slf::WriteReceivers(dir / "r.exr", SomeReceivers());
+    std::vector<uint8_t> b = ReadBytes(dir / "r.exr");
+    b.resize(b.size() / 2);
+    WriteBytes(dir / "half.exr", b);
+    EXPECT_THROW(slf::ReadReceivers(dir / "half.exr"), slf::Error);
+}
+
+TEST(FormatsReceivers, RejectsMoreThan2To31Pixels) {
+    // A 2x2 EXR whose header claims a 65536 x 32769 data window (each side
+    // within 65536, 2^31 + 65536 pixels in all), with room for the claimed
+    // line-offset table so that OpenEXR opens it: the reader must refuse
+    // before allocating the channels.
+    TempDir dir;
+    slf::FloatImage img;
+    img.width = img.height = 2;
+    img.channels["A"] = {0, 0, 0, 0};
+    slf::WriteExr(dir / "small.exr", img);
+    std::vector<uint8_t> b = ReadBytes(dir / "small.exr");
+    const char key[] = "dataWindow\0box2i";  // name, type, then u32 size 16 and min.x, min.y, max.x, max.y
+    size_t at = 0;
+    for (size_t i = 0; i + sizeof key + 20 < b.size() && !at; ++i)
+        if (std::memcmp(&b[i], key, sizeof key) == 0) at = i + sizeof key + 4;
+    ASSERT_NE(at, 0u) << "no dataWindow attribute found";
+    PutAt<int32_t>(b, at + 8, 65535);
+    PutAt<int32_t>(b, at + 12, 32768);
+    b.resize(b.size() + 20000, 0);
+    WriteBytes(dir / "big.exr", b);
+    EXPECT_SLF_ERROR(slf::ReadExr(dir / "big.exr"), "image size 65536x32769 out of range");
+}
+
+// ---------------------------------------------------------------------------
+// OutputFile: all or nothing at the final path.
+
+TEST(FormatsOutputFile, UncommittedLeavesNothing) {
+    TempDir dir;
+    const std::string path = dir / "out.bin";
+    {
+        slf::OutputFile out(path);
+        std::vector<uint8_t> data(100000, 7);
+        out.Write(data.data(), data.size());
+        EXPECT_EQ(out.BytesWritten(), 100000u);
+        EXPECT_FALSE(std::filesystem::exists(path));  // only the temporary exists yet
+        std::vector<std::string> names = dir.List();
+        ASSERT_EQ(names.size(), 1u);
+        EXPECT_EQ(names[0].rfind(".out.bin.tmp.", 0), 0u) << names[0];
+    }
+    EXPECT_FALSE(std::filesystem::exists(path));
+    EXPECT_TRUE(dir.List().empty());
+}
+
+TEST(FormatsOutputFile, UncommittedKeepsTheOldFile) {
+    TempDir dir;
+    const std::string path = dir / "out.bin";
+    WriteBytes(path, {1, 2, 3});
+    {
+        slf::OutputFile out(path);
+        const uint8_t x[4] = {9, 9, 9, 9};
+        out.Write(x, 4);
+    }
+    EXPECT_EQ(ReadBytes(path), (std::vector<uint8_t>{1, 2, 3}));
+    EXPECT_EQ(dir.List().size(), 1u);
+}
+
+TEST(FormatsOutputFile, CommittedFileIsComplete) {
+    TempDir dir;
+    const std::string path = dir / "out.bin";
+    WriteBytes(path, {1, 2, 3});
+    std::vector<uint8_t> data(1 << 20);
+    for (size_t i = 0; i < data.size(); ++i) data[i] = uint8_t(i * 31 + 5);
+    {
+        slf::OutputFile out(path);
+        out.Write(data.data(), 1000);
+        out.Write(data.data() + 1000, data.size() - 1000);
+        out.Commit();
+        EXPECT_EQ(ReadBytes(path), data);  // in place at once
+        EXPECT_SLF_ERROR(out.Write(data.data(), 1), "write after commit");
+    }
+    EXPECT_EQ(ReadBytes(path), data);
+    EXPECT_EQ(dir.List(), (std::vector<std::string>{"out.bin"}));
+}
+
+TEST(FormatsOutputFile, UnwritableDirectory) {
+    TempDir dir;
+    EXPECT_SLF_ERROR(slf::OutputFile(dir / "no/such/dir/out.bin"), "cannot create a temporary file");
+    EXPECT_SLF_ERROR(slf::OutputFile(dir.Path() + "/"), "names a directory");
+}
+
+TEST(FormatsInput, MissingFileAndDirectory) {
+    TempDir dir;
+    EXPECT_SLF_ERROR(slf::ReadSampleFile(dir / "nonexistent.slfs"), "cannot open");
+    EXPECT_SLF_ERROR(slf::ReadSampleFile(dir.Path()), "is a directory");
+    EXPECT_SLF_ERROR(slf::RayDatabase::Load(dir.Path()), "is a directory");
+}
+
+}  // namespace
