@@ -49,6 +49,11 @@ $(BUILD)/%.o: %.cpp
 	@mkdir -p $(dir $@)
 	$(CXX) $(CXXFLAGS) -c $< -o $@
 
+# Tests reach into every stage's modules.
+$(BUILD)/tests/%.o: tests/%.cpp
+	@mkdir -p $(dir $@)
+	$(CXX) $(CXXFLAGS) -Isample -Ibuilddb -Ireconstruct -Itools -c $< -o $@
+
 $(FORMATS_LIB): $(call obj,$(FORMATS_SRC))
 	@mkdir -p $(dir $@); rm -f $@; ar rcs $@ $^
 $(SAMPLE_LIB): $(call obj,$(SAMPLE_SRC))

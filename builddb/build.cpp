@@ -68,27 +68,43 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     h.v2min = v2lo;
     h.v2max = v2hi;
 
-    // Grid size: about cellOccupancy samples per cell, cells shaped like the
-    // light (a query spans about one light diameter over d1 in each v).
+    // Light cells: a filter's rays from one light cell [y_lo, y_hi] reach
+    // depth d1 within the filter only for v in a window of width
+    // (filter width + y_hi - y_lo) / d1, so splitting the light narrows the v
+    // range each query visits (one light cell is the paper's 2D grid).
+    if (opt.lightN1 && opt.lightN2) {
+        h.lightN1 = opt.lightN1;
+        h.lightN2 = opt.lightN2;
+    } else {
+        const size_t n = rays.size();
+        const uint32_t side = n >= 65536 ? 8 : n >= 4096 ? 4 : n >= 256 ? 2 : 1;
+        h.lightN1 = h.lightN2 = side;
+    }
+    // v grid: about cellOccupancy samples per cell, cells shaped like the
+    // light (a query spans about one light cell over d1 in each v).
     if (opt.gridN1 && opt.gridN2) {
         h.gridN1 = opt.gridN1;
         h.gridN2 = opt.gridN2;
     } else {
-        double cells = std::max(1.0, double(rays.size()) / std::max(opt.cellOccupancy, 1e-3));
+        double cells = std::max(1.0, double(rays.size()) / std::max(opt.cellOccupancy, 1e-3) /
+                                         (double(h.lightN1) * h.lightN2));
         double r1 = (v1hi - v1lo) / h.light.Diameter(0), r2 = (v2hi - v2lo) / h.light.Diameter(1);
         double ratio = std::clamp(r1 / std::max(r2, 1e-300), 1e-6, 1e6);
         double n1 = std::sqrt(cells * ratio), n2 = cells / std::max(n1, 1.0);
         h.gridN1 = uint32_t(std::clamp(std::round(n1), 1.0, double(kRayDbMaxGridSide)));
         h.gridN2 = uint32_t(std::clamp(std::round(n2), 1.0, double(kRayDbMaxGridSide)));
     }
-    const uint64_t cells = uint64_t(h.gridN1) * h.gridN2;
+    const uint64_t cells = h.CellCount();
+    if (cells > kRayDbMaxCells) Fail("grid of %llu cells exceeds the limit %llu", (unsigned long long)cells, (unsigned long long)kRayDbMaxCells);
 
     // Counting sort by cell, then shuffle each cell.
-    std::vector<uint32_t> cellOf(rays.size());
+    std::vector<uint64_t> cellOf(rays.size());
     db.cellStart.assign(cells + 1, 0);
     for (size_t i = 0; i < rays.size(); ++i) {
-        uint32_t c = GridCell(rays[i].v2, h.v2min, h.v2max, h.gridN2) * h.gridN1 +
-                     GridCell(rays[i].v1, h.v1min, h.v1max, h.gridN1);
+        const RayRecord &r = rays[i];
+        uint64_t c = h.Cell(GridCell(r.v1, h.v1min, h.v1max, h.gridN1), GridCell(r.v2, h.v2min, h.v2max, h.gridN2),
+                            GridCell(r.y1, -h.light.halfExtent[0], h.light.halfExtent[0], h.lightN1),
+                            GridCell(r.y2, -h.light.halfExtent[1], h.light.halfExtent[1], h.lightN2));
         cellOf[i] = c;
         ++db.cellStart[c + 1];
     }

@@ -1,5 +1,5 @@
-// builddb: samples -> ray database (4D coordinates, depth bounds, 2D grid
-// index over (v1, v2)), as the paper's stage 2.
+// builddb: samples -> ray database (4D coordinates, depth bounds, grid
+// index), as the paper's stage 2.
 #pragma once
 
 #include "raydb.h"
@@ -8,8 +8,9 @@
 namespace slf {
 
 struct BuildOptions {
-    double cellOccupancy = 8;  // target mean samples per grid cell
-    uint32_t gridN1 = 0, gridN2 = 0;  // explicit grid size (0 = from occupancy)
+    double cellOccupancy = 2;  // target mean samples per grid cell
+    uint32_t gridN1 = 0, gridN2 = 0;  // explicit v grid size (0 = from occupancy)
+    uint32_t lightN1 = 0, lightN2 = 0;  // explicit light cells (0 = from the sample count)
     uint64_t shuffleSeed = 1;
 };
 

@@ -13,17 +13,21 @@ int main(int argc, char **argv) {
         "builddb: stage 2 of the shadow light field pipeline (Egan et al. 2011).\n"
         "Reads a sample file (formats/SAMPLES.md), computes each ray's light-field\n"
         "coordinates (v1, v2, y1, y2) and occluder depth d2, the global depth bounds\n"
-        "[d2min, d2max] and a 2D grid index over (v1, v2), and writes the ray\n"
+        "[d2min, d2max] and a grid index over (y1, y2) x (v1, v2), and writes the ray\n"
         "database (formats/RAYDB.md).",
         "builddb"};
     std::string input, output, grid;
-    double occupancy = 8;
+    double occupancy = 2;
     int64_t seed = 1;
     bool quiet = false;
     app.add_option("samples", input, "Input sample file, '-' for stdin")->required();
     app.add_option("-o,--output", output, "Output ray database, '-' for stdout")->required();
     app.add_option("--cell-occupancy", occupancy, "Target mean samples per grid cell")->capture_default_str();
     app.add_option("--grid", grid, "Explicit grid size N1xN2 over (v1, v2), instead of --cell-occupancy");
+    std::string lightCells;
+    app.add_option("--light-cells", lightCells,
+                   "Cells M1xM2 over the light (y1, y2), each with its own v grid; 1x1 is the\n"
+                   "paper's 2D grid over (v1, v2). Default: 8x8 from 65536 samples, fewer below");
     app.add_option("--seed", seed, "Seed of the in-cell shuffle")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
@@ -46,6 +50,15 @@ int main(int argc, char **argv) {
         opt.gridN1 = a;
         opt.gridN2 = b;
     }
+    if (!lightCells.empty()) {
+        unsigned a = 0, b = 0;
+        char x = 0, extra = 0;
+        if (sscanf(lightCells.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || x != 'x' || a < 1 || b < 1 ||
+            a > kRayDbMaxLightCells || b > kRayDbMaxLightCells)
+            return UsageError(app, StringPrintf("--light-cells must be M1xM2 with 1 <= M <= %u", kRayDbMaxLightCells));
+        opt.lightN1 = a;
+        opt.lightN2 = b;
+    }
     if (input != "-" && output != "-" && input == output) {
         return UsageError(app, "input and output are the same file");
     }
@@ -66,9 +79,9 @@ int main(int argc, char **argv) {
             size_t occluded = 0;
             for (const RayRecord &r : db.records) occluded += r.d2 >= 0;
             fprintf(stderr,
-                    "builddb: %llu samples (%zu occluded), %ux%u image, d2 in [%g, %g], grid %ux%u; "
+                    "builddb: %llu samples (%zu occluded), %ux%u image, d2 in [%g, %g], grid %ux%u in %ux%u light cells; "
                     "read %.3f s, build %.3f s (%.1f Msamples/s), write %.3f s, %.1f MB\n",
-                    (unsigned long long)h.count, occluded, h.width, h.height, h.d2min, h.d2max, h.gridN1, h.gridN2,
+                    (unsigned long long)h.count, occluded, h.width, h.height, h.d2min, h.d2max, h.gridN1, h.gridN2, h.lightN1, h.lightN2,
                     s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), bytes.size() / 1e6);
         }
     } catch (const std::exception &e) {

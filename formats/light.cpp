@@ -8,17 +8,6 @@ namespace slf {
 const char *ToString(LightShape s) { return s == LightShape::Rectangle ? "rectangle" : "disc"; }
 const char *ToString(LightProfile p) { return p == LightProfile::Uniform ? "uniform" : "gaussian"; }
 
-bool Light::Contains(double y1, double y2) const {
-    if (shape == LightShape::Rectangle) return std::fabs(y1) <= halfExtent[0] && std::fabs(y2) <= halfExtent[1];
-    return y1 * y1 + y2 * y2 <= halfExtent[0] * halfExtent[0];
-}
-
-double Light::Profile(double y1, double y2) const {
-    if (!Contains(y1, y2)) return 0;
-    if (profile == LightProfile::Uniform) return 1;
-    return std::exp(-(y1 * y1 + y2 * y2) / (2 * sigma * sigma));
-}
-
 double Light::Area() const {
     if (shape == LightShape::Rectangle) return 4 * halfExtent[0] * halfExtent[1];
     return M_PI * halfExtent[0] * halfExtent[0];
@@ -127,23 +116,33 @@ void WarpToLight(const Light &light, double u, double v, double *y1, double *y2)
     *y2 = light.halfExtent[0] * r * std::sin(phi);
 }
 
-double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm) {
+IrradianceQuadrature::IrradianceQuadrature(const Light &light) : normal_(light.n) {
     constexpr int kGrid = 16;
     const double cellArea = light.Area() / (kGrid * kGrid);
-    double sum = 0;
     for (int i = 0; i < kGrid; ++i)
         for (int j = 0; j < kGrid; ++j) {
             double y1, y2;
             WarpToLight(light, (i + 0.5) / kGrid, (j + 0.5) / kGrid, &y1, &y2);
-            Vec3 q = light.PointAt(y1, y2), d = p - q;
-            double r2 = Dot(d, d);
-            if (r2 <= 0) continue;
-            double r = std::sqrt(r2);
-            double cosLight = Dot(d, light.n) / r, cosRecv = -Dot(d, nrm) / r;
-            if (cosLight <= 0 || cosRecv <= 0) continue;
-            sum += light.Profile(y1, y2) * cosLight * cosRecv / r2;
+            points_.push_back(light.PointAt(y1, y2));
+            weights_.push_back(light.radiance * light.Profile(y1, y2) * cellArea);
         }
-    return light.radiance * sum * cellArea;
+}
+
+double IrradianceQuadrature::Irradiance(Vec3 p, Vec3 nrm) const {
+    double sum = 0;
+    for (size_t k = 0; k < points_.size(); ++k) {
+        const Vec3 d = p - points_[k];
+        const double r2 = Dot(d, d);
+        if (r2 <= 0) continue;
+        const double cosLight = Dot(d, normal_), cosRecv = -Dot(d, nrm);  // both times r
+        if (cosLight <= 0 || cosRecv <= 0) continue;
+        sum += weights_[k] * cosLight * cosRecv / (r2 * r2);
+    }
+    return sum;
+}
+
+double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm) {
+    return IrradianceQuadrature(light).Irradiance(p, nrm);
 }
 
 }  // namespace slf

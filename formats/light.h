@@ -8,7 +8,9 @@
 // coordinates v = (x - y) / d1 and y; it crosses depth z at lateral y + v z.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
+#include <vector>
 #include <string>
 
 #include "io.h"
@@ -39,9 +41,16 @@ struct Light {
     double Depth(Vec3 p) const { return Dot(p - centre, n); }
     double Lateral(Vec3 p, int axis) const { return Dot(p - centre, axis == 0 ? e1 : e2); }
     Vec3 PointAt(double y1, double y2) const { return centre + e1 * y1 + e2 * y2; }
-    bool Contains(double y1, double y2) const;
+    bool Contains(double y1, double y2) const {
+        if (shape == LightShape::Rectangle) return std::fabs(y1) <= halfExtent[0] && std::fabs(y2) <= halfExtent[1];
+        return y1 * y1 + y2 * y2 <= halfExtent[0] * halfExtent[0];
+    }
     // Intensity profile l(y): 1 at the centre for both profiles, 0 outside.
-    double Profile(double y1, double y2) const;
+    double Profile(double y1, double y2) const {
+        if (!Contains(y1, y2)) return 0;
+        if (profile == LightProfile::Uniform) return 1;
+        return std::exp(-(y1 * y1 + y2 * y2) / (2 * sigma * sigma));
+    }
     // Light extent along axis k (D_k in METHOD.md: 2 a_k, or 2 R).
     double Diameter(int axis) const { return 2 * halfExtent[axis]; }
     double Area() const;
@@ -77,7 +86,18 @@ void WarpToLight(const Light &light, double u, double v, double *y1, double *y2)
 
 // Unshadowed irradiance E0 at p with normal nrm (W/m^2): the light's radiance
 // times the profile-weighted form factor, by deterministic 16x16 quadrature
-// over the light. Visibility is not included (METHOD.md section 2).
+// over the light. Visibility is not included (METHOD.md section 2). The
+// quadrature points are computed once per light.
+class IrradianceQuadrature {
+  public:
+    explicit IrradianceQuadrature(const Light &light);
+    double Irradiance(Vec3 p, Vec3 nrm) const;
+
+  private:
+    Vec3 normal_;
+    std::vector<Vec3> points_;
+    std::vector<double> weights_;  // radiance * profile * cell area
+};
 double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm);
 
 }  // namespace slf

@@ -29,7 +29,7 @@ bool PlaceSections(uint64_t cellCount, uint64_t recordCount, uint64_t pixelCount
 
 std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
     const RayDbHeader &h = db.header;
-    const uint64_t cells = uint64_t(h.gridN1) * h.gridN2, pixels = uint64_t(h.width) * h.height;
+    const uint64_t cells = h.CellCount(), pixels = uint64_t(h.width) * h.height;
     if (db.records.size() != h.count || db.cellStart.size() != cells + 1 || db.pixelStart.size() != pixels + 1 ||
         db.ownIndex.size() != h.count)
         Fail("internal: ray database sections do not match the header counts");
@@ -50,6 +50,8 @@ std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
     w.F64(h.d2max);
     w.U32(h.gridN1);
     w.U32(h.gridN2);
+    w.U32(h.lightN1);
+    w.U32(h.lightN2);
     w.F64(h.v1min);
     w.F64(h.v1max);
     w.F64(h.v2min);
@@ -137,14 +139,22 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
     if (h.gridN1 == 0 || h.gridN2 == 0 || h.gridN1 > kRayDbMaxGridSide || h.gridN2 > kRayDbMaxGridSide)
         r.FailAt(192, StringPrintf("grid size %ux%u out of range (1..%u per side)", h.gridN1, h.gridN2,
                                    kRayDbMaxGridSide));
+    h.lightN1 = r.U32();
+    h.lightN2 = r.U32();
+    if (h.lightN1 == 0 || h.lightN2 == 0 || h.lightN1 > kRayDbMaxLightCells || h.lightN2 > kRayDbMaxLightCells)
+        r.FailAt(200, StringPrintf("light cells %ux%u out of range (1..%u per side)", h.lightN1, h.lightN2,
+                                   kRayDbMaxLightCells));
+    if (h.CellCount() > kRayDbMaxCells)
+        r.FailAt(192, StringPrintf("%llu grid cells exceed the limit %llu", (unsigned long long)h.CellCount(),
+                                   (unsigned long long)kRayDbMaxCells));
     h.v1min = r.F64();
     h.v1max = r.F64();
     h.v2min = r.F64();
     h.v2max = r.F64();
     if (!(std::isfinite(h.v1min) && std::isfinite(h.v1max) && h.v1max > h.v1min && std::isfinite(h.v2min) &&
           std::isfinite(h.v2max) && h.v2max > h.v2min))
-        r.FailAt(200, "grid bounds must be finite with max > min");
-    const uint64_t cells = uint64_t(h.gridN1) * h.gridN2, pixels = uint64_t(h.width) * h.height;
+        r.FailAt(208, "grid bounds must be finite with max > min");
+    const uint64_t cells = h.CellCount(), pixels = uint64_t(h.width) * h.height;
     Sections s;
     if (!PlaceSections(cells, h.count, pixels, &s))
         r.FailAt(24, "header counts describe an impossibly large file");
@@ -155,7 +165,7 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
                                   "file size"};
     for (int i = 0; i < 5; ++i)
         if (stored[i] != expect[i])
-            r.FailAt(232 + 8 * i, StringPrintf("%s %llu, but the counts give %llu", what[i],
+            r.FailAt(240 + 8 * i, StringPrintf("%s %llu, but the counts give %llu", what[i],
                                                (unsigned long long)stored[i], (unsigned long long)expect[i]));
     if (size != s.fileSize)
         Fail("%s: offset 0x%llx: file is %llu bytes; header counts (%llu samples) need %llu%s", name.c_str(),

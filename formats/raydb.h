@@ -1,6 +1,7 @@
-// The ray database: samples in 4D light-field coordinates, indexed by a 2D
-// grid over (v1, v2), with the global occluder depth bounds
-// (formats/RAYDB.md).
+// The ray database: samples in 4D light-field coordinates, indexed by a 4D
+// grid (light cells over (y1, y2), each holding a grid over (v1, v2)), with
+// the global occluder depth bounds (formats/RAYDB.md). One light cell is the
+// paper's 2D grid over (v1, v2).
 #pragma once
 
 #include <cstdint>
@@ -16,9 +17,11 @@ namespace slf {
 constexpr uint8_t kRayDbMagic[8] = {0x89, 'S', 'L', 'F', 'D', '\r', '\n', 0x1a};
 constexpr uint16_t kRayDbVersionMajor = 1;
 constexpr uint16_t kRayDbVersionMinor = 0;
-constexpr uint32_t kRayDbHeaderSize = 272;
+constexpr uint32_t kRayDbHeaderSize = 280;
 constexpr uint32_t kRayDbRecordSize = 24;
 constexpr uint32_t kRayDbMaxGridSide = 1 << 14;
+constexpr uint32_t kRayDbMaxLightCells = 64;
+constexpr uint64_t kRayDbMaxCells = uint64_t(1) << 28;
 
 struct RayRecord {
     float v1, v2;  // (x - y) / d1 per light axis
@@ -34,15 +37,23 @@ struct RayDbHeader {
     Light light;
     // Global bounds over all occluded samples; both -1 if none is occluded.
     double d2min = -1, d2max = -1;
-    uint32_t gridN1 = 1, gridN2 = 1;
+    uint32_t gridN1 = 1, gridN2 = 1;    // cells over v1, v2 within each light cell
+    uint32_t lightN1 = 1, lightN2 = 1;  // cells over y1, y2 (the light's bounding box)
     double v1min = 0, v1max = 1, v2min = 0, v2max = 1;
+
+    uint64_t CellCount() const { return uint64_t(gridN1) * gridN2 * lightN1 * lightN2; }
+    // Index of cell (v1 cell, v2 cell) in light cell (l1, l2): v1 fastest, so
+    // a run of v1 cells is contiguous in the record array.
+    uint64_t Cell(uint32_t c1, uint32_t c2, uint32_t l1, uint32_t l2) const {
+        return ((uint64_t(l2) * lightN1 + l1) * gridN2 + c2) * gridN1 + c1;
+    }
 };
 
 // The content builddb computes, in memory.
 struct RayDbContent {
     RayDbHeader header;
     std::vector<RayRecord> records;     // sorted by grid cell
-    std::vector<uint64_t> cellStart;    // gridN1 * gridN2 + 1 record offsets
+    std::vector<uint64_t> cellStart;    // CellCount() + 1 record offsets
     std::vector<uint64_t> pixelStart;   // width * height + 1 offsets into ownIndex
     std::vector<uint32_t> ownIndex;     // record indices, grouped by casting pixel
 };
@@ -59,8 +70,8 @@ class RayDatabase {
 
     const RayDbHeader &Header() const { return header_; }
     const RayRecord *Records() const { return records_; }
-    uint64_t CellBegin(uint32_t cell) const { return cellStart_[cell]; }
-    uint64_t CellEnd(uint32_t cell) const { return cellStart_[cell + 1]; }
+    uint64_t CellBegin(uint64_t cell) const { return cellStart_[cell]; }
+    uint64_t CellEnd(uint64_t cell) const { return cellStart_[cell + 1]; }
     // Record indices of the rays cast by one pixel's own receiver.
     const uint32_t *OwnBegin(uint32_t pixel) const { return ownIndex_ + pixelStart_[pixel]; }
     const uint32_t *OwnEnd(uint32_t pixel) const { return ownIndex_ + pixelStart_[pixel + 1]; }

@@ -32,6 +32,9 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
             f.sheared[k] = true;
             f.halfWidth[k] = std::min(0.5 * widthSheared, params.maxRadiusPixels * fp);
             f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
+            // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
+            // beyond that no sample can have weight (lossless clamp).
+            if (sAvg > 0) f.halfWidth[k] = std::min(f.halfWidth[k], 2 * light.halfExtent[k] / sAvg);
         }
     }
     return f;
@@ -215,20 +218,52 @@ LightStrata ComputeLightStrata(const Light &L) {
     return bw;
 }
 
-bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const double x0[2], double d1, double d2max,
-                    const FilterShape &f, const FilterParams &params, double *V, GatherStats *stats) {
+GatherContext::GatherContext(const RayDatabase &database)
+    : db(database), strata(ComputeLightStrata(database.Header().light)) {
+    const RayDbHeader &h = db.Header();
+    sampleWeight.assign(h.count, 1.0f);
+    const uint64_t pixels = uint64_t(h.width) * h.height;
+    for (uint64_t p = 0; p < pixels; ++p) {
+        const uint64_t n = uint64_t(db.OwnEnd(uint32_t(p)) - db.OwnBegin(uint32_t(p)));
+        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
+            sampleWeight[*it] = float(1.0 / double(n));
+    }
+}
+
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double d2max, const FilterShape &f,
+                    const FilterParams &params, double *V, GatherStats *stats) {
+    const RayDatabase &db = ctx.db;
+    const LightStrata &strata = ctx.strata;
+    const float *sampleWeight = ctx.sampleWeight.data();
     const RayDbHeader &h = db.Header();
     const Light &L = h.light;
-    // v range of rays that cross depth d1 within the box: dx = y + v d1 - x0.
-    uint32_t lo[2], hi[2];
     const double *vmin[2] = {&h.v1min, &h.v2min}, *vmax[2] = {&h.v1max, &h.v2max};
-    const uint32_t n[2] = {h.gridN1, h.gridN2};
+    const uint32_t n[2] = {h.gridN1, h.gridN2}, m[2] = {h.lightN1, h.lightN2};
+    // Per light cell [y_lo, y_hi] along each axis, the v cells of rays that
+    // cross depth d1 inside the box, dx = y + v d1 - x0 in [-h, h], and whose
+    // sheared light coordinate y + s dx can still lie on the light.
+    std::vector<uint32_t> vLo[2], vHi[2];
+    std::vector<bool> vAny[2];
     for (int k = 0; k < 2; ++k) {
-        const double reach = f.halfWidth[k] + L.halfExtent[k];
-        const double vlo = (x0[k] - reach) / d1, vhi = (x0[k] + reach) / d1;
-        if (vhi < *vmin[k] || vlo > *vmax[k]) return false;
-        lo[k] = GridCell(vlo, *vmin[k], *vmax[k], n[k]);
-        hi[k] = GridCell(vhi, *vmin[k], *vmax[k], n[k]);
+        vLo[k].resize(m[k]);
+        vHi[k].resize(m[k]);
+        vAny[k].assign(m[k], false);
+        const double cell = 2 * L.halfExtent[k] / m[k];
+        for (uint32_t l = 0; l < m[k]; ++l) {
+            // Slack for records at the light's edge (stored within 1e-5).
+            const double ylo = -L.halfExtent[k] * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * L.halfExtent[k];
+            double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
+            if (f.shear[k] > 0) {
+                dxLo = std::max(dxLo, (-L.halfExtent[k] - yhi) / f.shear[k]);
+                dxHi = std::min(dxHi, (L.halfExtent[k] - ylo) / f.shear[k]);
+                if (dxLo > dxHi) continue;
+            }
+            const double vlo = (x0[k] + dxLo - yhi) / d1, vhi = (x0[k] + dxHi - ylo) / d1;
+            if (vhi < *vmin[k] || vlo > *vmax[k]) continue;
+            vAny[k][l] = true;
+            vLo[k][l] = GridCell(vlo, *vmin[k], *vmax[k], n[k]);
+            vHi[k][l] = GridCell(vhi, *vmin[k], *vmax[k], n[k]);
+        }
     }
     const float validDepth = float(d2max);
     const double blockedBefore = d1 * (1 - kOwnSurfaceTolerance);
@@ -239,9 +274,12 @@ bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const doub
     buf.clear();
     uint64_t visited = 0;
     const RayRecord *rec = db.Records();
-    for (uint32_t c2 = lo[1]; c2 <= hi[1]; ++c2) {
-        const uint32_t rowBase = c2 * h.gridN1;
-        const uint64_t begin = db.CellBegin(rowBase + lo[0]), end = db.CellEnd(rowBase + hi[0]);
+    for (uint32_t l2 = 0; l2 < m[1]; ++l2)
+    for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
+    if (!vAny[0][l1] || !vAny[1][l2]) continue;
+    for (uint32_t c2 = vLo[1][l2]; c2 <= vHi[1][l2]; ++c2) {
+        const uint64_t begin = db.CellBegin(h.Cell(vLo[0][l1], c2, l1, l2));
+        const uint64_t end = db.CellEnd(h.Cell(vHi[0][l1], c2, l1, l2));
         visited += end - begin;
         for (uint64_t i = begin; i < end; ++i) {
             const RayRecord &r = rec[i];
@@ -251,7 +289,7 @@ bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const doub
             if (std::fabs(dx1) > hw1) continue;
             if (r.d1 < validDepth) continue;  // did not observe every occluder depth
             const double yp0 = r.y1 + sh0 * dx0, yp1 = r.y2 + sh1 * dx1;
-            double w = L.Profile(yp0, yp1);
+            double w = L.Profile(yp0, yp1) * sampleWeight[i];
             if (w <= 0) continue;
             if (correct) {
                 double cov = LightCoverage(L, yp0, yp1, sh0 * hw0, sh1 * hw1);
@@ -260,6 +298,7 @@ bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const doub
             }
             buf.push_back({float(yp0), float(yp1), float(w), r.d2 < 0 || r.d2 >= blockedBefore});
         }
+    }
     }
     if (stats) {
         stats->visited += visited;

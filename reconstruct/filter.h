@@ -21,7 +21,9 @@ struct FilterParams {
     double maxRadiusPixels = 32;
     // Divide each sample's weight by the light coverage of its sheared light
     // coordinate (see LightCoverage).
-    bool coverageCorrection = true;
+    // Off by default: with post-stratification it changed RMSE by under 2%
+    // on the grid scene and cost 50% more time (README, "Measurements").
+    bool coverageCorrection = false;
     // Post-stratification of the gathered samples over the light: up to this
     // many strata per axis (1 = plain weighted mean).
     int lightStrata = 4;
@@ -83,7 +85,7 @@ class DepthBoundsMap {
 
 // Hits within this relative distance of the receiver's depth are taken to be
 // the receiver's own surface, neither an occluder nor a block.
-constexpr double kOwnSurfaceTolerance = 1e-5;
+constexpr double kOwnSurfaceTolerance = 1e-4;
 
 struct GatherStats {
     uint64_t visited = 0;  // records examined
@@ -97,12 +99,24 @@ struct LightStrata {
 };
 LightStrata ComputeLightStrata(const Light &light);
 
+// What every gather over one database shares, computed once.
+struct GatherContext {
+    explicit GatherContext(const RayDatabase &db);
+    const RayDatabase &db;
+    LightStrata strata;
+    // Per record (in database order): 1 / (rays its pixel cast). Pixels with
+    // extra near-field rays would otherwise weigh 64 times as much as their
+    // neighbours inside every filter that reaches them, biasing the estimate
+    // toward those receivers; this weighs every pixel's rays as one.
+    std::vector<float> sampleWeight;
+};
+
 // Weighted estimate sum(w vis) / sum(w) over the database samples inside the
 // filter centred on lateral x0 at depth d1. Only samples whose own receiver
 // lies beyond d2max are used: they alone observed every occluder depth.
 // The weighted samples are post-stratified over the light (LightStrata).
 // Returns false if no sample had weight.
-bool GatherFiltered(const RayDatabase &db, const LightStrata &strata, const double x0[2], double d1, double d2max,
-                    const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats);
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double d2max, const FilterShape &shape,
+                    const FilterParams &params, double *V, GatherStats *stats);
 
 }  // namespace slf

@@ -26,7 +26,7 @@ int main(int argc, char **argv) {
     std::string dbPath, rcPath, outPath;
     FilterParams params;
     int64_t threads = 0;
-    bool quiet = false, noCoverage = false;
+    bool quiet = false, coverage = false;
     app.add_option("database", dbPath, "Ray database from builddb, '-' for stdin")->required();
     app.add_option("--receivers", rcPath, "Receivers G-buffer from sample (OpenEXR)")->required();
     app.add_option("-o,--output", outPath, "Output OpenEXR, '-' for stdout")->required();
@@ -39,8 +39,9 @@ int main(int argc, char **argv) {
         ->capture_default_str();
     app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
         ->capture_default_str();
-    app.add_flag("--no-coverage-correction", noCoverage,
-                 "Do not reweight samples by the light coverage of their sheared light coordinate");
+    app.add_flag("--coverage-correction", coverage,
+                 "Reweight samples by the inverse light coverage of their sheared light\n"
+                 "coordinate (slower; little effect with --light-strata > 1)");
     std::string bounds = "local";
     app.add_option("--bounds", bounds,
                    "Occluder depth bounds per receiver from the hits in its light frustum\n"
@@ -58,7 +59,7 @@ int main(int argc, char **argv) {
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
-    params.coverageCorrection = !noCoverage;
+    params.coverageCorrection = coverage;
     params.localBounds = bounds == "local";
     if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
     if (!(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4)) return usage("--bandlimit must be within [0.001, 10000]");
@@ -86,7 +87,7 @@ int main(int argc, char **argv) {
         img.stringAttributes["slf.method"] =
             StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px, %s bounds, light strata %d%s",
                          params.bandlimit, params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
-                         params.coverageCorrection ? "" : ", no coverage correction");
+                         params.coverageCorrection ? ", coverage correction" : "");
         img.channels["V"] = std::move(r.V);
         img.channels["R"] = std::move(r.R);
         img.channels["G"] = std::move(r.G);

@@ -52,7 +52,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     &out.d2max, &out.blend, &out.own})
         c->assign(n, 0.0f);
     const bool anyOccluder = h.d2max >= 0;
-    const LightStrata strata = ComputeLightStrata(L);
+    const GatherContext gather(db);
+    const IrradianceQuadrature irradiance(L);
     std::unique_ptr<DepthBoundsMap> boundsMap;
     if (params.localBounds && anyOccluder) boundsMap = std::make_unique<DepthBoundsMap>(db);
     std::atomic<uint64_t> filtered{0}, nearField{0}, fallbacks{0}, unlit{0}, visitedAll{0}, insideAll{0}, pixels{0};
@@ -105,7 +106,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     bool haveFilter = false;
                     if (shape.useFilter) {
                         GatherStats one;
-                        haveFilter = GatherFiltered(db, strata, x0, d1, d2hi, shape, params, &Vf, &one);
+                        haveFilter = GatherFiltered(gather, x0, d1, d2hi, shape, params, &Vf, &one);
                         out.samples[i] = float(one.inside);
                         out.visited[i] = float(one.visited);
                         gs.visited += one.visited;
@@ -145,7 +146,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                 }
                 V = std::clamp(V, 0.0, 1.0);
                 out.V[i] = float(V);
-                const double e0 = d1 > 0 ? UnshadowedIrradiance(L, p, rc.Normal(i)) / M_PI : 0;
+                const double e0 = d1 > 0 ? irradiance.Irradiance(p, rc.Normal(i)) / M_PI : 0;
                 out.R[i] = float(rc.albedo[0][i] * e0 * V);
                 out.G[i] = float(rc.albedo[1][i] * e0 * V);
                 out.B[i] = float(rc.albedo[2][i] * e0 * V);

@@ -41,7 +41,7 @@ int main(int argc, char **argv) {
         "sample"};
     std::string scenePath, receiversPath, samplesPath, outPath, resolution;
     double spp = -1, nearFactor = 1.1;
-    int64_t mc = -1, nearSpp = 16, seed = 1, threads = 0;
+    int64_t mc = -1, nearSpp = 64, seed = 1, threads = 0;
     bool quiet = false;
     app.add_option("scene", scenePath, "Scene description (TOML, scenes/README.md)")->required();
     app.add_option("--resolution", resolution, "Image size WxH, overriding the scene's camera resolution");
@@ -119,9 +119,10 @@ int main(int argc, char **argv) {
             img.height = rc.height;
             img.stringAttributes["slf.method"] = StringPrintf("stratified Monte Carlo, %lld rays per pixel", (long long)mc);
             std::vector<float> R(V.size(), 0), G(V.size(), 0), B(V.size(), 0);
+            const IrradianceQuadrature irradiance(scene.light);
             for (size_t i = 0; i < V.size(); ++i) {
                 if (!rc.Hit(i)) continue;
-                double e0 = UnshadowedIrradiance(scene.light, rc.Position(i), rc.Normal(i)) / M_PI;
+                double e0 = irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
                 R[i] = float(rc.albedo[0][i] * e0 * V[i]);
                 G[i] = float(rc.albedo[1][i] * e0 * V[i]);
                 B[i] = float(rc.albedo[2][i] * e0 * V[i]);

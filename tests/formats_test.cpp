@@ -12,6 +12,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -198,6 +199,17 @@ void ExpectSameRecord(const slf::SampleRecord &a, const slf::SampleRecord &b, si
     EXPECT_TRUE(SameBits(a.d2, b.d2)) << "record " << i << " d2 " << a.d2 << " vs " << b.d2;
 }
 
+// The cell a ray record belongs in (formats/RAYDB.md section 3), written out
+// here rather than through RayDbHeader::Cell: v cells over the grid bounds,
+// light cells over the light's bounding box [-halfExtent, +halfExtent].
+uint64_t RecordCell(const slf::RayDbHeader &h, const slf::RayRecord &r) {
+    const uint64_t c1 = slf::GridCell(r.v1, h.v1min, h.v1max, h.gridN1);
+    const uint64_t c2 = slf::GridCell(r.v2, h.v2min, h.v2max, h.gridN2);
+    const uint64_t l1 = slf::GridCell(r.y1, -h.light.halfExtent[0], h.light.halfExtent[0], h.lightN1);
+    const uint64_t l2 = slf::GridCell(r.y2, -h.light.halfExtent[1], h.light.halfExtent[1], h.lightN2);
+    return ((l2 * h.lightN1 + l1) * h.gridN2 + c2) * h.gridN1 + c1;
+}
+
 // Byte offsets (formats/SAMPLES.md).
 constexpr size_t kLight = 40;                 // light block in both headers
 constexpr size_t kRecord0 = 176;              // first sample record
@@ -211,8 +223,11 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
     EXPECT_EQ(slf::kSampleHeaderSize, 176u);
     EXPECT_EQ(slf::kSampleRecordSize, 28u);
     EXPECT_EQ(slf::kLightBlockSize, 136u);
-    EXPECT_EQ(slf::kRayDbHeaderSize, 272u);
+    EXPECT_EQ(slf::kRayDbHeaderSize, 280u);
     EXPECT_EQ(slf::kRayDbRecordSize, 24u);
+    EXPECT_EQ(slf::kRayDbMaxGridSide, 16384u);
+    EXPECT_EQ(slf::kRayDbMaxLightCells, 64u);
+    EXPECT_EQ(slf::kRayDbMaxCells, uint64_t(1) << 28);
     EXPECT_EQ(sizeof(slf::RayRecord), 24u);
     const uint8_t sampleMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x53, 0x0d, 0x0a, 0x1a};
     const uint8_t dbMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x44, 0x0d, 0x0a, 0x1a};
@@ -224,6 +239,40 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
 }
 
 TEST(FormatsLayout, DefaultLightIsValid) { EXPECT_EQ(Light().Validate(), ""); }
+
+// Cell(c1, c2, l1, l2) = ((l2 * lightN1 + l1) * gridN2 + c2) * gridN1 + c1
+// (formats/RAYDB.md section 3): v1 fastest, then v2, then y1, then y2.
+TEST(FormatsLayout, CellIndexOrder) {
+    slf::RayDbHeader h;
+    h.gridN1 = 3;
+    h.gridN2 = 2;
+    h.lightN1 = 2;
+    h.lightN2 = 4;
+    EXPECT_EQ(h.CellCount(), 48u);
+    EXPECT_EQ(h.Cell(0, 0, 0, 0), 0u);
+    EXPECT_EQ(h.Cell(1, 0, 0, 0), 1u);
+    EXPECT_EQ(h.Cell(2, 0, 0, 0), 2u);
+    EXPECT_EQ(h.Cell(0, 1, 0, 0), 3u);
+    EXPECT_EQ(h.Cell(0, 0, 1, 0), 6u);
+    EXPECT_EQ(h.Cell(0, 0, 0, 1), 12u);
+    EXPECT_EQ(h.Cell(2, 1, 1, 3), 47u);
+    std::set<uint64_t> all;
+    for (uint32_t l2 = 0; l2 < 4; ++l2)
+        for (uint32_t l1 = 0; l1 < 2; ++l1)
+            for (uint32_t c2 = 0; c2 < 2; ++c2)
+                for (uint32_t c1 = 0; c1 < 3; ++c1) all.insert(h.Cell(c1, c2, l1, l2));
+    EXPECT_EQ(all.size(), 48u);
+    EXPECT_EQ(*all.rbegin(), 47u);
+    // One light cell: the paper's 2D grid, c = c2 * gridN1 + c1.
+    h.lightN1 = h.lightN2 = 1;
+    EXPECT_EQ(h.CellCount(), 6u);
+    EXPECT_EQ(h.Cell(2, 1, 0, 0), 5u);
+    // The largest grid the reader accepts does not overflow.
+    h.gridN1 = h.gridN2 = slf::kRayDbMaxGridSide;
+    h.lightN1 = h.lightN2 = slf::kRayDbMaxLightCells;
+    EXPECT_EQ(h.CellCount(), uint64_t(1) << 40);
+    EXPECT_EQ(h.Cell(16383, 16383, 63, 63), (uint64_t(1) << 40) - 1);
+}
 
 // ---------------------------------------------------------------------------
 // tests/data/tiny.slfs, field by field.
@@ -284,7 +333,8 @@ TEST(FormatsTinySamples, WriterReproducesTheCommittedBytes) {
 }
 
 // ---------------------------------------------------------------------------
-// tests/data/tiny.raydb (bin/builddb tiny.slfs --grid 2x1).
+// tests/data/tiny.raydb (bin/builddb tiny.slfs --grid 2x1; 3 samples give
+// one light cell, so its grid is the paper's 2D grid over (v1, v2)).
 
 TEST(FormatsTinyRayDb, LoadsAndChecks) {
     auto db = slf::RayDatabase::Load(TinyRayDb());
@@ -298,6 +348,9 @@ TEST(FormatsTinyRayDb, LoadsAndChecks) {
     EXPECT_EQ(h.d2max, 2.5);
     EXPECT_EQ(h.gridN1, 2u);
     EXPECT_EQ(h.gridN2, 1u);
+    EXPECT_EQ(h.lightN1, 1u);
+    EXPECT_EQ(h.lightN2, 1u);
+    EXPECT_EQ(h.CellCount(), 2u);
     // Grid bounds enclose every v strictly: v1 in [1/32, 3/16], v2 in [1/16, 3/16].
     EXPECT_LT(h.v1min, 0.03125);
     EXPECT_GT(h.v1min, 0.03);
@@ -317,6 +370,7 @@ TEST(FormatsTinyRayDb, LoadsAndChecks) {
                           h.gridN1 * slf::GridCell(r.v2, h.v2min, h.v2max, h.gridN2),
                       c)
                 << "record " << i;
+            EXPECT_EQ(RecordCell(h, r), c) << "record " << i;
         }
     // d2 bounds: attained, and every occluded record inside them.
     std::set<float> occluded;
@@ -362,20 +416,46 @@ TEST(FormatsTinyRayDb, RawHeaderBytes) {
     EXPECT_EQ(std::memcmp(b.data(), slf::kRayDbMagic, 8), 0);
     EXPECT_EQ(GetAt<uint16_t>(b, 8), 1);
     EXPECT_EQ(GetAt<uint16_t>(b, 10), 0);
-    EXPECT_EQ(GetAt<uint32_t>(b, 12), 272u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 12), 280u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 16), 2u);   // width
+    EXPECT_EQ(GetAt<uint32_t>(b, 20), 1u);   // height
+    EXPECT_EQ(GetAt<uint64_t>(b, 24), 3u);   // count
     EXPECT_EQ(GetAt<uint32_t>(b, 32), 24u);
     EXPECT_EQ(GetAt<uint32_t>(b, 36), 0u);
+    EXPECT_EQ(GetAt<double>(b, 176), 1.5);   // d2min
+    EXPECT_EQ(GetAt<double>(b, 184), 2.5);   // d2max
+    EXPECT_EQ(GetAt<uint32_t>(b, 192), 2u);  // gridN1
+    EXPECT_EQ(GetAt<uint32_t>(b, 196), 1u);  // gridN2
+    EXPECT_EQ(GetAt<uint32_t>(b, 200), 1u);  // lightN1
+    EXPECT_EQ(GetAt<uint32_t>(b, 204), 1u);  // lightN2
+    auto db = slf::RayDatabase::Load(TinyRayDb());
+    EXPECT_EQ(GetAt<double>(b, 208), db->Header().v1min);
+    EXPECT_EQ(GetAt<double>(b, 216), db->Header().v1max);
+    EXPECT_EQ(GetAt<double>(b, 224), db->Header().v2min);
+    EXPECT_EQ(GetAt<double>(b, 232), db->Header().v2max);
+    EXPECT_EQ(db->Header().v1min, 0.031249812499);  // the values RAYDB.md section 8 prints
+    EXPECT_EQ(db->Header().v1max, 0.187500187501);
+    EXPECT_EQ(db->Header().v2min, 0.062499812499);
+    EXPECT_EQ(db->Header().v2max, 0.187500187501);
     // The light block is byte-identical to the sample file's.
     std::vector<uint8_t> s = ReadBytes(TinySamples());
     EXPECT_EQ(std::memcmp(b.data() + kLight, s.data() + kLight, 136), 0);
     // Section offsets follow from the counts (64-byte aligned).
-    EXPECT_EQ(GetAt<uint64_t>(b, 232), 320u);  // cells: align64(272)
-    EXPECT_EQ(GetAt<uint64_t>(b, 240), 384u);  // records: align64(320 + 3 * 8)
-    EXPECT_EQ(GetAt<uint64_t>(b, 248), 512u);  // pixels: align64(384 + 3 * 24)
-    EXPECT_EQ(GetAt<uint64_t>(b, 256), 576u);  // own: align64(512 + 3 * 8)
-    EXPECT_EQ(GetAt<uint64_t>(b, 264), 588u);  // file size: 576 + 3 * 4
+    EXPECT_EQ(GetAt<uint64_t>(b, 240), 320u);  // cells: align64(280)
+    EXPECT_EQ(GetAt<uint64_t>(b, 248), 384u);  // records: align64(320 + 3 * 8)
+    EXPECT_EQ(GetAt<uint64_t>(b, 256), 512u);  // pixels: align64(384 + 3 * 24)
+    EXPECT_EQ(GetAt<uint64_t>(b, 264), 576u);  // own: align64(512 + 3 * 8)
+    EXPECT_EQ(GetAt<uint64_t>(b, 272), 588u);  // file size: 576 + 3 * 4
+    // The tables: cells {0, 1, 3}, pixels {0, 2, 3}, own {0, 1, 2}.
+    EXPECT_EQ(GetAt<uint64_t>(b, 320), 0u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 328), 1u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 336), 3u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 512), 0u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 520), 2u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 528), 3u);
+    for (uint32_t i = 0; i < 3; ++i) EXPECT_EQ(GetAt<uint32_t>(b, 576 + 4 * i), i);
     // Padding is zero.
-    for (size_t i = 272; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 280; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 344; i < 384; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 456; i < 512; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 536; i < 576; ++i) EXPECT_EQ(b[i], 0) << i;
@@ -747,6 +827,8 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
     EXPECT_EQ(g.d2max, w.d2max);
     EXPECT_EQ(g.gridN1, w.gridN1);
     EXPECT_EQ(g.gridN2, w.gridN2);
+    EXPECT_EQ(g.lightN1, w.lightN1);
+    EXPECT_EQ(g.lightN2, w.lightN2);
     EXPECT_EQ(g.v1min, w.v1min);
     EXPECT_EQ(g.v1max, w.v1max);
     EXPECT_EQ(g.v2min, w.v2min);
@@ -754,7 +836,7 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
     if (w.count) {
         EXPECT_EQ(std::memcmp(got.Records(), want.records.data(), w.count * sizeof(slf::RayRecord)), 0);
     }
-    for (uint32_t c = 0; c + 1 < want.cellStart.size(); ++c) {
+    for (uint64_t c = 0; c + 1 < want.cellStart.size(); ++c) {
         EXPECT_EQ(got.CellBegin(c), want.cellStart[c]);
         EXPECT_EQ(got.CellEnd(c), want.cellStart[c + 1]);
     }
@@ -769,14 +851,16 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
 TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     slf::RayDbContent db = HandMadeDb();
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
-    // 272 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
+    // 280 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
     // (7 x 8) -> own 576 (5 x 4) -> 596.
     EXPECT_EQ(bytes.size(), 596u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 232), 320u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 384u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 512u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 576u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 596u);
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 200), 1u);  // lightN1: one light cell
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 204), 1u);  // lightN2
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 384u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 512u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 576u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 272), 596u);
     auto got = slf::RayDatabase::FromBytes(bytes, "hand-made");
     ExpectSameDb(*got, db);
     EXPECT_EQ(got->FileSize(), 596u);
@@ -786,6 +870,137 @@ TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     EXPECT_EQ(ReadBytes(dir / "h.raydb"), bytes);
     auto loaded = slf::RayDatabase::Load(dir / "h.raydb");
     ExpectSameDb(*loaded, db);
+}
+
+// 2x2 light cells, each with a 3x2 v grid: 24 cells. Records are placed by
+// a counting sort on RecordCell; after the round trip every record must lie
+// in the cell its (v1, v2, y1, y2) give.
+TEST(FormatsRayDb, RoundTripWithLightCells) {
+    slf::RayDbContent db;
+    slf::RayDbHeader &h = db.header;
+    h.width = 4;
+    h.height = 3;
+    h.light = RectUniformLight();  // y1 in [-0.75, 0.75], y2 in [-0.125, 0.125]
+    h.gridN1 = 3;
+    h.gridN2 = 2;
+    h.lightN1 = 2;
+    h.lightN2 = 2;
+    h.v1min = -1;
+    h.v1max = 1;
+    h.v2min = -2;
+    h.v2max = 2;
+    ASSERT_EQ(h.CellCount(), 24u);
+
+    // Hand-placed records with their cells worked out by hand:
+    // ((l2 * 2 + l1) * 2 + c2) * 3 + c1.
+    struct Placed {
+        slf::RayRecord r;
+        uint64_t cell;
+    };
+    const Placed placed[] = {
+        {{-0.9f, -1.9f, -0.5f, -0.1f, -1.0f, 2.0f}, 0},   // c (0, 0), l (0, 0)
+        {{0.9f, 1.9f, 0.5f, 0.1f, 1.0f, 2.0f}, 23},       // c (2, 1), l (1, 1)
+        {{0.0f, -1.0f, 0.25f, -0.05f, -1.0f, 3.0f}, 7},   // c (1, 0), l (1, 0)
+        {{-0.5f, 1.0f, -0.3f, 0.06f, 0.5f, 1.0f}, 15},    // c (0, 1), l (0, 1)
+        {{0.2f, 0.0f, 0.0f, 0.0f, -1.0f, 1.0f}, 22},      // y = 0 is in the upper light cells
+        {{-5.0f, 9.0f, -0.75f, 0.125f, 0.25f, 4.0f}, 15},  // clamped: v and y on or past the edges
+    };
+    for (const Placed &p : placed) {
+        EXPECT_EQ(RecordCell(h, p.r), p.cell) << p.r.v1 << " " << p.r.v2 << " " << p.r.y1 << " " << p.r.y2;
+        db.records.push_back(p.r);
+    }
+    uint64_t state = 777;
+    auto rnd = [&] {  // [0, 1)
+        state = state * 6364136223846793005ull + 1442695040888963407ull;
+        return double(state >> 11) / double(uint64_t(1) << 53);
+    };
+    for (int i = 0; i < 600; ++i) {
+        slf::RayRecord r;
+        r.v1 = float(rnd() * 2.4 - 1.2);  // a little past the grid bounds
+        r.v2 = float(rnd() * 4.8 - 2.4);
+        r.y1 = float((rnd() * 2 - 1) * 0.75);
+        r.y2 = float((rnd() * 2 - 1) * 0.125);
+        r.d1 = float(0.1 + rnd() * 10);
+        r.d2 = i % 3 == 0 ? slf::kUnoccluded : float(rnd()) * r.d1;
+        db.records.push_back(r);
+    }
+    h.count = db.records.size();
+    h.d2min = h.d2max = -1;
+    for (const slf::RayRecord &r : db.records)
+        if (r.d2 >= 0) {
+            h.d2min = h.d2min < 0 ? r.d2 : std::min<double>(h.d2min, r.d2);
+            h.d2max = std::max<double>(h.d2max, r.d2);
+        }
+
+    // Counting sort by cell (stable); pixels assigned at random.
+    std::vector<slf::RayRecord> unsorted = db.records;
+    db.cellStart.assign(h.CellCount() + 1, 0);
+    for (const slf::RayRecord &r : unsorted) ++db.cellStart[RecordCell(h, r) + 1];
+    for (uint64_t c = 0; c < h.CellCount(); ++c) db.cellStart[c + 1] += db.cellStart[c];
+    std::vector<uint64_t> fill(db.cellStart.begin(), db.cellStart.end() - 1), sortedPos(unsorted.size());
+    for (size_t i = 0; i < unsorted.size(); ++i) {
+        sortedPos[i] = fill[RecordCell(h, unsorted[i])]++;
+        db.records[sortedPos[i]] = unsorted[i];
+    }
+    const uint32_t pixels = h.width * h.height;
+    std::vector<std::vector<uint32_t>> byPixel(pixels);
+    for (size_t i = 0; i < unsorted.size(); ++i) byPixel[uint32_t(rnd() * pixels)].push_back(uint32_t(sortedPos[i]));
+    db.pixelStart.assign(1, 0);
+    for (const auto &own : byPixel) {
+        db.ownIndex.insert(db.ownIndex.end(), own.begin(), own.end());
+        db.pixelStart.push_back(db.ownIndex.size());
+    }
+
+    std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 192), 3u);
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 196), 2u);
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 200), 2u);
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 204), 2u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 576u);  // align64(320 + 25 x 8)
+    TempDir dir;
+    slf::WriteRayDatabase(dir / "l.raydb", db);
+    EXPECT_EQ(ReadBytes(dir / "l.raydb"), bytes);
+    auto got = slf::RayDatabase::Load(dir / "l.raydb");
+    ExpectSameDb(*got, db);
+    const slf::RayDbHeader &g = got->Header();
+    ASSERT_EQ(g.CellCount(), 24u);
+    ASSERT_EQ(got->CellEnd(23), h.count);
+
+    // Every record lies in the cell its (v, y) give; all 24 cells are used.
+    for (uint64_t c = 0; c < g.CellCount(); ++c) {
+        EXPECT_LT(got->CellBegin(c), got->CellEnd(c)) << "cell " << c << " is empty";
+        for (uint64_t i = got->CellBegin(c); i < got->CellEnd(c); ++i) {
+            const slf::RayRecord &r = got->Records()[i];
+            EXPECT_EQ(RecordCell(g, r), c) << "record " << i;
+            EXPECT_EQ(g.Cell(slf::GridCell(r.v1, g.v1min, g.v1max, g.gridN1),
+                             slf::GridCell(r.v2, g.v2min, g.v2max, g.gridN2),
+                             slf::GridCell(r.y1, -g.light.halfExtent[0], g.light.halfExtent[0], g.lightN1),
+                             slf::GridCell(r.y2, -g.light.halfExtent[1], g.light.halfExtent[1], g.lightN2)),
+                      c)
+                << "record " << i;
+        }
+    }
+    // The hand-placed records are found in their cells.
+    for (const Placed &p : placed) {
+        bool found = false;
+        for (uint64_t i = got->CellBegin(p.cell); i < got->CellEnd(p.cell); ++i)
+            found |= std::memcmp(&got->Records()[i], &p.r, sizeof p.r) == 0;
+        EXPECT_TRUE(found) << "cell " << p.cell;
+    }
+    // A v1 row within one light cell is one contiguous run of records.
+    for (uint32_t l2 = 0; l2 < 2; ++l2)
+        for (uint32_t l1 = 0; l1 < 2; ++l1)
+            for (uint32_t c2 = 0; c2 < 2; ++c2)
+                for (uint64_t i = got->CellBegin(g.Cell(0, c2, l1, l2)); i < got->CellEnd(g.Cell(2, c2, l1, l2)); ++i) {
+                    const slf::RayRecord &r = got->Records()[i];
+                    EXPECT_EQ(slf::GridCell(r.v2, g.v2min, g.v2max, 2), c2) << "record " << i;
+                    EXPECT_EQ(slf::GridCell(r.y1, -0.75, 0.75, 2), l1) << "record " << i;
+                    EXPECT_EQ(slf::GridCell(r.y2, -0.125, 0.125, 2), l2) << "record " << i;
+                }
+    // The own index still names each record's casting pixel.
+    for (uint32_t p = 0; p < pixels; ++p)
+        EXPECT_EQ(std::vector<uint32_t>(got->OwnBegin(p), got->OwnEnd(p)), byPixel[p]) << "pixel " << p;
 }
 
 TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
@@ -855,8 +1070,12 @@ TEST_F(FormatsRayDbReject, EmptyMagicVersionHeaderSize) {
     Expect(b, "format version 2.0; this build reads 1.x");
     b = tiny;
     PutAt<uint32_t>(b, 12, 176);
-    Expect(b, "header size 176; version 1.0 has 272");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 272 bytes)");
+    Expect(b, "offset 0xc: header size 176; version 1.0 has 280");
+    b = tiny;
+    PutAt<uint32_t>(b, 12, 272);  // the header size before light cells were added
+    Expect(b, "header size 272; version 1.0 has 280");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 280 bytes)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 279), "offset 0x117: truncated header (279 of 280 bytes)");
 }
 
 TEST_F(FormatsRayDbReject, EveryTruncationThrows) {
@@ -915,28 +1134,85 @@ TEST_F(FormatsRayDbReject, DepthBounds) {
 TEST_F(FormatsRayDbReject, GridSizeAndBounds) {
     std::vector<uint8_t> b = tiny;
     PutAt<uint32_t>(b, 192, 0);
-    Expect(b, "grid size 0x1 out of range (1..16384 per side)");
+    Expect(b, "offset 0xc0: grid size 0x1 out of range (1..16384 per side)");
     b = tiny;
     PutAt<uint32_t>(b, 196, 16385);
-    Expect(b, "grid size 2x16385 out of range");
+    Expect(b, "offset 0xc0: grid size 2x16385 out of range");
     b = tiny;
-    PutAt<double>(b, 208, GetAt<double>(b, 200));  // v1max = v1min
-    Expect(b, "grid bounds must be finite with max > min");
+    PutAt<double>(b, 216, GetAt<double>(b, 208));  // v1max = v1min
+    Expect(b, "offset 0xd0: grid bounds must be finite with max > min");
     b = tiny;
-    PutAt<double>(b, 216, -std::numeric_limits<double>::infinity());
-    Expect(b, "grid bounds must be finite");
+    PutAt<double>(b, 208, GetAt<double>(b, 216) + 1);  // v1min > v1max
+    Expect(b, "offset 0xd0: grid bounds must be finite with max > min");
+    b = tiny;
+    PutAt<double>(b, 224, -std::numeric_limits<double>::infinity());  // v2min
+    Expect(b, "offset 0xd0: grid bounds must be finite");
+    b = tiny;
+    PutAt<double>(b, 232, std::nan(""));  // v2max
+    Expect(b, "offset 0xd0: grid bounds must be finite");
     b = tiny;
     PutAt<uint32_t>(b, 192, 8);  // 8 cells: the table grows to 72 bytes, records move
-    Expect(b, "records offset 384, but the counts give 448");
+    Expect(b, "offset 0xf8: records offset 384, but the counts give 448");
+}
+
+TEST_F(FormatsRayDbReject, LightCellsOutOfRange) {
+    auto with = [&](uint32_t m1, uint32_t m2) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint32_t>(b, 200, m1);
+        PutAt<uint32_t>(b, 204, m2);
+        return b;
+    };
+    Expect(with(0, 1), "db: offset 0xc8: light cells 0x1 out of range (1..64 per side)");
+    Expect(with(1, 0), "offset 0xc8: light cells 1x0 out of range (1..64 per side)");
+    Expect(with(65, 1), "offset 0xc8: light cells 65x1 out of range (1..64 per side)");
+    Expect(with(1, 0xffffffffu), "offset 0xc8: light cells 1x4294967295 out of range");
+    // In range, the light cells multiply the cell count: 2 x 1 x 2 x 3 = 12
+    // cells, a cell table of 104 bytes, so the records move to 448.
+    Expect(with(2, 3), "offset 0xf8: records offset 384, but the counts give 448");
+    Expect(with(64, 64), "records offset 384, but the counts give");
+    // The grid size is checked first.
+    std::vector<uint8_t> b = with(0, 0);
+    PutAt<uint32_t>(b, 192, 0);
+    Expect(b, "offset 0xc0: grid size 0x1 out of range");
+    // And the light cells before the grid bounds.
+    b = with(0, 0);
+    PutAt<double>(b, 216, GetAt<double>(b, 208));
+    Expect(b, "offset 0xc8: light cells 0x0 out of range");
+}
+
+TEST_F(FormatsRayDbReject, TooManyCells) {
+    auto with = [&](uint32_t n1, uint32_t n2, uint32_t m1, uint32_t m2) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint32_t>(b, 192, n1);
+        PutAt<uint32_t>(b, 196, n2);
+        PutAt<uint32_t>(b, 200, m1);
+        PutAt<uint32_t>(b, 204, m2);
+        return b;
+    };
+    // 2^29 cells, each side in range.
+    Expect(with(16384, 16384, 2, 1), "db: offset 0xc0: 536870912 grid cells exceed the limit 268435456");
+    Expect(with(16384, 16384, 64, 64), "offset 0xc0: 1099511627776 grid cells exceed the limit 268435456");
+    Expect(with(4096, 4096, 4, 5), "offset 0xc0: 335544320 grid cells exceed the limit");
+    Expect(with(1, 1, 64, 64), "records offset 384");  // 4096 cells: fine
+    // Exactly 2^28 cells is allowed: the check passes and the (then huge)
+    // cell table moves the records to align64(320 + 8 (2^28 + 1)).
+    const uint64_t records = ((320 + 8 * ((uint64_t(1) << 28) + 1)) + 63) / 64 * 64;
+    Expect(with(16384, 16384, 1, 1), "offset 0xf8: records offset 384, but the counts give " + std::to_string(records));
+    Expect(with(16384, 1024, 4, 4), "records offset 384, but the counts give " + std::to_string(records));
+    // Out-of-range sides are reported as such, not as too many cells.
+    Expect(with(16384, 16384, 65, 1), "offset 0xc8: light cells 65x1 out of range");
 }
 
 TEST_F(FormatsRayDbReject, SectionOffsets) {
     const char *what[5] = {"cell table offset", "records offset", "pixel table offset", "own-index offset",
                            "file size"};
+    const char *at[5] = {"offset 0xf0: ", "offset 0xf8: ", "offset 0x100: ", "offset 0x108: ", "offset 0x110: "};
     for (int i = 0; i < 5; ++i) {
         std::vector<uint8_t> b = tiny;
-        PutAt<uint64_t>(b, 232 + 8 * i, GetAt<uint64_t>(b, 232 + 8 * i) + 64);
-        Expect(b, what[i]);
+        const uint64_t good = GetAt<uint64_t>(b, 240 + 8 * i);
+        PutAt<uint64_t>(b, 240 + 8 * i, good + 64);
+        Expect(b, std::string(at[i]) + what[i] + " " + std::to_string(good + 64) + ", but the counts give " +
+                      std::to_string(good));
     }
 }
 

@@ -16,7 +16,7 @@ int main(int argc, char **argv) {
                  "slf-compare"};
     std::string refPath, testPath, channel = "V", heatmap, label;
     double full = 0.1;
-    bool csv = false;
+    bool csv = false, check = false;
     app.add_option("reference", refPath, "Reference OpenEXR")->required();
     app.add_option("test", testPath, "OpenEXR to evaluate")->required();
     app.add_option("--channel", channel, "Channel to compare")->capture_default_str();
@@ -24,6 +24,9 @@ int main(int argc, char **argv) {
     app.add_option("--heat-full", full, "Error shown as white in the heat map")->capture_default_str();
     app.add_option("--label", label, "Name printed at the start of the line");
     app.add_flag("--csv", csv, "Print label,rmse,max,p99,frac05,pixels as CSV");
+    app.add_flag("--check", check,
+                 "Also require every channel of TEST to be finite and the compared channel to\n"
+                 "lie within [0, 1]; exit 1 otherwise");
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     try {
         FloatImage ref = ReadExr(refPath), test = ReadExr(testPath);
@@ -45,6 +48,17 @@ int main(int argc, char **argv) {
             std::vector<float> err(a.size());
             for (size_t i = 0; i < a.size(); ++i) err[i] = std::fabs(a[i] - b[i]);
             WritePng(heatmap, ref.width, ref.height, 3, HeatMap(err, float(full)));
+        }
+        if (check) {
+            uint64_t bad = 0, outside = 0;
+            for (const auto &[name, data] : test.channels)
+                for (float v : data) bad += !std::isfinite(v);
+            for (float v : b) outside += !(v >= 0 && v <= 1);
+            if (bad || outside) {
+                fprintf(stderr, "slf-compare: %s: %llu non-finite values, %llu values of %s outside [0, 1]\n",
+                        testPath.c_str(), (unsigned long long)bad, (unsigned long long)outside, channel.c_str());
+                return 1;
+            }
         }
         return nonFinite ? 1 : 0;
     } catch (const std::exception &e) {

@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# End to end on the grid scene (issue 2): sample -> builddb -> reconstruct
+# from 1 ray per pixel must beat stratified Monte Carlo at 16 rays per pixel
+# in RMSE against a 1024-ray reference at the same receivers; no NaN; V in
+# [0, 1]. Also a sloped receiver under two occluder layers (the nearest-to-
+# light validity rule) and the pipeline through pipes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${BIN:-bin}
+RES=${E2E_RESOLUTION:-256x256}
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+fail=0
+
+rmse() { "$BIN/slf-compare" "$1" "$2" --csv --check | cut -d, -f2; }
+less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
+check() {  # name, command...
+    local name=$1
+    shift
+    if "$@"; then echo "PASS $name"; else echo "FAIL $name"; fail=1; fi
+}
+
+# Grid scene: ours at 1 spp against MC 16, both against MC 1024.
+S=scenes/grids.toml
+"$BIN/sample" $S --resolution $RES --mc 1024 --receivers "$tmp/r.exr" -o "$tmp/ref.exr" -q
+"$BIN/sample" $S --resolution $RES --mc 16 --receivers "$tmp/r.exr" -o "$tmp/mc16.exr" -q
+"$BIN/sample" $S --resolution $RES --spp 1 --receivers "$tmp/r.exr" --samples - -q |
+    "$BIN/builddb" - -o "$tmp/db.raydb" -q
+"$BIN/reconstruct" "$tmp/db.raydb" --receivers "$tmp/r.exr" -o "$tmp/v.exr" -q
+ours=$(rmse "$tmp/ref.exr" "$tmp/v.exr")
+mc16=$(rmse "$tmp/ref.exr" "$tmp/mc16.exr")
+echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
+check "grids: 1-spp reconstruction beats MC16 in RMSE" less_than "$ours" "$mc16"
+check "grids: no NaN, V in [0, 1]" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v.exr" --check
+
+# Rerunning with another bandlimit works from the same database.
+"$BIN/reconstruct" "$tmp/db.raydb" --receivers "$tmp/r.exr" --bandlimit 8 -o "$tmp/v8.exr" -q
+check "grids: --bandlimit 8 rerun is valid" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v8.exr" --check
+
+# Two occluder layers over a sloped receiver.
+S=tests/scenes/layers.toml
+"$BIN/sample" $S --mc 1024 --receivers "$tmp/lr.exr" -o "$tmp/lref.exr" -q
+"$BIN/sample" $S --mc 16 --receivers "$tmp/lr.exr" -o "$tmp/lmc16.exr" -q
+"$BIN/sample" $S --spp 2 --receivers "$tmp/lr.exr" --samples "$tmp/ls.bin" -q
+"$BIN/builddb" "$tmp/ls.bin" -o "$tmp/ldb.raydb" -q
+"$BIN/reconstruct" "$tmp/ldb.raydb" --receivers "$tmp/lr.exr" -o "$tmp/lv.exr" -q
+ours=$(rmse "$tmp/lref.exr" "$tmp/lv.exr")
+mc16=$(rmse "$tmp/lref.exr" "$tmp/lmc16.exr")
+echo "layers: ours (2 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
+check "layers: sloped receiver under two layers beats MC16" less_than "$ours" "$mc16"
+check "layers: rmse below 0.05" less_than "$ours" 0.05
+
+exit $fail

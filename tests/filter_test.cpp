@@ -1,0 +1,444 @@
+// The reconstruction math against brute force (METHOD.md section 6):
+// flatland scenes (occluders that are infinite strips along the light's
+// second axis) where visibility and the exact V are computed analytically,
+// sampled with the sampler's own stratification, then run through the real
+// builddb and reconstruct code. These pin every sign and scale of the
+// sheared filter.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "build.h"
+#include "filter.h"
+#include "raydb.h"
+#include "reconstruct.h"
+#include "sequence.h"
+
+namespace {
+
+using namespace slf;
+
+struct Segment {
+    double depth, lo, hi;  // blocks lateral x1 in [lo, hi] at this depth
+};
+
+// A flatland world: light at the origin facing +z, receivers on the plane at
+// depth d1, occluders are strips x1 in [lo, hi] at some depth, unbounded in x2.
+struct Flatland {
+    Light light;
+    double d1 = 4;
+    uint32_t width = 240, height = 8;
+    double xLo = -2, xHi = 2;
+    std::vector<Segment> segments;
+    // Periodic pattern instead of segments (parallel-plane case): bars of
+    // width barWidth every period, at depth periodicDepth.
+    double period = 0, barWidth = 0, periodicDepth = 0;
+
+    Flatland(LightShape shape, LightProfile profile) {
+        light.centre = {0, 0, 0};
+        light.e1 = {1, 0, 0};
+        light.e2 = {0, 1, 0};
+        light.n = {0, 0, 1};
+        light.shape = shape;
+        light.profile = profile;
+        light.halfExtent[0] = light.halfExtent[1] = 0.5;
+        light.sigma = profile == LightProfile::Gaussian ? 0.25 : 0;
+    }
+
+    double PixelX(uint32_t i) const { return xLo + (i + 0.5) * (xHi - xLo) / width; }
+    double PixelY(uint32_t j) const { return (j + 0.5 - height / 2.0) * (xHi - xLo) / width; }
+    double Footprint() const { return (xHi - xLo) / width; }
+
+    // Depth of the blocking hit nearest the light on the ray from the
+    // receiver at lateral x to the light point y, or -1.
+    double FirstHit(double x, double y) const {
+        double best = -1;
+        for (const Segment &s : segments) {
+            const double u = y + (x - y) * s.depth / d1;
+            if (u >= s.lo && u <= s.hi && (best < 0 || s.depth < best)) best = s.depth;
+        }
+        if (period > 0) {
+            const double u = y + (x - y) * periodicDepth / d1;
+            const double m = u - period * std::floor(u / period);
+            if (m < barWidth && (best < 0 || periodicDepth < best)) best = periodicDepth;
+        }
+        return best;
+    }
+
+    // Exact V by dense quadrature over y1 (the strips make y2 irrelevant
+    // except through the profile, which is separable for a rectangle).
+    double ExactV(double x) const {
+        const int n = 20000;
+        double num = 0, den = 0;
+        const double a = light.halfExtent[0];
+        for (int k = 0; k < n; ++k) {
+            const double y = -a + (k + 0.5) * 2 * a / n;
+            const double w = light.profile == LightProfile::Gaussian ? std::exp(-y * y / (2 * light.sigma * light.sigma)) : 1;
+            den += w;
+            if (FirstHit(x, y) < 0) num += w;
+        }
+        return num / den;
+    }
+
+    Receivers MakeReceivers() const {
+        Receivers rc;
+        rc.Resize(width, height);
+        rc.light = light;
+        for (uint32_t j = 0; j < height; ++j)
+            for (uint32_t i = 0; i < width; ++i) {
+                const size_t p = size_t(j) * width + i;
+                rc.mask[p] = 1;
+                rc.P[0][p] = float(PixelX(i));
+                rc.P[1][p] = float(PixelY(j));
+                rc.P[2][p] = float(d1);
+                rc.N[2][p] = -1;
+                for (int k = 0; k < 3; ++k) rc.albedo[k][p] = 0.5f;
+                rc.footprint[0][p] = rc.footprint[1][p] = float(Footprint());
+            }
+        return rc;
+    }
+
+    SampleRecord Trace(uint32_t pixel, double x1, double x2, double u, double v) const {
+        double y1, y2;
+        WarpToLight(light, u, v, &y1, &y2);
+        const double hit = FirstHit(x1, y1);
+        return {pixel, float(x1), float(x2), float(d1), float(y1), float(y2), hit < 0 ? kUnoccluded : float(hit)};
+    }
+
+    // Sparse samples with the sampler's image-wide stratification.
+    SampleFile Sparse(double spp, uint32_t seed) const {
+        SampleFile sf;
+        sf.header.width = width;
+        sf.header.height = height;
+        sf.header.light = light;
+        for (uint32_t j = 0; j < height; ++j)
+            for (uint32_t i = 0; i < width; ++i) {
+                uint64_t first;
+                uint32_t count;
+                SparseShare(MortonIndex(i, j), spp, &first, &count);
+                for (uint32_t k = 0; k < count; ++k) {
+                    double u, v;
+                    SobolPoint2D(uint32_t(first + k), seed, &u, &v);
+                    sf.records.push_back(Trace(j * width + i, PixelX(i), PixelY(j), u, v));
+                }
+            }
+        sf.header.count = sf.records.size();
+        return sf;
+    }
+
+    // Stratified Monte Carlo with n rays per pixel, as `sample --mc`.
+    std::vector<double> MonteCarlo(uint32_t n, uint32_t seed) const {
+        std::vector<double> V(size_t(width) * height);
+        for (uint32_t j = 0; j < height; ++j)
+            for (uint32_t i = 0; i < width; ++i) {
+                const uint32_t pixel = j * width + i;
+                double num = 0, den = 0;
+                for (uint32_t k = 0; k < n; ++k) {
+                    double u, v, y1, y2;
+                    SobolPoint2D(k, Hash32(pixel ^ Hash32(seed)), &u, &v);
+                    WarpToLight(light, u, v, &y1, &y2);
+                    const double w = light.Profile(y1, y2);
+                    den += w;
+                    if (FirstHit(PixelX(i), y1) < 0) num += w;
+                }
+                V[pixel] = den > 0 ? num / den : 0;
+            }
+        return V;
+    }
+};
+
+std::unique_ptr<RayDatabase> MakeDatabase(const SampleFile &sf) {
+    RayDbContent content = BuildRayDatabase(sf, BuildOptions());
+    return RayDatabase::FromBytes(EncodeRayDatabase(content), "flatland");
+}
+
+struct Errors {
+    double rmse = 0, maxAbs = 0;
+};
+
+template <typename Get>
+Errors ErrorsAgainstExact(const Flatland &f, Get get) {
+    Errors e;
+    double sum = 0;
+    size_t n = 0;
+    for (uint32_t i = 0; i < f.width; ++i) {
+        const double exact = f.ExactV(f.PixelX(i));
+        for (uint32_t j = 0; j < f.height; ++j) {
+            const double d = get(j * f.width + i) - exact;
+            sum += d * d;
+            e.maxAbs = std::max(e.maxAbs, std::fabs(d));
+            ++n;
+        }
+    }
+    e.rmse = std::sqrt(sum / n);
+    return e;
+}
+
+void AddRandomSegments(Flatland &f, int count, double depthLo, double depthHi, uint32_t seed) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int i = 0; i < count; ++i) {
+        const double depth = depthLo + (depthHi - depthLo) * u(rng);
+        const double c = -3 + 6 * u(rng), w = 0.03 + 0.2 * u(rng);
+        f.segments.push_back({depth, c - w / 2, c + w / 2});
+    }
+}
+
+struct Result {
+    Errors ours, mc16;
+    ReconstructStats stats;
+};
+
+Result RunFlatland(const Flatland &f, double spp, const FilterParams &params) {
+    auto db = MakeDatabase(f.Sparse(spp, 7));
+    Receivers rc = f.MakeReceivers();
+    Result r;
+    ReconstructOutput out = Reconstruct(*db, rc, params, &r.stats);
+    for (float v : out.V) EXPECT_TRUE(std::isfinite(v) && v >= 0 && v <= 1);
+    r.ours = ErrorsAgainstExact(f, [&](size_t p) { return double(out.V[p]); });
+    std::vector<double> mc = f.MonteCarlo(16, 3);
+    r.mc16 = ErrorsAgainstExact(f, [&](size_t p) { return mc[p]; });
+    return r;
+}
+
+// Random occluder segments in a depth band (the paper's Fig. 7).
+TEST(FilterFlatland, RandomSegmentsBeatMonteCarlo16) {
+    for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
+        Flatland f(LightShape::Rectangle, profile);
+        AddRandomSegments(f, 40, 1.6, 2.4, 11);
+        FilterParams params;
+        params.localBounds = false;  // the flatland check of the wedge itself
+        // Flatland's best bandlimit (DISABLED_BandlimitScan): one axis of
+        // filtering leaves more samples per filter than in 3D.
+        params.bandlimit = 4;
+        Result r = RunFlatland(f, 1, params);
+        SCOPED_TRACE(profile == LightProfile::Uniform ? "uniform light" : "gaussian light");
+        printf("flatland %s: ours rmse %.4f max %.4f, MC16 rmse %.4f max %.4f, %.0f samples per filter\n",
+               profile == LightProfile::Uniform ? "uniform" : "gaussian", r.ours.rmse, r.ours.maxAbs, r.mc16.rmse,
+               r.mc16.maxAbs, double(r.stats.inside) / r.stats.pixels);
+        EXPECT_LT(r.ours.rmse, 0.8 * r.mc16.rmse);
+        EXPECT_LT(r.ours.rmse, 0.035);
+    }
+}
+
+TEST(FilterFlatland, DISABLED_BandlimitScan) {
+    for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian})
+        for (bool local : {false, true})
+            for (double spp : {1.0, 4.0})
+                for (double bl : {1.0, 1.5, 2.0, 3.0, 4.0, 6.0}) {
+                    Flatland f(LightShape::Rectangle, profile);
+                    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+                    FilterParams params;
+                    params.localBounds = local;
+                    params.bandlimit = bl;
+                    Result r = RunFlatland(f, spp, params);
+                    printf("%s local=%d spp %g bandlimit %.1f: ours %.4f (max %.3f) mc16 %.4f, %.0f per filter\n",
+                           profile == LightProfile::Uniform ? "uniform " : "gaussian", local, spp, bl, r.ours.rmse,
+                           r.ours.maxAbs, r.mc16.rmse, double(r.stats.inside) / r.stats.pixels);
+                }
+}
+
+// A wrong sign or scale of the shear shows at once: flipping the shear's
+// sign (sampling the mirror image of the light field) must do far worse.
+TEST(FilterFlatland, ShearSignMatters) {
+    Flatland f(LightShape::Rectangle, LightProfile::Uniform);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    Receivers rc = f.MakeReceivers();
+    FilterParams params;
+    params.localBounds = false;
+    const GatherContext ctx(*db);
+    auto errorWith = [&](double shearScale) {
+        double sum = 0;
+        size_t n = 0;
+        const RayDbHeader &h = db->Header();
+        for (uint32_t i = 0; i < f.width; ++i) {
+            const uint32_t j = f.height / 2;
+            const double x0[2] = {f.PixelX(i), f.PixelY(j)};
+            const double fp[2] = {f.Footprint(), f.Footprint()};
+            FilterShape shape = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, params);
+            shape.shear[0] *= shearScale;
+            shape.shear[1] *= shearScale;
+            double V = 0;
+            if (!GatherFiltered(ctx, x0, f.d1, h.d2max, shape, params, &V, nullptr)) V = 1;
+            const double d = V - f.ExactV(x0[0]);
+            sum += d * d;
+            ++n;
+        }
+        return std::sqrt(sum / n);
+    };
+    const double right = errorWith(1), flipped = errorWith(-1), unsheared = errorWith(0);
+    printf("shear: correct %.4f, flipped %.4f, none %.4f\n", right, flipped, unsheared);
+    EXPECT_LT(right * 2, flipped);
+    EXPECT_LT(right * 1.5, unsheared);
+}
+
+// Parallel-plane occluder (Soler-Sillion): V is the convolution of the
+// pattern with the scaled light, exact for any filter width; a periodic
+// pattern with an exact reference.
+TEST(FilterFlatland, ParallelPlaneMatchesConvolution) {
+    for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
+        Flatland f(LightShape::Rectangle, profile);
+        f.period = 0.3;
+        f.barWidth = 0.12;
+        f.periodicDepth = 2.0;
+        FilterParams params;
+        Result r = RunFlatland(f, 1, params);
+        printf("parallel plane %s: ours rmse %.4f max %.4f, MC16 rmse %.4f\n",
+               profile == LightProfile::Uniform ? "uniform" : "gaussian", r.ours.rmse, r.ours.maxAbs, r.mc16.rmse);
+        EXPECT_LT(r.ours.rmse, 0.02);
+        EXPECT_LT(r.ours.maxAbs, 0.08);
+        EXPECT_LT(r.ours.rmse, r.mc16.rmse / 2);
+    }
+}
+
+// The analytic uniform-light convolution of a bar pattern, against the
+// dense quadrature used as the reference above.
+TEST(FilterFlatland, QuadratureReferenceIsExact) {
+    Flatland f(LightShape::Rectangle, LightProfile::Uniform);
+    f.period = 0.3;
+    f.barWidth = 0.12;
+    f.periodicDepth = 2.0;
+    const double t = f.periodicDepth / f.d1, a = f.light.halfExtent[0];
+    auto blockedUpTo = [&](double u) {  // measure of bars in (-inf, u], relative to 0
+        const double k = std::floor(u / f.period), m = u - k * f.period;
+        return k * f.barWidth + std::min(m, f.barWidth);
+    };
+    for (double x : {-1.3, -0.2, 0.0, 0.37, 1.1}) {
+        // u = y (1 - t) + x t is uniform over an interval of length 2a(1 - t).
+        const double lo = x * t - a * (1 - t), hi = x * t + a * (1 - t);
+        const double exact = 1 - (blockedUpTo(hi) - blockedUpTo(lo)) / (hi - lo);
+        EXPECT_NEAR(f.ExactV(x), exact, 2e-4) << "x = " << x;
+    }
+}
+
+// Degenerate filter shapes never give NaN or Inf (METHOD.md section 4).
+TEST(FilterShape, DegenerateCases) {
+    Light L;
+    L.halfExtent[0] = L.halfExtent[1] = 0.5;
+    FilterParams params;
+    const double fp[2] = {0.01, 0.02};
+    // All occluders at one depth: unbounded width, clamped.
+    FilterShape same = ComputeFilterShape(4, fp, 2, 2, L, params);
+    ASSERT_TRUE(same.useFilter);
+    for (int k = 0; k < 2; ++k) {
+        EXPECT_TRUE(std::isfinite(same.halfWidth[k]));
+        EXPECT_LE(same.halfWidth[k], params.maxRadiusPixels * fp[k] + 1e-12);
+        EXPECT_TRUE(std::isfinite(same.primalScale[k]));
+        EXPECT_DOUBLE_EQ(same.shear[k], 1.0);  // s = d2 / (d1 - d2)
+    }
+    // Receiver approaching the occluders from below: finite, and blended to MC.
+    for (double eps : {1e-1, 1e-4, 1e-9, 1e-15}) {
+        FilterShape near = ComputeFilterShape(3 * (1 + eps), fp, 1, 3, L, params);
+        for (int k = 0; k < 2; ++k) {
+            EXPECT_TRUE(std::isfinite(near.halfWidth[k]) && near.halfWidth[k] > 0);
+            EXPECT_TRUE(std::isfinite(near.shear[k]));
+            EXPECT_TRUE(std::isfinite(near.primalScale[k]));
+        }
+        EXPECT_GE(near.blendT, 0);
+        EXPECT_LE(near.blendT, 1);
+        if (eps < 1e-3) {
+            EXPECT_LT(near.blendT, 0.01);
+        }
+    }
+    // Inside the occluder range: Monte Carlo only.
+    EXPECT_FALSE(ComputeFilterShape(2.5, fp, 1, 3, L, params).useFilter);
+    EXPECT_FALSE(ComputeFilterShape(3, fp, 1, 3, L, params).useFilter);
+    // primalScale < 1: the simple, unsheared pixel filter.
+    params.bandlimit = 1000;
+    FilterShape simple = ComputeFilterShape(4, fp, 0.5, 3.5, L, params);
+    for (int k = 0; k < 2; ++k) {
+        EXPECT_FALSE(simple.sheared[k]);
+        EXPECT_EQ(simple.shear[k], 0);
+        EXPECT_DOUBLE_EQ(simple.halfWidth[k], fp[k] / 2);
+    }
+}
+
+// No occluder anywhere: exactly 1. Everything occluded: exactly 0.
+TEST(FilterFlatland, FullyLitAndFullyOccludedAreExact) {
+    Flatland lit(LightShape::Disc, LightProfile::Gaussian);
+    auto db = MakeDatabase(lit.Sparse(1, 1));
+    ReconstructOutput out = Reconstruct(*db, lit.MakeReceivers(), FilterParams(), nullptr);
+    for (float v : out.V) EXPECT_EQ(v, 1.0f);
+    Flatland dark(LightShape::Disc, LightProfile::Gaussian);
+    dark.segments.push_back({2.0, -100, 100});
+    for (bool local : {true, false}) {
+        FilterParams params;
+        params.localBounds = local;
+        auto db2 = MakeDatabase(dark.Sparse(1, 1));
+        ReconstructOutput o2 = Reconstruct(*db2, dark.MakeReceivers(), params, nullptr);
+        for (float v : o2.V) EXPECT_EQ(v, 0.0f);
+        for (const auto *c : {&o2.samples, &o2.primalScale, &o2.d2min, &o2.d2max, &o2.blend, &o2.R})
+            for (float v : *c) EXPECT_TRUE(std::isfinite(v));
+    }
+}
+
+// Fractional rates: one pixel in four still reconstructs, without holes.
+TEST(FilterFlatland, QuarterSampleRateHasNoHoles) {
+    Flatland f(LightShape::Rectangle, LightProfile::Gaussian);
+    AddRandomSegments(f, 30, 1.6, 2.4, 5);
+    auto db = MakeDatabase(f.Sparse(0.25, 7));
+    EXPECT_NEAR(double(db->Header().count), f.width * f.height / 4.0, 1.0);
+    ReconstructStats stats;
+    ReconstructOutput out = Reconstruct(*db, f.MakeReceivers(), FilterParams(), &stats);
+    Errors e = ErrorsAgainstExact(f, [&](size_t p) { return double(out.V[p]); });
+    printf("quarter rate: rmse %.4f max %.4f\n", e.rmse, e.maxAbs);
+    EXPECT_LT(e.rmse, 0.06);
+}
+
+// Disc-rectangle intersection area against a fine grid count.
+TEST(LightCoverage, DiscRectangleAreaMatchesGridCount) {
+    const double R = 0.7;
+    std::mt19937 rng(3);
+    std::uniform_real_distribution<double> u(-1.2, 1.2);
+    for (int trial = 0; trial < 40; ++trial) {
+        double x0 = u(rng), x1 = u(rng), y0 = u(rng), y1 = u(rng);
+        if (x0 > x1) std::swap(x0, x1);
+        if (y0 > y1) std::swap(y0, y1);
+        const int n = 800;
+        double count = 0;
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < n; ++j) {
+                const double x = x0 + (i + 0.5) * (x1 - x0) / n, y = y0 + (j + 0.5) * (y1 - y0) / n;
+                if (x * x + y * y <= R * R) count += 1;
+            }
+        const double grid = count * (x1 - x0) * (y1 - y0) / (double(n) * n);
+        EXPECT_NEAR(DiscRectangleArea(R, x0, x1, y0, y1), grid, 2e-3 + 1e-3 * grid);
+    }
+    EXPECT_NEAR(DiscRectangleArea(R, -1, 1, -1, 1), M_PI * R * R, 1e-12);
+}
+
+// The sequence: every aligned block of 4 (16) consecutive indices puts one
+// point in each cell of a 2x2 (4x4) partition of the unit square.
+TEST(Sequence, AlignedBlocksAreStratified) {
+    for (uint32_t seed : {1u, 77u}) {
+        for (uint32_t block : {4u, 16u, 64u}) {
+            const uint32_t side = uint32_t(std::lround(std::sqrt(double(block))));
+            for (uint32_t start = 0; start < 4096; start += block) {
+                std::vector<int> cells(block, 0);
+                for (uint32_t i = start; i < start + block; ++i) {
+                    double u, v;
+                    SobolPoint2D(i, seed, &u, &v);
+                    ASSERT_TRUE(u >= 0 && u < 1 && v >= 0 && v < 1);
+                    ++cells[uint32_t(v * side) * side + uint32_t(u * side)];
+                }
+                for (int c : cells) ASSERT_EQ(c, 1) << "block " << block << " at " << start;
+            }
+        }
+    }
+    // Fractional rates give each pixel its share of the sequence.
+    uint64_t total = 0, first;
+    uint32_t count;
+    for (uint64_t m = 0; m < 1024; ++m) {
+        SparseShare(m, 0.25, &first, &count);
+        EXPECT_LE(count, 1u);
+        total += count;
+    }
+    EXPECT_EQ(total, 256u);
+    EXPECT_EQ(MortonIndex(3, 5), 0b100111u);
+}
+
+}  // namespace
