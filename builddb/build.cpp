@@ -68,6 +68,31 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     h.v2min = v2lo;
     h.v2max = v2hi;
 
+    // Which rays go into the grid: each pixel's first K in file order (the
+    // sampler writes a pixel's share of the image-wide stratified set first).
+    const uint64_t pixels = uint64_t(h.width) * h.height;
+    std::vector<uint32_t> perPixel(pixels, 0);
+    for (const SampleRecord &s : sf.records) ++perPixel[s.pixel];
+    uint32_t K = opt.indexedPerPixel;
+    if (K == 0) {
+        std::vector<uint32_t> counts;
+        for (uint32_t c : perPixel)
+            if (c) counts.push_back(c);
+        K = 1;
+        if (!counts.empty()) {
+            std::nth_element(counts.begin(), counts.begin() + counts.size() / 2, counts.end());
+            K = counts[counts.size() / 2];
+        }
+    }
+    std::vector<bool> indexed(rays.size());
+    {
+        std::vector<uint32_t> seen(pixels, 0);
+        for (size_t i = 0; i < rays.size(); ++i) indexed[i] = seen[sf.records[i].pixel]++ < K;
+    }
+    uint64_t indexedCount = 0;
+    for (bool b : indexed) indexedCount += b;
+    h.indexedCount = indexedCount;
+
     // Light cells: a filter's rays from one light cell [y_lo, y_hi] reach
     // depth d1 within the filter only for v in a window of width
     // (filter width + y_hi - y_lo) / d1, so splitting the light narrows the v
@@ -76,7 +101,7 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
         h.lightN1 = opt.lightN1;
         h.lightN2 = opt.lightN2;
     } else {
-        const size_t n = rays.size();
+        const uint64_t n = indexedCount;
         const uint32_t side = n >= 65536 ? 8 : n >= 4096 ? 4 : n >= 256 ? 2 : 1;
         h.lightN1 = h.lightN2 = side;
     }
@@ -86,7 +111,7 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
         h.gridN1 = opt.gridN1;
         h.gridN2 = opt.gridN2;
     } else {
-        double cells = std::max(1.0, double(rays.size()) / std::max(opt.cellOccupancy, 1e-3) /
+        double cells = std::max(1.0, double(indexedCount) / std::max(opt.cellOccupancy, 1e-3) /
                                          (double(h.lightN1) * h.lightN2));
         double r1 = (v1hi - v1lo) / h.light.Diameter(0), r2 = (v2hi - v2lo) / h.light.Diameter(1);
         double ratio = std::clamp(r1 / std::max(r2, 1e-300), 1e-6, 1e6);
@@ -97,10 +122,12 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     const uint64_t cells = h.CellCount();
     if (cells > kRayDbMaxCells) Fail("grid of %llu cells exceeds the limit %llu", (unsigned long long)cells, (unsigned long long)kRayDbMaxCells);
 
-    // Counting sort by cell, then shuffle each cell.
+    // Counting sort of the indexed rays by cell, then shuffle each cell; the
+    // own-only rays follow in file order.
     std::vector<uint64_t> cellOf(rays.size());
     db.cellStart.assign(cells + 1, 0);
     for (size_t i = 0; i < rays.size(); ++i) {
+        if (!indexed[i]) continue;
         const RayRecord &r = rays[i];
         uint64_t c = h.Cell(GridCell(r.v1, h.v1min, h.v1max, h.gridN1), GridCell(r.v2, h.v2min, h.v2max, h.gridN2),
                             GridCell(r.y1, -h.light.halfExtent[0], h.light.halfExtent[0], h.lightN1),
@@ -111,7 +138,8 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     for (uint64_t c = 0; c < cells; ++c) db.cellStart[c + 1] += db.cellStart[c];
     std::vector<uint64_t> cursor(db.cellStart.begin(), db.cellStart.end() - 1);
     std::vector<uint32_t> order(rays.size());  // sorted position -> sample index
-    for (size_t i = 0; i < rays.size(); ++i) order[cursor[cellOf[i]]++] = uint32_t(i);
+    uint64_t tail = indexedCount;
+    for (size_t i = 0; i < rays.size(); ++i) order[indexed[i] ? cursor[cellOf[i]]++ : tail++] = uint32_t(i);
     uint64_t rng = opt.shuffleSeed;
     for (uint64_t c = 0; c < cells; ++c) {
         uint64_t b = db.cellStart[c], e = db.cellStart[c + 1];
@@ -125,7 +153,6 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     }
 
     // Own samples of each pixel, for the near-field Monte Carlo estimate.
-    const uint64_t pixels = uint64_t(h.width) * h.height;
     db.pixelStart.assign(pixels + 1, 0);
     for (const SampleRecord &s : sf.records) ++db.pixelStart[s.pixel + 1];
     for (uint64_t p = 0; p < pixels; ++p) db.pixelStart[p + 1] += db.pixelStart[p];

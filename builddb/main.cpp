@@ -25,6 +25,12 @@ int main(int argc, char **argv) {
     app.add_option("--cell-occupancy", occupancy, "Target mean samples per grid cell")->capture_default_str();
     app.add_option("--grid", grid, "Explicit grid size N1xN2 over (v1, v2), instead of --cell-occupancy");
     std::string lightCells;
+    int64_t indexedPerPixel = 0;
+    app.add_option("--indexed-per-pixel", indexedPerPixel,
+                   "Rays per pixel that enter the grid (its first ones in the file); further\n"
+                   "rays, like sample's extra near-field rays, serve only their own pixel's\n"
+                   "Monte Carlo estimate. 0 = the median count over pixels with rays")
+        ->capture_default_str();
     app.add_option("--light-cells", lightCells,
                    "Cells M1xM2 over the light (y1, y2), each with its own v grid; 1x1 is the\n"
                    "paper's 2D grid over (v1, v2). Default: 8x8 from 65536 samples, fewer below");
@@ -50,6 +56,8 @@ int main(int argc, char **argv) {
         opt.gridN1 = a;
         opt.gridN2 = b;
     }
+    if (indexedPerPixel < 0 || indexedPerPixel > 1 << 20) return UsageError(app, "--indexed-per-pixel must be within [0, 2^20]");
+    opt.indexedPerPixel = uint32_t(indexedPerPixel);
     if (!lightCells.empty()) {
         unsigned a = 0, b = 0;
         char x = 0, extra = 0;
@@ -79,9 +87,9 @@ int main(int argc, char **argv) {
             size_t occluded = 0;
             for (const RayRecord &r : db.records) occluded += r.d2 >= 0;
             fprintf(stderr,
-                    "builddb: %llu samples (%zu occluded), %ux%u image, d2 in [%g, %g], grid %ux%u in %ux%u light cells; "
+                    "builddb: %llu samples (%llu in the grid, %zu occluded), %ux%u image, d2 in [%g, %g], grid %ux%u in %ux%u light cells; "
                     "read %.3f s, build %.3f s (%.1f Msamples/s), write %.3f s, %.1f MB\n",
-                    (unsigned long long)h.count, occluded, h.width, h.height, h.d2min, h.d2max, h.gridN1, h.gridN2, h.lightN1, h.lightN2,
+                    (unsigned long long)h.count, (unsigned long long)h.indexedCount, occluded, h.width, h.height, h.d2min, h.d2max, h.gridN1, h.gridN2, h.lightN1, h.lightN2,
                     s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), bytes.size() / 1e6);
         }
     } catch (const std::exception &e) {

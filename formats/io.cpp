@@ -12,15 +12,20 @@
 
 namespace slf {
 
-std::string StringPrintf(const char *fmt, ...) {
-    va_list args;
-    va_start(args, fmt);
+static std::string VStringPrintf(const char *fmt, va_list args) {
     va_list copy;
     va_copy(copy, args);
     int n = vsnprintf(nullptr, 0, fmt, copy);
     va_end(copy);
     std::string s(n > 0 ? size_t(n) : 0, '\0');
     if (n > 0) vsnprintf(s.data(), size_t(n) + 1, fmt, args);
+    return s;
+}
+
+std::string StringPrintf(const char *fmt, ...) {
+    va_list args;
+    va_start(args, fmt);
+    std::string s = VStringPrintf(fmt, args);
     va_end(args);
     return s;
 }
@@ -28,14 +33,39 @@ std::string StringPrintf(const char *fmt, ...) {
 void Fail(const char *fmt, ...) {
     va_list args;
     va_start(args, fmt);
-    va_list copy;
-    va_copy(copy, args);
-    int n = vsnprintf(nullptr, 0, fmt, copy);
-    va_end(copy);
-    std::string s(n > 0 ? size_t(n) : 0, '\0');
-    if (n > 0) vsnprintf(s.data(), size_t(n) + 1, fmt, args);
+    std::string s = VStringPrintf(fmt, args);
     va_end(args);
     throw Error(s);
+}
+
+uint16_t CheckPreamble(ByteReader &r, uint64_t available, const uint8_t magic[8], const char *what,
+                       uint16_t major, uint32_t headerSize) {
+    const char *name = r.Name().c_str();
+    if (available == 0) Fail("%s: empty file (expected %s)", name, what);
+    uint8_t found[8] = {0};
+    if (available >= 8) r.Bytes(found, 8);
+    if (available < 8 || std::memcmp(found, magic, 8) != 0)
+        Fail("%s: offset 0x0: not %s (wrong magic number; expected %02X %02X %02X %02X %02X %02X %02X %02X)", name,
+             what, magic[0], magic[1], magic[2], magic[3], magic[4], magic[5], magic[6], magic[7]);
+    uint16_t foundMajor = r.U16(), minor = r.U16();
+    if (foundMajor != major)
+        r.FailAt(8, StringPrintf("format version %u.%u; this build reads %u.x", foundMajor, minor, major));
+    uint32_t size = r.U32();
+    if (size != headerSize)
+        r.FailAt(12, StringPrintf("header size %u; version %u.%u has %u", size, foundMajor, minor, headerSize));
+    if (available < headerSize)
+        Fail("%s: offset 0x%llx: truncated header (%llu of %u bytes)", name, (unsigned long long)available,
+             (unsigned long long)available, headerSize);
+    return minor;
+}
+
+void ReadImageSize(ByteReader &r, uint32_t *width, uint32_t *height) {
+    const uint64_t at = r.Offset();
+    *width = r.U32();
+    *height = r.U32();
+    if (*width == 0 || *height == 0 || *width > kMaxImageSide || *height > kMaxImageSide ||
+        uint64_t(*width) * *height > kMaxPixels)
+        r.FailAt(at, StringPrintf("image size %ux%u out of range (1..%u per side)", *width, *height, kMaxImageSide));
 }
 
 std::string DisplayName(const std::string &path, bool output) {

@@ -151,6 +151,18 @@ class ByteReader {
     uint64_t base_;
 };
 
+// The preamble both binary formats share (formats/SAMPLES.md): an 8-byte
+// magic, u16 major and minor version, u32 header size. `available` bytes of
+// the file are at `data` (at least the header if the file is long enough).
+// Fails unless the magic, the major version and the header size match and the
+// whole header is present; returns the minor version and leaves r after the
+// header-size field.
+uint16_t CheckPreamble(ByteReader &r, uint64_t available, const uint8_t magic[8], const char *what,
+                       uint16_t major, uint32_t headerSize);
+// Reads the u32 width and height at the reader's position and checks them
+// against the shared image limits.
+void ReadImageSize(ByteReader &r, uint32_t *width, uint32_t *height);
+
 // Checked arithmetic for sizes computed from untrusted header counts.
 bool MulOverflows(uint64_t a, uint64_t b, uint64_t *out);
 bool AddOverflows(uint64_t a, uint64_t b, uint64_t *out);

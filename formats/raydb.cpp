@@ -30,7 +30,8 @@ bool PlaceSections(uint64_t cellCount, uint64_t recordCount, uint64_t pixelCount
 std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
     const RayDbHeader &h = db.header;
     const uint64_t cells = h.CellCount(), pixels = uint64_t(h.width) * h.height;
-    if (db.records.size() != h.count || db.cellStart.size() != cells + 1 || db.pixelStart.size() != pixels + 1 ||
+    if (db.records.size() != h.count || h.indexedCount > h.count || db.cellStart.size() != cells + 1 ||
+        db.cellStart.back() != h.indexedCount || db.pixelStart.size() != pixels + 1 ||
         db.ownIndex.size() != h.count)
         Fail("internal: ray database sections do not match the header counts");
     Sections s;
@@ -61,6 +62,7 @@ std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
     w.U64(s.pixels);
     w.U64(s.own);
     w.U64(s.fileSize);
+    w.U64(h.indexedCount);
     if (w.bytes.size() != kRayDbHeaderSize) Fail("internal: ray database header is %zu bytes", w.bytes.size());
     w.bytes.reserve(s.fileSize);
     w.PadTo(s.cells);
@@ -98,27 +100,10 @@ std::unique_ptr<RayDatabase> RayDatabase::FromBytes(std::vector<uint8_t> bytes, 
 
 void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &name) {
     size_ = size;
-    if (size == 0) Fail("%s: empty file (expected a ray database)", name.c_str());
-    if (size < 8 || std::memcmp(data, kRayDbMagic, 8) != 0)
-        Fail("%s: offset 0x0: not a ray database (wrong magic number; expected 89 53 4C 46 44 0D 0A 1A)",
-             name.c_str());
     ByteReader r(data, size, name);
-    r.Seek(8);
-    uint16_t major = r.U16(), minor = r.U16();
-    if (major != kRayDbVersionMajor)
-        r.FailAt(8, StringPrintf("format version %u.%u; this build reads %u.x", major, minor, kRayDbVersionMajor));
-    uint32_t headerSize = r.U32();
-    if (headerSize != kRayDbHeaderSize)
-        r.FailAt(12, StringPrintf("header size %u; version %u.%u has %u", headerSize, major, minor, kRayDbHeaderSize));
-    if (size < kRayDbHeaderSize)
-        Fail("%s: offset 0x%llx: truncated header (%llu of %u bytes)", name.c_str(), (unsigned long long)size,
-             (unsigned long long)size, kRayDbHeaderSize);
+    CheckPreamble(r, size, kRayDbMagic, "a ray database", kRayDbVersionMajor, kRayDbHeaderSize);
     RayDbHeader &h = header_;
-    h.width = r.U32();
-    h.height = r.U32();
-    if (h.width == 0 || h.height == 0 || h.width > kMaxImageSide || h.height > kMaxImageSide ||
-        uint64_t(h.width) * h.height > kMaxPixels)
-        r.FailAt(16, StringPrintf("image size %ux%u out of range (1..%u per side)", h.width, h.height, kMaxImageSide));
+    ReadImageSize(r, &h.width, &h.height);
     h.count = r.U64();
     if (h.count >= (uint64_t(1) << 32))
         r.FailAt(24, StringPrintf("sample count %llu exceeds the format limit 2^32 - 1", (unsigned long long)h.count));
@@ -167,6 +152,10 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
         if (stored[i] != expect[i])
             r.FailAt(240 + 8 * i, StringPrintf("%s %llu, but the counts give %llu", what[i],
                                                (unsigned long long)stored[i], (unsigned long long)expect[i]));
+    h.indexedCount = r.U64();
+    if (h.indexedCount > h.count)
+        r.FailAt(280, StringPrintf("indexed count %llu exceeds the sample count %llu",
+                                   (unsigned long long)h.indexedCount, (unsigned long long)h.count));
     if (size != s.fileSize)
         Fail("%s: offset 0x%llx: file is %llu bytes; header counts (%llu samples) need %llu%s", name.c_str(),
              (unsigned long long)std::min(size, s.fileSize), (unsigned long long)size, (unsigned long long)h.count,
@@ -179,17 +168,18 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
 
     // Tables must be monotone and end at the count, so every lookup stays in
     // bounds; records must be finite and consistent.
-    auto checkTable = [&](const uint64_t *t, uint64_t n, uint64_t offset, const char *label) {
+    auto checkTable = [&](const uint64_t *t, uint64_t n, uint64_t total, uint64_t offset, const char *label,
+                          const char *totalName) {
         if (t[0] != 0) r.FailAt(offset, StringPrintf("%s must start at 0", label));
         for (uint64_t i = 0; i < n; ++i)
-            if (t[i + 1] < t[i] || t[i + 1] > h.count)
+            if (t[i + 1] < t[i] || t[i + 1] > total)
                 r.FailAt(offset + 8 * (i + 1), StringPrintf("%s entry %llu (%llu) is out of order or exceeds %llu",
                                                             label, (unsigned long long)(i + 1),
-                                                            (unsigned long long)t[i + 1], (unsigned long long)h.count));
-        if (t[n] != h.count) r.FailAt(offset + 8 * n, StringPrintf("%s must end at the sample count", label));
+                                                            (unsigned long long)t[i + 1], (unsigned long long)total));
+        if (t[n] != total) r.FailAt(offset + 8 * n, StringPrintf("%s must end at the %s", label, totalName));
     };
-    checkTable(cellStart_, cells, s.cells, "cell table");
-    checkTable(pixelStart_, pixels, s.pixels, "pixel table");
+    checkTable(cellStart_, cells, h.indexedCount, s.cells, "cell table", "indexed count");
+    checkTable(pixelStart_, pixels, h.count, s.pixels, "pixel table", "sample count");
     for (uint64_t i = 0; i < h.count; ++i) {
         const RayRecord &rec = records_[i];
         uint64_t at = s.records + i * kRayDbRecordSize;

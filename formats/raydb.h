@@ -17,7 +17,7 @@ namespace slf {
 constexpr uint8_t kRayDbMagic[8] = {0x89, 'S', 'L', 'F', 'D', '\r', '\n', 0x1a};
 constexpr uint16_t kRayDbVersionMajor = 1;
 constexpr uint16_t kRayDbVersionMinor = 0;
-constexpr uint32_t kRayDbHeaderSize = 280;
+constexpr uint32_t kRayDbHeaderSize = 288;
 constexpr uint32_t kRayDbRecordSize = 24;
 constexpr uint32_t kRayDbMaxGridSide = 1 << 14;
 constexpr uint32_t kRayDbMaxLightCells = 64;
@@ -40,6 +40,9 @@ struct RayDbHeader {
     uint32_t gridN1 = 1, gridN2 = 1;    // cells over v1, v2 within each light cell
     uint32_t lightN1 = 1, lightN2 = 1;  // cells over y1, y2 (the light's bounding box)
     double v1min = 0, v1max = 1, v2min = 0, v2max = 1;
+    // Records [0, indexedCount) are in the grid; the rest are kept only for
+    // their own pixel's Monte Carlo estimate (extra near-field rays).
+    uint64_t indexedCount = 0;
 
     uint64_t CellCount() const { return uint64_t(gridN1) * gridN2 * lightN1 * lightN2; }
     // Index of cell (v1 cell, v2 cell) in light cell (l1, l2): v1 fastest, so
@@ -52,7 +55,7 @@ struct RayDbHeader {
 // The content builddb computes, in memory.
 struct RayDbContent {
     RayDbHeader header;
-    std::vector<RayRecord> records;     // sorted by grid cell
+    std::vector<RayRecord> records;     // indexed ones sorted by grid cell, then own-only ones
     std::vector<uint64_t> cellStart;    // CellCount() + 1 record offsets
     std::vector<uint64_t> pixelStart;   // width * height + 1 offsets into ownIndex
     std::vector<uint32_t> ownIndex;     // record indices, grouped by casting pixel

@@ -72,27 +72,11 @@ SampleFile ReadSampleFile(const std::string &path) {
     const std::string &name = in.Name();
     uint8_t head[kSampleHeaderSize];
     size_t got = in.Read(head, sizeof head);
-    if (got == 0) Fail("%s: empty file (expected a sample file)", name.c_str());
-    if (got < 8 || std::memcmp(head, kSampleMagic, 8) != 0)
-        Fail("%s: offset 0x0: not a sample file (wrong magic number; expected 89 53 4C 46 53 0D 0A 1A)",
-             name.c_str());
     ByteReader r(head, got, name);
-    r.Seek(8);
-    uint16_t major = r.U16(), minor = r.U16();
-    if (major != kSampleVersionMajor)
-        r.FailAt(8, StringPrintf("format version %u.%u; this build reads %u.x", major, minor, kSampleVersionMajor));
-    uint32_t headerSize = r.U32();
-    if (headerSize != kSampleHeaderSize)
-        r.FailAt(12, StringPrintf("header size %u; version %u.%u has %u", headerSize, major, minor, kSampleHeaderSize));
-    if (got < kSampleHeaderSize)
-        Fail("%s: offset 0x%zx: truncated header (%zu of %u bytes)", name.c_str(), got, got, kSampleHeaderSize);
+    CheckPreamble(r, got, kSampleMagic, "a sample file", kSampleVersionMajor, kSampleHeaderSize);
     SampleFile sf;
     SampleFileHeader &h = sf.header;
-    h.width = r.U32();
-    h.height = r.U32();
-    if (h.width == 0 || h.height == 0 || h.width > kMaxImageSide || h.height > kMaxImageSide ||
-        uint64_t(h.width) * h.height > kMaxPixels)
-        r.FailAt(16, StringPrintf("image size %ux%u out of range (1..%u per side)", h.width, h.height, kMaxImageSide));
+    ReadImageSize(r, &h.width, &h.height);
     h.count = r.U64();
     uint32_t recordSize = r.U32();
     if (recordSize != kSampleRecordSize)

@@ -144,10 +144,14 @@ DepthBoundsMap::DepthBoundsMap(const RayDatabase &db) : light_(db.Header().light
     for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
 }
 
-bool DepthBoundsMap::Query(const double x0[2], double d1, const double margin[2], double *d2min,
-                           double *d2max) const {
+double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
+    return std::fabs(Dot(receiverNormal, light.n)) > 0.9 ? 1e-4 : 1e-6;
+}
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                           double *d2min, double *d2max) const {
     if (depth_.empty() || !(d1 > 0)) return false;
-    const float below = float(d1 * (1 - kOwnSurfaceTolerance));
+    const float below = float(d1 * (1 - ownTolerance));
     // Frustum cross-section at depth z: centred on x0 z / d1, half-size
     // a (1 - z/d1) + margin z / d1 (light centre at lateral 0).
     auto box = [&](double z, int k, double *blo, double *bhi) {
@@ -224,14 +228,15 @@ GatherContext::GatherContext(const RayDatabase &database)
     sampleWeight.assign(h.count, 1.0f);
     const uint64_t pixels = uint64_t(h.width) * h.height;
     for (uint64_t p = 0; p < pixels; ++p) {
-        const uint64_t n = uint64_t(db.OwnEnd(uint32_t(p)) - db.OwnBegin(uint32_t(p)));
+        uint64_t n = 0;  // the pixel's rays in the grid
+        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < h.indexedCount;
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
-            sampleWeight[*it] = float(1.0 / double(n));
+            sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
     }
 }
 
-bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double d2max, const FilterShape &f,
-                    const FilterParams &params, double *V, GatherStats *stats) {
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
+                    const FilterShape &f, const FilterParams &params, double *V, GatherStats *stats) {
     const RayDatabase &db = ctx.db;
     const LightStrata &strata = ctx.strata;
     const float *sampleWeight = ctx.sampleWeight.data();
@@ -266,7 +271,7 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
         }
     }
     const float validDepth = float(d2max);
-    const double blockedBefore = d1 * (1 - kOwnSurfaceTolerance);
+    const double blockedBefore = d1 * (1 - ownTolerance);
     const double hw0 = f.halfWidth[0], hw1 = f.halfWidth[1];
     const double sh0 = f.shear[0], sh1 = f.shear[1];
     const bool correct = params.coverageCorrection && (sh0 * hw0 > 0 || sh1 * hw1 > 0);

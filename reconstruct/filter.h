@@ -71,7 +71,8 @@ class DepthBoundsMap {
     // margin: half-size of the receiver end of the frustum along each light
     // axis (the pixel footprint, or the filter's support). Returns false if
     // no hit lies in the frustum in front of the receiver.
-    bool Query(const double x0[2], double d1, const double margin[2], double *d2min, double *d2max) const;
+    bool Query(const double x0[2], double d1, double ownTolerance, const double margin[2], double *d2min,
+               double *d2max) const;
     size_t HitCount() const { return depth_.size(); }
 
   private:
@@ -83,9 +84,11 @@ class DepthBoundsMap {
     std::vector<float> depth_;     // sorted within each cell
 };
 
-// Hits within this relative distance of the receiver's depth are taken to be
-// the receiver's own surface, neither an occluder nor a block.
-constexpr double kOwnSurfaceTolerance = 1e-4;
+// Hits within this relative distance in front of the receiver's depth are
+// taken to be the receiver's own surface, neither an occluder nor a block:
+// coplanar faces (the tops of a grid's bars) when the receiver faces the
+// light, else only float rounding (a bar's side face is blocked by its top).
+double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal);
 
 struct GatherStats {
     uint64_t visited = 0;  // records examined
@@ -104,10 +107,10 @@ struct GatherContext {
     explicit GatherContext(const RayDatabase &db);
     const RayDatabase &db;
     LightStrata strata;
-    // Per record (in database order): 1 / (rays its pixel cast). Pixels with
-    // extra near-field rays would otherwise weigh 64 times as much as their
-    // neighbours inside every filter that reaches them, biasing the estimate
-    // toward those receivers; this weighs every pixel's rays as one.
+    // Per record (in database order): 1 / (rays its pixel has in the grid).
+    // A pixel with more rays in the grid than its neighbours would otherwise
+    // weigh more inside every filter that reaches it, biasing the estimate
+    // toward that receiver; this weighs every pixel's rays as one.
     std::vector<float> sampleWeight;
 };
 
@@ -116,7 +119,7 @@ struct GatherContext {
 // lies beyond d2max are used: they alone observed every occluder depth.
 // The weighted samples are post-stratified over the light (LightStrata).
 // Returns false if no sample had weight.
-bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double d2max, const FilterShape &shape,
-                    const FilterParams &params, double *V, GatherStats *stats);
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
+                    const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats);
 
 }  // namespace slf

@@ -72,12 +72,13 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                 const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
                 const double fp[2] = {rc.footprint[0][i], rc.footprint[1][i]};
                 double d2lo = h.d2min, d2hi = h.d2max;
+                const double ownTol = OwnSurfaceTolerance(L, rc.Normal(i));
                 bool occluderInRange = anyOccluder;
                 if (boundsMap && d1 > 0) {
                     // Frustum from the light to the pixel and its neighbours
                     // (a dilation that keeps bounds from jumping between pixels).
                     const double margin[2] = {2 * fp[0], 2 * fp[1]};
-                    occluderInRange = boundsMap->Query(x0, d1, margin, &d2lo, &d2hi);
+                    occluderInRange = boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
                 }
                 out.d2min[i] = occluderInRange ? float(d2lo) : -1.0f;
                 out.d2max[i] = occluderInRange ? float(d2hi) : -1.0f;
@@ -96,7 +97,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                         // range can only grow, so the filter only narrows).
                         const double margin[2] = {std::max(2 * fp[0], shape.halfWidth[0]),
                                                   std::max(2 * fp[1], shape.halfWidth[1])};
-                        boundsMap->Query(x0, d1, margin, &d2lo, &d2hi);
+                        boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
                         out.d2min[i] = float(d2lo);
                         out.d2max[i] = float(d2hi);
                         shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
@@ -106,7 +107,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     bool haveFilter = false;
                     if (shape.useFilter) {
                         GatherStats one;
-                        haveFilter = GatherFiltered(gather, x0, d1, d2hi, shape, params, &Vf, &one);
+                        haveFilter = GatherFiltered(gather, x0, d1, ownTol, d2hi, shape, params, &Vf, &one);
                         out.samples[i] = float(one.inside);
                         out.visited[i] = float(one.visited);
                         gs.visited += one.visited;

@@ -263,7 +263,7 @@ TEST(FilterFlatland, ShearSignMatters) {
             shape.shear[0] *= shearScale;
             shape.shear[1] *= shearScale;
             double V = 0;
-            if (!GatherFiltered(ctx, x0, f.d1, h.d2max, shape, params, &V, nullptr)) V = 1;
+            if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2max, shape, params, &V, nullptr)) V = 1;
             const double d = V - f.ExactV(x0[0]);
             sum += d * d;
             ++n;

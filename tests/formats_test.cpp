@@ -223,7 +223,7 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
     EXPECT_EQ(slf::kSampleHeaderSize, 176u);
     EXPECT_EQ(slf::kSampleRecordSize, 28u);
     EXPECT_EQ(slf::kLightBlockSize, 136u);
-    EXPECT_EQ(slf::kRayDbHeaderSize, 280u);
+    EXPECT_EQ(slf::kRayDbHeaderSize, 288u);
     EXPECT_EQ(slf::kRayDbRecordSize, 24u);
     EXPECT_EQ(slf::kRayDbMaxGridSide, 16384u);
     EXPECT_EQ(slf::kRayDbMaxLightCells, 64u);
@@ -351,6 +351,9 @@ TEST(FormatsTinyRayDb, LoadsAndChecks) {
     EXPECT_EQ(h.lightN1, 1u);
     EXPECT_EQ(h.lightN2, 1u);
     EXPECT_EQ(h.CellCount(), 2u);
+    // Pixel 0 has 2 rays, pixel 1 has 1: the default K is the median count
+    // (the upper one, 2), so every ray is in the grid and none is own-only.
+    EXPECT_EQ(h.indexedCount, 3u);
     // Grid bounds enclose every v strictly: v1 in [1/32, 3/16], v2 in [1/16, 3/16].
     EXPECT_LT(h.v1min, 0.03125);
     EXPECT_GT(h.v1min, 0.03);
@@ -416,7 +419,7 @@ TEST(FormatsTinyRayDb, RawHeaderBytes) {
     EXPECT_EQ(std::memcmp(b.data(), slf::kRayDbMagic, 8), 0);
     EXPECT_EQ(GetAt<uint16_t>(b, 8), 1);
     EXPECT_EQ(GetAt<uint16_t>(b, 10), 0);
-    EXPECT_EQ(GetAt<uint32_t>(b, 12), 280u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 12), 288u);
     EXPECT_EQ(GetAt<uint32_t>(b, 16), 2u);   // width
     EXPECT_EQ(GetAt<uint32_t>(b, 20), 1u);   // height
     EXPECT_EQ(GetAt<uint64_t>(b, 24), 3u);   // count
@@ -441,11 +444,12 @@ TEST(FormatsTinyRayDb, RawHeaderBytes) {
     std::vector<uint8_t> s = ReadBytes(TinySamples());
     EXPECT_EQ(std::memcmp(b.data() + kLight, s.data() + kLight, 136), 0);
     // Section offsets follow from the counts (64-byte aligned).
-    EXPECT_EQ(GetAt<uint64_t>(b, 240), 320u);  // cells: align64(280)
+    EXPECT_EQ(GetAt<uint64_t>(b, 240), 320u);  // cells: align64(288)
     EXPECT_EQ(GetAt<uint64_t>(b, 248), 384u);  // records: align64(320 + 3 * 8)
     EXPECT_EQ(GetAt<uint64_t>(b, 256), 512u);  // pixels: align64(384 + 3 * 24)
     EXPECT_EQ(GetAt<uint64_t>(b, 264), 576u);  // own: align64(512 + 3 * 8)
     EXPECT_EQ(GetAt<uint64_t>(b, 272), 588u);  // file size: 576 + 3 * 4
+    EXPECT_EQ(GetAt<uint64_t>(b, 280), 3u);    // indexed count: all 3 in the grid
     // The tables: cells {0, 1, 3}, pixels {0, 2, 3}, own {0, 1, 2}.
     EXPECT_EQ(GetAt<uint64_t>(b, 320), 0u);
     EXPECT_EQ(GetAt<uint64_t>(b, 328), 1u);
@@ -455,7 +459,7 @@ TEST(FormatsTinyRayDb, RawHeaderBytes) {
     EXPECT_EQ(GetAt<uint64_t>(b, 528), 3u);
     for (uint32_t i = 0; i < 3; ++i) EXPECT_EQ(GetAt<uint32_t>(b, 576 + 4 * i), i);
     // Padding is zero.
-    for (size_t i = 280; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 288; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 344; i < 384; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 456; i < 512; ++i) EXPECT_EQ(b[i], 0) << i;
     for (size_t i = 536; i < 576; ++i) EXPECT_EQ(b[i], 0) << i;
@@ -810,6 +814,7 @@ slf::RayDbContent HandMadeDb() {
         {0.1f, 0.1f, 0.3f, 0.05f, 1.25f, 4.0f},    // cell 3
     };
     h.count = db.records.size();
+    h.indexedCount = h.count;  // every record in the grid
     db.cellStart = {0, 2, 2, 2, 5};
     // Pixels 0..5: pixel 1 cast records 4 and 0, pixel 4 records 1, 2, 3.
     db.pixelStart = {0, 0, 2, 2, 2, 5, 5};
@@ -822,6 +827,7 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
     EXPECT_EQ(g.width, w.width);
     EXPECT_EQ(g.height, w.height);
     EXPECT_EQ(g.count, w.count);
+    EXPECT_EQ(g.indexedCount, w.indexedCount);
     ExpectSameLight(g.light, w.light);
     EXPECT_EQ(g.d2min, w.d2min);
     EXPECT_EQ(g.d2max, w.d2max);
@@ -851,7 +857,7 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
 TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     slf::RayDbContent db = HandMadeDb();
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
-    // 280 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
+    // 288 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
     // (7 x 8) -> own 576 (5 x 4) -> 596.
     EXPECT_EQ(bytes.size(), 596u);
     EXPECT_EQ(GetAt<uint32_t>(bytes, 200), 1u);  // lightN1: one light cell
@@ -861,6 +867,7 @@ TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 512u);
     EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 576u);
     EXPECT_EQ(GetAt<uint64_t>(bytes, 272), 596u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 280), 5u);  // indexedCount
     auto got = slf::RayDatabase::FromBytes(bytes, "hand-made");
     ExpectSameDb(*got, db);
     EXPECT_EQ(got->FileSize(), 596u);
@@ -925,6 +932,7 @@ TEST(FormatsRayDb, RoundTripWithLightCells) {
         db.records.push_back(r);
     }
     h.count = db.records.size();
+    h.indexedCount = h.count;
     h.d2min = h.d2max = -1;
     for (const slf::RayRecord &r : db.records)
         if (r.d2 >= 0) {
@@ -1009,6 +1017,7 @@ TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
     db.header.height = 4;
     db.header.light = TinyLight();
     db.header.count = 0;
+    db.header.indexedCount = 0;
     db.cellStart = {0, 0};  // 1x1 grid
     db.pixelStart.assign(17, 0);
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
@@ -1019,12 +1028,134 @@ TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
 
     // Only unoccluded rays: bounds stay -1.
     db.records = {{0.5f, 0.5f, 0, 0, -1, 1}};
-    db.header.count = 1;
+    db.header.count = db.header.indexedCount = 1;
     db.cellStart = {0, 1};
     db.pixelStart.assign(17, 1);
     db.pixelStart[0] = 0;
     db.ownIndex = {0};
     ExpectSameDb(*slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "unoccluded"), db);
+}
+
+// Own-only records (formats/RAYDB.md section 3): 10 rays from a 2x2 image,
+// each pixel's first K = 2 in the grid, the rest kept only for the pixel's
+// own estimate. In sample-file order (as the sampler writes them: a pixel's
+// share of the stratified set, then its extra near-field rays):
+//   s0 s1 | s2 s3 s4   pixel 0: 2 in the grid, 3 own-only
+//   s5 s6              pixel 1: 2 in the grid
+//                      pixel 2: no rays
+//   s7 s8 | s9         pixel 3: 2 in the grid, 1 own-only
+// The 6 indexed rays are sorted by cell (a 2x1 v grid; the order within a
+// cell stands for the shuffle), the 4 own-only ones follow in file order.
+TEST(FormatsRayDb, RoundTripWithOwnOnlyRecords) {
+    slf::RayDbContent db;
+    slf::RayDbHeader &h = db.header;
+    h.width = 2;
+    h.height = 2;
+    h.light = RectUniformLight();
+    h.gridN1 = 2;
+    h.gridN2 = 1;
+    h.v1min = -1;
+    h.v1max = 1;
+    h.v2min = -1;
+    h.v2max = 1;
+    struct Sample {
+        uint32_t pixel;
+        slf::RayRecord r;
+        bool indexed;
+        uint32_t position;  // index in the record array
+    };
+    const Sample samples[10] = {
+        {0, {-0.5f, 0.0f, 0.1f, 0.0f, -1.0f, 2.0f}, true, 1},     // cell 0
+        {0, {0.5f, 0.1f, -0.2f, 0.05f, 1.0f, 2.0f}, true, 3},     // cell 1
+        {0, {-0.6f, 0.2f, 0.3f, -0.05f, 0.5f, 2.0f}, false, 6},
+        {0, {0.6f, -0.2f, -0.4f, 0.1f, -1.0f, 2.0f}, false, 7},
+        {0, {0.1f, 0.3f, 0.5f, -0.1f, 1.5f, 2.0f}, false, 8},
+        {1, {-0.25f, 0.0f, 0.0f, 0.0f, 2.5f, 3.0f}, true, 2},     // cell 0
+        {1, {0.25f, -0.5f, 0.7f, 0.12f, -1.0f, 3.0f}, true, 5},   // cell 1
+        {3, {0.75f, 0.5f, -0.7f, -0.12f, 0.75f, 1.0f}, true, 4},  // cell 1
+        {3, {-0.75f, -0.5f, 0.2f, 0.0f, -1.0f, 1.0f}, true, 0},   // cell 0
+        {3, {0.9f, 0.9f, 0.0f, 0.1f, 0.25f, 1.0f}, false, 9},
+    };
+    h.count = 10;
+    h.indexedCount = 6;
+    h.d2min = 0.25;
+    h.d2max = 2.5;
+    db.records.resize(10);
+    for (const Sample &s : samples) db.records[s.position] = s.r;
+    db.cellStart = {0, 3, 6};
+    // Own index: every record, own-only ones included, grouped by pixel in
+    // file order.
+    db.pixelStart = {0, 5, 7, 7, 10};
+    db.ownIndex.clear();
+    for (uint32_t p = 0; p < 4; ++p)
+        for (const Sample &s : samples)
+            if (s.pixel == p) db.ownIndex.push_back(s.position);
+    ASSERT_EQ(db.ownIndex, (std::vector<uint32_t>{1, 3, 6, 7, 8, 2, 5, 4, 0, 9}));
+
+    std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    // 288 -> cells 320 (3 x 8) -> records 384 (10 x 24 = 240) -> pixels 640
+    // (5 x 8) -> own 704 (10 x 4) -> 744.
+    EXPECT_EQ(bytes.size(), 744u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 24), 10u);   // count
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 384u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 640u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 704u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 272), 744u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 280), 6u);   // indexedCount
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 320 + 16), 6u);  // the cell table ends at it
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 640 + 32), 10u);  // the pixel table at the count
+    TempDir dir;
+    slf::WriteRayDatabase(dir / "o.raydb", db);
+    EXPECT_EQ(ReadBytes(dir / "o.raydb"), bytes);
+    for (const auto &got : {slf::RayDatabase::FromBytes(bytes, "own-only"), slf::RayDatabase::Load(dir / "o.raydb")}) {
+        ExpectSameDb(*got, db);
+        const slf::RayDbHeader &g = got->Header();
+        EXPECT_EQ(g.indexedCount, 6u);
+        EXPECT_EQ(got->CellEnd(g.CellCount() - 1), g.indexedCount);
+        // The grid holds exactly the indexed rays, each in its cell.
+        std::multiset<uint32_t> inGrid;
+        for (uint64_t c = 0; c < g.CellCount(); ++c)
+            for (uint64_t i = got->CellBegin(c); i < got->CellEnd(c); ++i) {
+                EXPECT_LT(i, g.indexedCount);
+                EXPECT_EQ(RecordCell(g, got->Records()[i]), c) << "record " << i;
+                inGrid.insert(uint32_t(i));
+            }
+        EXPECT_EQ(inGrid.size(), 6u);
+        // The own-only rays follow in file order: s2, s3, s4, s9.
+        const int ownOnly[4] = {2, 3, 4, 9};
+        for (int k = 0; k < 4; ++k)
+            EXPECT_EQ(std::memcmp(&got->Records()[6 + k], &samples[ownOnly[k]].r, sizeof(slf::RayRecord)), 0)
+                << "record " << 6 + k;
+        // The own index still covers every record, own-only ones included;
+        // each pixel lists its grid rays first, then its own-only ones.
+        std::set<uint32_t> covered;
+        const uint32_t inGridPerPixel[4] = {2, 2, 0, 2}, ownOnlyPerPixel[4] = {3, 0, 0, 1};
+        for (uint32_t p = 0; p < 4; ++p) {
+            uint32_t grid = 0, own = 0;
+            for (const uint32_t *it = got->OwnBegin(p); it != got->OwnEnd(p); ++it) {
+                covered.insert(*it);
+                if (*it < g.indexedCount) {
+                    EXPECT_EQ(own, 0u) << "pixel " << p << ": a grid ray after an own-only one";
+                    ++grid;
+                } else {
+                    ++own;
+                }
+            }
+            EXPECT_EQ(grid, inGridPerPixel[p]) << "pixel " << p;
+            EXPECT_EQ(own, ownOnlyPerPixel[p]) << "pixel " << p;
+        }
+        EXPECT_EQ(covered.size(), 10u);
+        EXPECT_EQ(*covered.rbegin(), 9u);
+    }
+
+    // Nothing in the grid: every record own-only, the cell table all zeros.
+    db.header.indexedCount = 0;
+    db.cellStart = {0, 0, 0};
+    auto none = slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "none indexed");
+    ExpectSameDb(*none, db);
+    EXPECT_EQ(none->CellEnd(1), 0u);
+    EXPECT_EQ(none->OwnEnd(3) - none->OwnBegin(0), 10);
 }
 
 TEST(FormatsRayDb, EncoderRefusesInconsistentContent) {
@@ -1034,6 +1165,17 @@ TEST(FormatsRayDb, EncoderRefusesInconsistentContent) {
     db = HandMadeDb();
     db.cellStart.push_back(5);
     EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
+    db = HandMadeDb();
+    db.header.indexedCount = 4;  // the cell table ends at 5
+    EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
+    db = HandMadeDb();
+    db.header.indexedCount = 6;  // more than the 5 records
+    db.cellStart.back() = 6;
+    EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
+    db = HandMadeDb();
+    db.header.indexedCount = 2;  // consistent: records 2..4 become own-only
+    db.cellStart = {0, 2, 2, 2, 2};
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "hand-made"));
 }
 
 TEST(FormatsRayDb, GridCellClamps) {
@@ -1070,12 +1212,16 @@ TEST_F(FormatsRayDbReject, EmptyMagicVersionHeaderSize) {
     Expect(b, "format version 2.0; this build reads 1.x");
     b = tiny;
     PutAt<uint32_t>(b, 12, 176);
-    Expect(b, "offset 0xc: header size 176; version 1.0 has 280");
+    Expect(b, "offset 0xc: header size 176; version 1.0 has 288");
     b = tiny;
     PutAt<uint32_t>(b, 12, 272);  // the header size before light cells were added
-    Expect(b, "header size 272; version 1.0 has 280");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 280 bytes)");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 279), "offset 0x117: truncated header (279 of 280 bytes)");
+    Expect(b, "header size 272; version 1.0 has 288");
+    b = tiny;
+    PutAt<uint32_t>(b, 12, 280);  // the header size before indexedCount was added
+    Expect(b, "offset 0xc: header size 280; version 1.0 has 288");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 288 bytes)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 280), "offset 0x118: truncated header (280 of 288 bytes)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 287), "offset 0x11f: truncated header (287 of 288 bytes)");
 }
 
 TEST_F(FormatsRayDbReject, EveryTruncationThrows) {
@@ -1227,8 +1373,56 @@ TEST_F(FormatsRayDbReject, CorruptCellTable) {
     Expect(with(0, 2, 1), "cell table entry 2 (1) is out of order");
     Expect(with(0, 4, 3), "cell table entry 1 (4) is out of order or exceeds 3");
     Expect(with(1, 1, 3), "cell table must start at 0");
-    Expect(with(0, 1, 2), "cell table must end at the sample count");
+    Expect(with(0, 1, 2), "offset 0x150: cell table must end at the indexed count");
     EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(0, 0, 3), "db"));  // empty cell 0: consistent
+}
+
+TEST_F(FormatsRayDbReject, IndexedCountExceedsTheSampleCount) {
+    auto with = [&](uint64_t indexed) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint64_t>(b, 280, indexed);
+        return b;
+    };
+    Expect(with(4), "db: offset 0x118: indexed count 4 exceeds the sample count 3");
+    Expect(with(~uint64_t(0)), "offset 0x118: indexed count 18446744073709551615 exceeds the sample count 3");
+    // Checked after the section offsets, before the file size.
+    std::vector<uint8_t> b = with(4);
+    PutAt<uint64_t>(b, 248, 448);
+    Expect(b, "offset 0xf8: records offset 448, but the counts give 384");
+    b = with(4);
+    b.push_back(0);
+    Expect(b, "offset 0x118: indexed count 4 exceeds the sample count 3");
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(3), "db"));
+}
+
+// The cell table ends at indexedCount, the pixel table still at the count.
+TEST_F(FormatsRayDbReject, CellTableMustEndAtTheIndexedCount) {
+    auto with = [&](uint64_t indexed, uint64_t c1, uint64_t c2) {
+        std::vector<uint8_t> b = tiny;
+        PutAt<uint64_t>(b, 280, indexed);
+        PutAt<uint64_t>(b, kCells + 8, c1);
+        PutAt<uint64_t>(b, kCells + 16, c2);
+        return b;
+    };
+    // tiny's table {0, 1, 3} with indexedCount 2: the last entry exceeds it.
+    Expect(with(2, 1, 3), "db: offset 0x150: cell table entry 2 (3) is out of order or exceeds 2");
+    Expect(with(2, 3, 2), "offset 0x148: cell table entry 1 (3) is out of order or exceeds 2");
+    // Ending below it.
+    Expect(with(3, 1, 2), "offset 0x150: cell table must end at the indexed count");
+    Expect(with(2, 1, 1), "offset 0x150: cell table must end at the indexed count");
+    Expect(with(1, 0, 0), "offset 0x150: cell table must end at the indexed count");
+    // Ending at the indexed count, below the sample count: record 2 (pixel
+    // 1's only ray) becomes own-only, and the own index still lists it.
+    auto db = slf::RayDatabase::FromBytes(with(2, 1, 2), "db");
+    EXPECT_EQ(db->Header().indexedCount, 2u);
+    EXPECT_EQ(db->CellEnd(1), 2u);
+    ASSERT_EQ(db->OwnEnd(1) - db->OwnBegin(1), 1);
+    EXPECT_EQ(*db->OwnBegin(1), 2u);
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(0, 0, 0), "db"));  // nothing in the grid
+    // The pixel table must still end at the sample count, not the indexed one.
+    std::vector<uint8_t> b = with(2, 1, 2);
+    PutAt<uint64_t>(b, kPixels + 16, 2);
+    Expect(b, "offset 0x210: pixel table must end at the sample count");
 }
 
 TEST_F(FormatsRayDbReject, CorruptPixelTable) {

@@ -10,7 +10,7 @@
 set -euo pipefail
 
 PACKAGES=(
-    libembree-dev libopenexr-dev libcgal-dev libflann-dev libtbb-dev
+    libembree-dev libopenexr-dev libcgal-dev libtbb-dev
     libtomlplusplus-dev libcli11-dev libgtest-dev libpng-dev libgmp-dev
     pkg-config g++ make python3
 )
