@@ -50,4 +50,16 @@ echo "layers: ours (2 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
 check "layers: sloped receiver under two layers beats MC16" less_than "$ours" "$mc16"
 check "layers: rmse below 0.05" less_than "$ours" 0.05
 
+# An occluder read from an OBJ file (CGAL) casts its shadow.
+S=tests/scenes/mesh.toml
+"$BIN/sample" $S --mc 256 --receivers "$tmp/mr.exr" -o "$tmp/mref.exr" -q
+"$BIN/sample" $S --spp 4 --receivers "$tmp/mr.exr" --samples "$tmp/ms.bin" -q
+occluded=$("$BIN/builddb" "$tmp/ms.bin" -o "$tmp/mdb.raydb" 2>&1 | sed -n 's/.* \([0-9]*\) occluded.*/\1/p')
+echo "mesh: $occluded occluded samples"
+check "mesh: the OBJ occluder blocks rays" test "${occluded:-0}" -gt 100
+"$BIN/reconstruct" "$tmp/mdb.raydb" --receivers "$tmp/mr.exr" -o "$tmp/mv.exr" -q
+ours=$(rmse "$tmp/mref.exr" "$tmp/mv.exr")
+echo "mesh: ours (4 spp) rmse $ours against Monte Carlo 256"
+check "mesh: reconstruction matches its reference (rmse < 0.05)" less_than "$ours" 0.05
+
 exit $fail
