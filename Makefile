@@ -85,7 +85,7 @@ check-deps:
 
 demo: check-deps
 	@$(MAKE) --no-print-directory all
-	@bash tests/demo.sh $(if $(RESOLUTION),$(RESOLUTION),256x256)
+	@bash tests/demo.sh $(if $(RESOLUTION),$(RESOLUTION),512x512)
 
 test: check-deps
 	@$(MAKE) --no-print-directory all $(BIN)/unit_tests

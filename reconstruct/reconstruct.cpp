@@ -40,134 +40,188 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
 }
 }  // namespace
 
+namespace {
+
+// Everything one pixel's reconstruction reads, shared by all pixels.
+struct PixelContext {
+    const RayDatabase &db;
+    const Receivers &rc;
+    const FilterParams &params;
+    const GatherContext gather;
+    const IrradianceQuadrature irradiance;
+    std::unique_ptr<DepthBoundsMap> boundsMap;  // null: global bounds
+    bool anyOccluder;
+
+    PixelContext(const RayDatabase &database, const Receivers &receivers, const FilterParams &p)
+        : db(database), rc(receivers), params(p), gather(database), irradiance(database.Header().light),
+          anyOccluder(database.Header().d2max >= 0) {
+        if (params.localBounds && anyOccluder) boundsMap = std::make_unique<DepthBoundsMap>(db);
+    }
+};
+
+enum class PixelKind { Unlit, Lit, Filtered, NearField };
+
+struct PixelResult {
+    double V = 0;
+    PixelKind kind = PixelKind::Lit;
+    bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
+    float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
+};
+
+// Monte Carlo from the pixel's own rays; without any (fractional spp), from
+// its 3x3 neighbourhood's. False if there is no ray at all.
+bool NearFieldEstimate(const PixelContext &ctx, uint32_t x, uint32_t y, double *V, uint32_t *own, bool *borrowed) {
+    const Light &L = ctx.db.Header().light;
+    const uint32_t W = ctx.rc.width, H = ctx.rc.height;
+    double weighted = 0, total = 0;
+    uint32_t count = 0;
+    OwnEstimate(ctx.db, L, y * W + x, &weighted, &total, &count);
+    *own = count;
+    *borrowed = count == 0;
+    if (count == 0)
+        for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+                const int64_t xx = int64_t(x) + dx, yy = int64_t(y) + dy;
+                if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
+                OwnEstimate(ctx.db, L, uint32_t(yy * W + xx), &weighted, &total, &count);
+            }
+    if (!(total > 0)) return false;
+    *V = weighted / total;
+    return true;
+}
+
+PixelResult ReconstructPixel(const PixelContext &ctx, uint32_t x, uint32_t y, GatherStats *gs) {
+    const RayDbHeader &h = ctx.db.Header();
+    const Light &L = h.light;
+    const FilterParams &params = ctx.params;
+    const size_t i = size_t(y) * ctx.rc.width + x;
+    const Vec3 p = ctx.rc.Position(i);
+    const double d1 = L.Depth(p);
+    PixelResult r;
+    if (!(d1 > 0)) {
+        r.kind = PixelKind::Unlit;  // on or behind the light plane: no light arrives
+        return r;
+    }
+    const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
+    const double fp[2] = {ctx.rc.footprint[0][i], ctx.rc.footprint[1][i]};
+    const double ownTol = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+
+    // 1. Depth bounds of the occluders between the light and this receiver.
+    double d2lo = h.d2min, d2hi = h.d2max;
+    bool occluderInRange = ctx.anyOccluder;
+    if (ctx.boundsMap) {
+        // Frustum from the light to the pixel and its neighbours (a dilation
+        // that keeps bounds from jumping between pixels).
+        const double margin[2] = {2 * fp[0], 2 * fp[1]};
+        occluderInRange = ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
+    }
+    if (!occluderInRange) {
+        r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
+        r.blend = 1;
+        return r;
+    }
+
+    // 2. The sheared filter.
+    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+    if (ctx.boundsMap && shape.useFilter && params.frustumFromSupport) {
+        // The filter gathers rays that reach anywhere in its support: widen
+        // the frustum to it and recompute (the range can only grow, so the
+        // filter only narrows).
+        const double margin[2] = {std::max(2 * fp[0], shape.halfWidth[0]), std::max(2 * fp[1], shape.halfWidth[1])};
+        ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
+        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+    }
+    r.d2min = float(d2lo);
+    r.d2max = float(d2hi);
+    r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
+
+    // 3. Gather.
+    double Vf = 0, t = 0;
+    bool haveFilter = false;
+    if (shape.useFilter) {
+        GatherStats one;
+        haveFilter = GatherFiltered(ctx.gather, x0, d1, ownTol, d2hi, shape, params, &Vf, &one);
+        r.samples = float(one.inside);
+        r.visited = float(one.visited);
+        gs->visited += one.visited;
+        gs->inside += one.inside;
+        t = haveFilter ? shape.blendT : 0;
+    }
+
+    // 4. Near field: the pixel's own Monte Carlo estimate, blended in.
+    double Vmc = 0;
+    if (t < 1) {
+        uint32_t own = 0;
+        bool borrowed = false;
+        const bool haveMc = NearFieldEstimate(ctx, x, y, &Vmc, &own, &borrowed);
+        r.own = float(own);
+        r.fallback = borrowed || !haveMc;
+        if (!haveMc) {
+            if (haveFilter) t = 1;
+            else Vmc = 1;  // no ray reached this receiver's neighbourhood at all
+        }
+    }
+    r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;
+    r.V = std::clamp(t * Vf + (1 - t) * Vmc, 0.0, 1.0);
+    r.blend = float(t);
+    return r;
+}
+
+}  // namespace
+
 ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const FilterParams &params,
                               ReconstructStats *stats) {
     auto start = std::chrono::steady_clock::now();
-    const RayDbHeader &h = db.Header();
-    const Light &L = h.light;
     const uint32_t W = rc.width, H = rc.height;
     const size_t n = size_t(W) * H;
     ReconstructOutput out;
     for (auto *c : {&out.V, &out.R, &out.G, &out.B, &out.A, &out.samples, &out.visited, &out.primalScale, &out.d2min,
                     &out.d2max, &out.blend, &out.own})
         c->assign(n, 0.0f);
-    const bool anyOccluder = h.d2max >= 0;
-    const GatherContext gather(db);
-    const IrradianceQuadrature irradiance(L);
-    std::unique_ptr<DepthBoundsMap> boundsMap;
-    if (params.localBounds && anyOccluder) boundsMap = std::make_unique<DepthBoundsMap>(db);
-    std::atomic<uint64_t> filtered{0}, nearField{0}, fallbacks{0}, unlit{0}, visitedAll{0}, insideAll{0}, pixels{0};
+    const PixelContext ctx(db, rc, params);
+    std::atomic<uint64_t> counts[5] = {};  // pixels, filtered, near field, fallbacks, unlit
+    std::atomic<uint64_t> visitedAll{0}, insideAll{0};
     Progress progress("reconstruct", H);
     tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &rows) {
-        uint64_t nFiltered = 0, nNear = 0, nFallback = 0, nUnlit = 0, nPixels = 0;
+        uint64_t local[5] = {0};
         GatherStats gs;
         for (uint32_t y = rows.begin(); y < rows.end(); ++y) {
             for (uint32_t x = 0; x < W; ++x) {
                 const size_t i = size_t(y) * W + x;
                 if (!rc.Hit(i)) continue;
-                ++nPixels;
+                const PixelResult r = ReconstructPixel(ctx, x, y, &gs);
+                ++local[0];
+                local[1] += r.kind == PixelKind::Filtered;
+                local[2] += r.kind == PixelKind::NearField;
+                local[3] += r.fallback;
+                local[4] += r.kind == PixelKind::Unlit;
                 out.A[i] = 1;
-                const Vec3 p = rc.Position(i);
-                const double d1 = L.Depth(p);
-                const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
-                const double fp[2] = {rc.footprint[0][i], rc.footprint[1][i]};
-                double d2lo = h.d2min, d2hi = h.d2max;
-                const double ownTol = OwnSurfaceTolerance(L, rc.Normal(i));
-                bool occluderInRange = anyOccluder;
-                if (boundsMap && d1 > 0) {
-                    // Frustum from the light to the pixel and its neighbours
-                    // (a dilation that keeps bounds from jumping between pixels).
-                    const double margin[2] = {2 * fp[0], 2 * fp[1]};
-                    occluderInRange = boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
-                }
-                out.d2min[i] = occluderInRange ? float(d2lo) : -1.0f;
-                out.d2max[i] = occluderInRange ? float(d2hi) : -1.0f;
-                double V;
-                if (!(d1 > 0)) {
-                    V = 0;  // on or behind the light plane: no light arrives
-                    ++nUnlit;
-                } else if (!occluderInRange) {
-                    V = 1;  // no sampled occluder between the light and this receiver: exactly lit
-                    out.blend[i] = 1;
-                } else {
-                    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
-                    if (boundsMap && shape.useFilter && params.frustumFromSupport) {
-                        // The filter gathers rays that reach anywhere in its
-                        // support: widen the frustum to it and recompute (the
-                        // range can only grow, so the filter only narrows).
-                        const double margin[2] = {std::max(2 * fp[0], shape.halfWidth[0]),
-                                                  std::max(2 * fp[1], shape.halfWidth[1])};
-                        boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
-                        out.d2min[i] = float(d2lo);
-                        out.d2max[i] = float(d2hi);
-                        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
-                    }
-                    out.primalScale[i] = float(std::min(shape.primalScale[0], shape.primalScale[1]));
-                    double Vf = 0, t = 0;
-                    bool haveFilter = false;
-                    if (shape.useFilter) {
-                        GatherStats one;
-                        haveFilter = GatherFiltered(gather, x0, d1, ownTol, d2hi, shape, params, &Vf, &one);
-                        out.samples[i] = float(one.inside);
-                        out.visited[i] = float(one.visited);
-                        gs.visited += one.visited;
-                        gs.inside += one.inside;
-                        t = haveFilter ? shape.blendT : 0;
-                    }
-                    double Vmc = 0;
-                    if (t < 1) {
-                        double weighted = 0, total = 0;
-                        uint32_t count = 0;
-                        OwnEstimate(db, L, uint32_t(i), &weighted, &total, &count);
-                        out.own[i] = float(count);
-                        if (count == 0) {
-                            // No rays of its own (fractional spp): the 3x3
-                            // neighbourhood's rays, a pixel-sized MC estimate.
-                            for (int dy = -1; dy <= 1; ++dy)
-                                for (int dx = -1; dx <= 1; ++dx) {
-                                    int64_t xx = int64_t(x) + dx, yy = int64_t(y) + dy;
-                                    if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
-                                    OwnEstimate(db, L, uint32_t(yy * W + xx), &weighted, &total, &count);
-                                }
-                            ++nFallback;
-                        }
-                        if (total > 0) {
-                            Vmc = weighted / total;
-                        } else if (haveFilter) {
-                            t = 1;
-                        } else {
-                            Vmc = 1;  // no information at all: counted as a fallback
-                            ++nFallback;
-                        }
-                    }
-                    if (t >= 1) ++nFiltered;
-                    else ++nNear;
-                    V = t * Vf + (1 - t) * Vmc;
-                    out.blend[i] = float(t);
-                }
-                V = std::clamp(V, 0.0, 1.0);
-                out.V[i] = float(V);
-                const double e0 = d1 > 0 ? irradiance.Irradiance(p, rc.Normal(i)) / M_PI : 0;
-                out.R[i] = float(rc.albedo[0][i] * e0 * V);
-                out.G[i] = float(rc.albedo[1][i] * e0 * V);
-                out.B[i] = float(rc.albedo[2][i] * e0 * V);
+                out.V[i] = float(r.V);
+                out.samples[i] = r.samples;
+                out.visited[i] = r.visited;
+                out.primalScale[i] = r.primalScale;
+                out.d2min[i] = r.d2min;
+                out.d2max[i] = r.d2max;
+                out.blend[i] = r.blend;
+                out.own[i] = r.own;
+                if (r.kind == PixelKind::Unlit) continue;
+                const double e0 = ctx.irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
+                out.R[i] = float(rc.albedo[0][i] * e0 * r.V);
+                out.G[i] = float(rc.albedo[1][i] * e0 * r.V);
+                out.B[i] = float(rc.albedo[2][i] * e0 * r.V);
             }
             progress.Add(1);
         }
-        filtered += nFiltered;
-        nearField += nNear;
-        fallbacks += nFallback;
-        unlit += nUnlit;
-        pixels += nPixels;
+        for (int k = 0; k < 5; ++k) counts[k] += local[k];
         visitedAll += gs.visited;
         insideAll += gs.inside;
     });
     if (stats) {
-        stats->pixels = pixels;
-        stats->filtered = filtered;
-        stats->nearField = nearField;
-        stats->fallbacks = fallbacks;
-        stats->unlit = unlit;
+        stats->pixels = counts[0];
+        stats->filtered = counts[1];
+        stats->nearField = counts[2];
+        stats->fallbacks = counts[3];
+        stats->unlit = counts[4];
         stats->visited = visitedAll;
         stats->inside = insideAll;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

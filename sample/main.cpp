@@ -41,7 +41,7 @@ int main(int argc, char **argv) {
         "sample"};
     std::string scenePath, receiversPath, samplesPath, outPath, resolution;
     double spp = -1, nearFactor = 1.1;
-    int64_t mc = -1, nearSpp = 64, seed = 1, threads = 0;
+    int64_t mc = -1, nearSpp = 32, seed = 1, threads = 0;
     bool quiet = false;
     app.add_option("scene", scenePath, "Scene description (TOML, scenes/README.md)")->required();
     app.add_option("--resolution", resolution, "Image size WxH, overriding the scene's camera resolution");

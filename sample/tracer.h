@@ -48,7 +48,7 @@ struct SampleStats {
 
 struct SparseOptions {
     double spp = 1;           // rays per pixel, fractional allowed
-    uint32_t nearSpp = 64;    // rays of their own for near-field pixels
+    uint32_t nearSpp = 32;    // rays of their own for near-field pixels
     double nearFactor = 1.1;  // near field: receiver depth d1 < nearFactor * d2max
     uint32_t seed = 1;
 };
