@@ -234,6 +234,11 @@ void WriteReceivers(OutputFile &out, const Receivers &r) {
         img.channels[kAlbedo[i]] = r.albedo[i];
     }
     for (int i = 0; i < 2; ++i) img.channels[kFootprint[i]] = r.footprint[i];
+    // Optional, for people and tools that look at the file: d1 per pixel.
+    std::vector<float> depth(r.mask.size(), 0.0f);
+    for (size_t i = 0; i < depth.size(); ++i)
+        if (r.Hit(i)) depth[i] = float(r.light.Depth(r.Position(i)));
+    img.channels["lightDepth"] = std::move(depth);
     WriteExr(out, img, &r.light);
 }
 
