@@ -1537,7 +1537,12 @@ TEST(FormatsReceivers, ChannelNamesAndAttributes) {
     std::set<std::string> names;
     for (const auto &c : img.channels) names.insert(c.first);
     EXPECT_EQ(names, (std::set<std::string>{"A", "P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "albedo.R", "albedo.G",
-                                            "albedo.B", "footprint.U", "footprint.V"}));
+                                            "albedo.B", "footprint.U", "footprint.V", "lightDepth"}));
+    // The optional lightDepth channel is d1 = (P - c) . n where A = 1, else 0.
+    const slf::Receivers r = SomeReceivers();
+    const auto &depth = img.channels["lightDepth"];
+    for (size_t i = 0; i < depth.size(); ++i)
+        EXPECT_FLOAT_EQ(depth[i], r.Hit(i) ? float(r.light.Depth(r.Position(i))) : 0.0f) << "pixel " << i;
     EXPECT_EQ(img.stringAttributes["slf.format"], "receivers 1.0");
     EXPECT_EQ(img.stringAttributes["slf.light.shape"], "disc");
     EXPECT_EQ(img.stringAttributes["slf.light.profile"], "gaussian");
