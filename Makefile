@@ -19,8 +19,8 @@ CXXFLAGS ?=
 CXXFLAGS += -std=c++17 $(OPT) -g $(WARN) -pthread -MMD -MP -Iformats $(EXR_CFLAGS) $(EXTRA_CXXFLAGS)
 LDFLAGS  += -pthread $(EXTRA_LDFLAGS)
 
-BUILD := build
-BIN   := bin
+BUILD ?= build
+BIN   ?= bin
 
 FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp
 SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo test check-deps clean tests-build
+.PHONY: all demo test test-sanitize fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -93,7 +93,37 @@ test: check-deps
 	bash tests/cli_test.sh
 	bash tests/e2e_test.sh
 
+# The whole suite once under AddressSanitizer and UndefinedBehaviorSanitizer,
+# in its own build and bin folders (run by .ci/run).
+SANITIZE := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
+test-sanitize: check-deps
+	@$(MAKE) --no-print-directory BUILD=build-asan BIN=bin-asan OPT=-O1 EXTRA_CXXFLAGS="$(SANITIZE)" \
+		EXTRA_LDFLAGS="$(SANITIZE)" all bin-asan/unit_tests
+	UBSAN_OPTIONS=print_stacktrace=1 bin-asan/unit_tests
+	BIN=bin-asan bash tests/cli_test.sh
+	BIN=bin-asan bash tests/e2e_test.sh
+
+# libFuzzer harnesses (clang) for the four readers of untrusted input, and a
+# bounded run of each from tests/fuzz/corpus, after replaying every kept
+# finding in tests/fuzz/regressions (run by .ci/run).
+FUZZ_CXX ?= clang++-14
+FUZZ_SANITIZE := -fsanitize=address,undefined -fno-omit-frame-pointer
+FUZZ_SECONDS ?= 15
+FUZZ_TARGETS := samples raydb receivers scene
+fuzz-build: check-deps
+	@$(MAKE) --no-print-directory BUILD=build-fuzz BIN=bin-fuzz CXX=$(FUZZ_CXX) OPT="-O1" \
+		EXTRA_CXXFLAGS="-fsanitize=fuzzer-no-link $(FUZZ_SANITIZE)" build-fuzz/libslfformats.a build-fuzz/libslfsample.a
+	@mkdir -p bin-fuzz
+	@set -e; i=0; for t in $(FUZZ_TARGETS); do i=$$((i + 1)); \
+		echo "fuzz harness $$t"; \
+		$(FUZZ_CXX) -std=c++17 -O1 -g $(FUZZ_SANITIZE) -fsanitize=fuzzer -Iformats -Isample $(EXR_CFLAGS) \
+			-DFUZZ_TARGET=$$i tests/fuzz/fuzz_readers.cpp build-fuzz/libslfsample.a build-fuzz/libslfformats.a \
+			-o bin-fuzz/fuzz_$$t $(LIBS_EMBREE) $(LIBS_COMMON) -lgmp; \
+	done
+fuzz: fuzz-build
+	bash tests/fuzz/run.sh $(FUZZ_SECONDS) $(FUZZ_TARGETS)
+
 clean:
-	rm -rf $(BUILD) $(BIN) out
+	rm -rf build bin build-asan bin-asan build-fuzz bin-fuzz out
 
 -include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

@@ -178,6 +178,15 @@ FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
         }
         Imf::FrameBuffer fb;
         const size_t n = size_t(w) * size_t(ht);
+        // Allocate only what the file can hold: no EXR compression packs
+        // floats much beyond deflate's ratio of about 1000:1, so a header
+        // that claims more is refused before anything is allocated.
+        size_t channelCount = 0;
+        for (auto it = h.channels().begin(); it != h.channels().end(); ++it) ++channelCount;
+        const double decoded = double(n) * double(channelCount) * sizeof(float);
+        if (channelCount > 256 || decoded > 4096.0 * double(bytes.size()) + double(1 << 20))
+            Fail("%s: header claims %zu channels of %lldx%lld pixels (%.0f MB), more than a %zu-byte file can hold",
+                 name.c_str(), channelCount, (long long)w, (long long)ht, decoded / 1e6, bytes.size());
         for (auto it = h.channels().begin(); it != h.channels().end(); ++it) {
             if (it.channel().xSampling != 1 || it.channel().ySampling != 1)
                 Fail("%s: channel %s is subsampled; only full-resolution channels are supported", name.c_str(), it.name());

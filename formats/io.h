@@ -15,7 +15,7 @@ namespace slf {
 
 // Image size limit shared by all formats: keeps pixel indices in 32 bits.
 constexpr uint32_t kMaxImageSide = 65536;
-constexpr uint64_t kMaxPixels = uint64_t(1) << 31;
+constexpr uint64_t kMaxPixels = uint64_t(1) << 26;  // 8192 x 8192: bounds every per-pixel allocation
 
 // An output that appears at its final path only when complete: it is written
 // to a temporary file in the same directory and renamed by Commit(). If the

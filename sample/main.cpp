@@ -19,7 +19,7 @@ bool ParseResolution(const std::string &s, uint32_t *w, uint32_t *h) {
     unsigned a = 0, b = 0;
     char x = 0, extra = 0;
     if (sscanf(s.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || (x != 'x' && x != 'X')) return false;
-    if (a == 0 || b == 0 || a > kMaxImageSide || b > kMaxImageSide) return false;
+    if (a == 0 || b == 0 || a > kMaxImageSide || b > kMaxImageSide || uint64_t(a) * b > kMaxPixels) return false;
     *w = a;
     *h = b;
     return true;
@@ -91,7 +91,8 @@ int main(int argc, char **argv) {
         OutputFile receiversOut(receiversPath);
         OutputFile dataOut(sparse ? samplesPath : outPath);
         if (!resolution.empty() && !ParseResolution(resolution, &scene.camera.width, &scene.camera.height))
-            return usage("--resolution must be WxH with 1 <= W, H <= 65536");
+            return usage(StringPrintf("--resolution must be WxH with 1 <= W, H and W * H <= %llu",
+                                      (unsigned long long)kMaxPixels));
         Tracer tracer(scene);
         double tLoad = Seconds(t0);
         auto t1 = std::chrono::steady_clock::now();

@@ -3,7 +3,10 @@
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/IO/polygon_soup_io.h>
 
-#include <fstream>
+#include <sys/stat.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include "error.h"
 #include "scene.h"
@@ -12,9 +15,9 @@ namespace slf {
 
 TriangleMesh ReadMeshFile(const std::string &path) {
     using Kernel = CGAL::Exact_predicates_inexact_constructions_kernel;
-    std::ifstream probe(path);
-    if (!probe) Fail("%s: cannot open mesh file", path.c_str());
-    probe.close();
+    struct stat st {};
+    if (stat(path.c_str(), &st) != 0) Fail("%s: cannot open mesh file: %s", path.c_str(), strerror(errno));
+    if (!S_ISREG(st.st_mode)) Fail("%s: not a regular file (a mesh must be an .obj, .ply, .off or .stl file)", path.c_str());
     std::vector<Kernel::Point_3> points;
     std::vector<std::vector<std::size_t>> polygons;
     bool ok = false;

@@ -1,10 +1,17 @@
 #include "scene.h"
 
 #include <sys/stat.h>
+
+// toml++ 3.3 asserts (aborts) on some malformed input, such as "[" and a
+// newline, that its parser reports as an error right after (found by fuzzing;
+// kept in tests/fuzz/regressions/scene/). Disable its asserts without NDEBUG,
+// which would turn them into optimizer assumptions.
+#define TOML_ASSERT(expr) static_cast<void>(0)
 #include <toml++/toml.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <random>
 #include <set>
@@ -225,7 +232,53 @@ class SceneParser {
         FailAt(*n, StringPrintf("'%s' = \"%s\"; expected one of %s", key, s->c_str(), list.c_str()));
     }
 
+    // toml++ 3.3 reaches __builtin_unreachable (undefined behaviour) on some
+    // non-ASCII characters outside comments and strings, e.g. U+0323 (found by
+    // fuzzing; kept in tests/fuzz/regressions/scene/). Nothing in a scene needs
+    // them there, so refuse them before toml++ sees the text.
+    void CheckNonAsciiOnlyInCommentsAndStrings(const std::string &text) const {
+        enum { kNormal, kComment, kBasic, kLiteral, kMultiBasic, kMultiLiteral } state = kNormal;
+        unsigned line = 1, column = 1;
+        for (size_t i = 0; i < text.size(); ++i, ++column) {
+            const char c = text[i];
+            auto next = [&](const char *s) { return text.compare(i, std::strlen(s), s) == 0; };
+            if (c == '\n') {
+                ++line;
+                column = 0;
+                if (state == kComment || state == kBasic || state == kLiteral) state = kNormal;
+                continue;
+            }
+            switch (state) {
+                case kNormal:
+                    if (static_cast<unsigned char>(c) >= 0x80)
+                        Fail("%s:%u:%u: non-ASCII character outside a comment or string", path_.c_str(), line, column);
+                    if (c == '#') state = kComment;
+                    else if (next("\"\"\"")) state = kMultiBasic, i += 2, column += 2;
+                    else if (next("'''")) state = kMultiLiteral, i += 2, column += 2;
+                    else if (c == '"') state = kBasic;
+                    else if (c == '\'') state = kLiteral;
+                    break;
+                case kComment: break;
+                case kBasic:
+                    if (c == '\\') ++i, ++column;
+                    else if (c == '"') state = kNormal;
+                    break;
+                case kLiteral:
+                    if (c == '\'') state = kNormal;
+                    break;
+                case kMultiBasic:
+                    if (c == '\\') ++i, ++column;
+                    else if (next("\"\"\"")) state = kNormal, i += 2, column += 2;
+                    break;
+                case kMultiLiteral:
+                    if (next("'''")) state = kNormal, i += 2, column += 2;
+                    break;
+            }
+        }
+    }
+
     Scene Parse(const std::string &text) {
+        CheckNonAsciiOnlyInCommentsAndStrings(text);
         toml::table root;
         try {
             root = toml::parse(text, path_);
@@ -271,6 +324,9 @@ class SceneParser {
                 if (!v || *v < 1 || *v > kMaxImageSide) FailAt(*r, StringPrintf("'resolution' entries must be integers in [1, %u]", kMaxImageSide));
                 wh[i] = *v;
             }
+            if (uint64_t(wh[0]) * uint64_t(wh[1]) > kMaxPixels)
+                FailAt(*r, StringPrintf("'resolution' %lldx%lld exceeds %llu pixels", (long long)wh[0],
+                                        (long long)wh[1], (unsigned long long)kMaxPixels));
             c.width = uint32_t(wh[0]);
             c.height = uint32_t(wh[1]);
         }
@@ -346,14 +402,15 @@ class SceneParser {
         } else if (type == "grid") {
             keys({"centre", "size", "bars", "bar_width", "thickness", "direction"});
             auto s = Numbers(t, "size", 2, true, {});
-            int bars = int(GetInt(t, "bars", 10, 1, 100000));
+            int bars = int(GetInt(t, "bars", 10, 1, 10000));
             double w = GetPositive(t, "bar_width", 0.05), th = GetPositive(t, "thickness", 0.02);
             std::string dir = GetString(t, "direction", "x", {"x", "y", "both"});
             m = MakeGrid(GetVec3(t, "centre", false), s[0], s[1], bars, w, th, dir != "y", dir == "both");
         } else if (type == "leaves") {
             keys({"min", "max", "count", "leaf_size", "seed"});
             Vec3 lo = GetVec3(t, "min", true), hi = GetVec3(t, "max", true);
-            int count = int(GetInt(t, "count", 1000, 1, 50000000));
+            // 5 million leaves are 10 million triangles (about 1 GB of BVH).
+            int count = int(GetInt(t, "count", 1000, 1, 5000000));
             uint64_t seed = uint64_t(GetInt(t, "seed", int64_t(sceneSeed + uint64_t(index)), 0, INT64_MAX));
             m = MakeLeaves(lo, hi, count, GetPositive(t, "leaf_size", 0.05), seed);
         } else {  // mesh

@@ -1654,6 +1654,33 @@ TEST(FormatsReceivers, RejectsNonExr) {
     EXPECT_THROW(slf::ReadReceivers(dir / "half.exr"), slf::Error);
 }
 
+// A 2x2 EXR with its data window patched to max.x, max.y, padded so that
+// OpenEXR opens it.
+std::vector<uint8_t> SmallExrClaiming(const TempDir &dir, int32_t maxX, int32_t maxY) {
+    slf::FloatImage img;
+    img.width = img.height = 2;
+    img.channels["A"] = {0, 0, 0, 0};
+    slf::WriteExr(dir / "small.exr", img);
+    std::vector<uint8_t> b = ReadBytes(dir / "small.exr");
+    const char key[] = "dataWindow\0box2i";  // name, type, then u32 size 16 and min.x, min.y, max.x, max.y
+    size_t at = 0;
+    for (size_t i = 0; i + sizeof key + 20 < b.size() && !at; ++i)
+        if (std::memcmp(&b[i], key, sizeof key) == 0) at = i + sizeof key + 4;
+    EXPECT_NE(at, 0u) << "no dataWindow attribute found";
+    PutAt<int32_t>(b, at + 8, maxX);
+    PutAt<int32_t>(b, at + 12, maxY);
+    b.resize(b.size() + 20000, 0);
+    return b;
+}
+
+// Found by fuzzing (slow, not a crash): a small file claiming a large image
+// made the reader allocate the whole image before failing.
+TEST(FormatsReceivers, RejectsImagesLargerThanTheFileCanHold) {
+    TempDir dir;
+    WriteBytes(dir / "claims.exr", SmallExrClaiming(dir, 8191, 8191));  // 67 M pixels, 268 MB, in 20 KB
+    EXPECT_SLF_ERROR(slf::ReadExr(dir / "claims.exr"), "more than a");
+}
+
 TEST(FormatsReceivers, RejectsMoreThan2To31Pixels) {
     // A 2x2 EXR whose header claims a 65536 x 32769 data window (each side
     // within 65536, 2^31 + 65536 pixels in all), with room for the claimed

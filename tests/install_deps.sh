@@ -12,7 +12,7 @@ set -euo pipefail
 PACKAGES=(
     libembree-dev libopenexr-dev libcgal-dev libtbb-dev
     libtomlplusplus-dev libcli11-dev libgtest-dev libpng-dev libgmp-dev
-    pkg-config g++ make python3
+    pkg-config g++ make python3 clang-14 libclang-rt-14-dev
 )
 
 # Prints the packages that are not fully installed. dpkg-query prints one
