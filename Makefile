@@ -92,6 +92,7 @@ test: check-deps
 	$(BIN)/unit_tests
 	bash tests/cli_test.sh
 	bash tests/e2e_test.sh
+	bash tests/hard_cases_test.sh
 
 # The whole suite once under AddressSanitizer and UndefinedBehaviorSanitizer,
 # in its own build and bin folders (run by .ci/run).
@@ -102,6 +103,7 @@ test-sanitize: check-deps
 	UBSAN_OPTIONS=print_stacktrace=1 bin-asan/unit_tests
 	BIN=bin-asan bash tests/cli_test.sh
 	BIN=bin-asan bash tests/e2e_test.sh
+	BIN=bin-asan bash tests/hard_cases_test.sh
 
 # libFuzzer harnesses (clang) for the four readers of untrusted input, and a
 # bounded run of each from tests/fuzz/corpus, after replaying every kept

@@ -96,7 +96,8 @@ int main(int argc, char **argv) {
         Tracer tracer(scene);
         double tLoad = Seconds(t0);
         auto t1 = std::chrono::steady_clock::now();
-        Receivers rc = tracer.TraceReceivers(scene.camera, scene.light);
+        const TracedReceivers traced = tracer.TraceReceivers(scene.camera, scene.light);
+        const Receivers &rc = traced.gbuffer;
         size_t hits = 0;
         for (float a : rc.mask) hits += a > 0;
         double tPrimary = Seconds(t1);
@@ -107,14 +108,14 @@ int main(int argc, char **argv) {
             opt.nearSpp = uint32_t(nearSpp);
             opt.nearFactor = nearFactor;
             opt.seed = uint32_t(seed);
-            std::vector<SampleRecord> records = TraceSparseSamples(tracer, rc, opt, &stats);
+            std::vector<SampleRecord> records = TraceSparseSamples(tracer, traced, opt, &stats);
             SampleFileHeader header;
             header.width = rc.width;
             header.height = rc.height;
             header.light = scene.light;
             WriteSampleFile(dataOut, header, records);
         } else {
-            std::vector<float> V = TraceMonteCarlo(tracer, rc, uint32_t(mc), uint32_t(seed), &stats);
+            std::vector<float> V = TraceMonteCarlo(tracer, traced, uint32_t(mc), uint32_t(seed), &stats);
             FloatImage img;
             img.width = rc.width;
             img.height = rc.height;
@@ -123,7 +124,7 @@ int main(int argc, char **argv) {
             const IrradianceQuadrature irradiance(scene.light);
             for (size_t i = 0; i < V.size(); ++i) {
                 if (!rc.Hit(i)) continue;
-                double e0 = irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
+                double e0 = irradiance.Irradiance(traced.position[i], rc.Normal(i)) / M_PI;
                 R[i] = float(rc.albedo[0][i] * e0 * V[i]);
                 G[i] = float(rc.albedo[1][i] * e0 * V[i]);
                 B[i] = float(rc.albedo[2][i] * e0 * V[i]);

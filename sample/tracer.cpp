@@ -30,6 +30,9 @@ void SetFloatModes() {
     _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
 }
 
+// Embree works in float. Geometry and rays are expressed relative to the
+// scene's centre, so precision follows the scene's size, not its distance
+// from the world origin.
 RTCRay MakeRay(Vec3 org, Vec3 dir, double tnear, double tfar) {
     RTCRay r;
     r.org_x = float(org.x);
@@ -59,10 +62,8 @@ Tracer::Tracer(const Scene &scene) {
     scene.Bounds(&lo, &hi);
     // Offsets must scale with the scene and with its distance from the origin
     // (float positions lose absolute precision far away).
-    double extent = Length(hi - lo), far = std::max({std::fabs(lo.x), std::fabs(lo.y), std::fabs(lo.z),
-                                                     std::fabs(hi.x), std::fabs(hi.y), std::fabs(hi.z)});
-    sceneScale_ = std::max(extent, 1e-30);
-    sceneScale_ = std::max(sceneScale_, far * 1e-2);
+    origin_ = (lo + hi) * 0.5;
+    sceneScale_ = std::max(Length(hi - lo), 1e-30);
     for (const TriangleMesh &m : scene.meshes) {
         RTCGeometry geom = rtcNewGeometry(device_, RTC_GEOMETRY_TYPE_TRIANGLE);
         float *v = static_cast<float *>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
@@ -71,7 +72,7 @@ Tracer::Tracer(const Scene &scene) {
             geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), m.triangles.size()));
         if (!v || !idx) Fail("Embree could not allocate buffers for %s", m.name.c_str());
         for (size_t i = 0; i < m.vertices.size(); ++i)
-            for (int k = 0; k < 3; ++k) v[3 * i + k] = float(m.vertices[i][k]);
+            for (int k = 0; k < 3; ++k) v[3 * i + k] = float(m.vertices[i][k] - origin_[k]);
         for (size_t i = 0; i < m.triangles.size(); ++i)
             for (int k = 0; k < 3; ++k) idx[3 * i + k] = m.triangles[i][k];
         rtcCommitGeometry(geom);
@@ -91,13 +92,14 @@ Tracer::~Tracer() {
 }
 
 Vec3 Tracer::Offset(Vec3 p, Vec3 n) const {
-    double eps = 1e-5 * sceneScale_ + 1e-6 * std::max({std::fabs(p.x), std::fabs(p.y), std::fabs(p.z)});
+    const Vec3 local = p - origin_;
+    double eps = 1e-5 * sceneScale_ + 1e-6 * std::max({std::fabs(local.x), std::fabs(local.y), std::fabs(local.z)});
     return p + n * eps;
 }
 
 double Tracer::ClosestHit(Vec3 org, Vec3 dir, double tfar) const {
     RTCRayHit rh;
-    rh.ray = MakeRay(org, dir, 0, tfar);
+    rh.ray = MakeRay(org - origin_, dir, 0, tfar);
     rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
     rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
@@ -108,17 +110,19 @@ double Tracer::ClosestHit(Vec3 org, Vec3 dir, double tfar) const {
 }
 
 bool Tracer::Occluded(Vec3 org, Vec3 dir, double tfar) const {
-    RTCRay r = MakeRay(org, dir, 0, tfar);
+    RTCRay r = MakeRay(org - origin_, dir, 0, tfar);
     RTCIntersectContext ctx;
     rtcInitIntersectContext(&ctx);
     rtcOccluded1(scene_, &ctx, &r);
     return r.tfar == -std::numeric_limits<float>::infinity();
 }
 
-Receivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
-    Receivers rc;
+TracedReceivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
+    TracedReceivers traced;
+    Receivers &rc = traced.gbuffer;
     rc.Resize(cam.width, cam.height);
     rc.light = light;
+    traced.position.assign(size_t(cam.width) * cam.height, Vec3());
     const Vec3 fwd = Normalize(cam.lookAt - cam.position);
     const Vec3 right = Normalize(Cross(fwd, cam.up));
     const Vec3 up = Cross(right, fwd);
@@ -136,7 +140,7 @@ Receivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
                 const size_t i = size_t(y) * cam.width + x;
                 Vec3 d = dirAt(x + 0.5, y + 0.5);
                 RTCRayHit rh;
-                rh.ray = MakeRay(cam.position, d, 0, std::numeric_limits<float>::infinity());
+                rh.ray = MakeRay(cam.position - origin_, d, 0, std::numeric_limits<float>::infinity());
                 rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
                 rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
                 RTCIntersectContext ctx;
@@ -161,6 +165,7 @@ Receivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
                 Vec3 dpdx = onTangent(dirAt(x + 1.5, y + 0.5)), dpdy = onTangent(dirAt(x + 0.5, y + 1.5));
                 const double floorF = 1e-6 * (Length(dpdx) + Length(dpdy)) + 1e-12 * sceneScale_;
                 rc.mask[i] = 1;
+                traced.position[i] = p;
                 for (int k = 0; k < 3; ++k) {
                     rc.P[k][i] = float(p[k]);
                     rc.N[k][i] = float(ng[k]);
@@ -172,7 +177,7 @@ Receivers Tracer::TraceReceivers(const Camera &cam, const Light &light) const {
                 }
             }
     });
-    return rc;
+    return traced;
 }
 
 namespace {
@@ -182,11 +187,12 @@ struct ReceiverPoint {
     double x1, x2, d1;
 };
 
-ReceiverPoint ReceiverAt(const Tracer &tracer, const Receivers &rc, size_t i) {
+ReceiverPoint ReceiverAt(const Tracer &tracer, const TracedReceivers &traced, size_t i) {
     ReceiverPoint r{false, {}, 0, 0, 0};
+    const Receivers &rc = traced.gbuffer;
     if (!rc.Hit(i)) return r;
     const Light &L = rc.light;
-    Vec3 p = rc.Position(i);
+    const Vec3 p = traced.position[i];
     r.origin = tracer.Offset(p, rc.Normal(i));
     r.d1 = L.Depth(p);
     r.x1 = L.Lateral(p, 0);
@@ -217,8 +223,9 @@ SampleRecord TraceOne(const Tracer &tracer, const Light &L, const ReceiverPoint 
 }
 }  // namespace
 
-std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receivers &rc, const SparseOptions &opt,
-                                             SampleStats *stats) {
+std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &traced,
+                                             const SparseOptions &opt, SampleStats *stats) {
+    const Receivers &rc = traced.gbuffer;
     auto start = std::chrono::steady_clock::now();
     const uint32_t W = rc.width, H = rc.height;
     const Light &L = rc.light;
@@ -230,7 +237,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receive
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
-                    ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                    ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     if (!r.valid) continue;
                     uint64_t first;
                     uint32_t count;
@@ -262,7 +269,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receive
                 for (const SampleRecord &s : rows[y]) ++have[s.pixel - size_t(y) * W];
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
-                    ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                    ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     if (!r.valid || r.d1 >= limit || have[x] >= opt.nearSpp) continue;
                     ++nearPixels;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
@@ -293,8 +300,9 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receive
     return all;
 }
 
-std::vector<float> TraceMonteCarlo(const Tracer &tracer, const Receivers &rc, uint32_t n, uint32_t seed,
+std::vector<float> TraceMonteCarlo(const Tracer &tracer, const TracedReceivers &traced, uint32_t n, uint32_t seed,
                                    SampleStats *stats) {
+    const Receivers &rc = traced.gbuffer;
     auto start = std::chrono::steady_clock::now();
     const uint32_t W = rc.width, H = rc.height;
     const Light &L = rc.light;
@@ -307,7 +315,7 @@ std::vector<float> TraceMonteCarlo(const Tracer &tracer, const Receivers &rc, ui
         for (uint32_t y = range.begin(); y < range.end(); ++y) {
             for (uint32_t x = 0; x < W; ++x) {
                 const size_t i = size_t(y) * W + x;
-                ReceiverPoint r = ReceiverAt(tracer, rc, i);
+                ReceiverPoint r = ReceiverAt(tracer, traced, i);
                 if (!r.valid) continue;
                 const uint32_t pixelSeed = Hash32(uint32_t(i) ^ Hash32(seed + 0x3c6ef372u));
                 double weighted = 0, total = 0;

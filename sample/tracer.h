@@ -14,6 +14,14 @@ struct RTCSceneTy;
 
 namespace slf {
 
+// The receivers as the G-buffer stores them (float) and, for tracing shadow
+// rays, their positions in double: a float position far from the origin can
+// fall below its own surface.
+struct TracedReceivers {
+    Receivers gbuffer;
+    std::vector<Vec3> position;  // world, double; meaningful where gbuffer.Hit(i)
+};
+
 class Tracer {
   public:
     explicit Tracer(const Scene &scene);
@@ -23,7 +31,7 @@ class Tracer {
 
     // One camera ray through each pixel centre: position, normal (facing the
     // camera), albedo and footprint along the light axes.
-    Receivers TraceReceivers(const Camera &camera, const Light &light) const;
+    TracedReceivers TraceReceivers(const Camera &camera, const Light &light) const;
 
     // Parameter t in (0, tfar] of the closest hit on org + t dir, or -1.
     double ClosestHit(Vec3 org, Vec3 dir, double tfar) const;
@@ -38,6 +46,7 @@ class Tracer {
     RTCDeviceTy *device_ = nullptr;
     RTCSceneTy *scene_ = nullptr;
     std::vector<Vec3> albedo_;  // per geometry ID
+    Vec3 origin_;               // world position of the traced frame's origin: the scene's centre
     double sceneScale_ = 1;
 };
 
@@ -55,12 +64,12 @@ struct SparseOptions {
 
 // The sparse shadow rays of every receiver, stratified across pixels; rays
 // go from the light point to the receiver so d2 is the hit nearest the light.
-std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const Receivers &receivers,
+std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &receivers,
                                              const SparseOptions &options, SampleStats *stats);
 
 // Stratified Monte Carlo estimate of the light-weighted visible fraction V
 // with n rays per pixel (each pixel its own scrambled (0,2)-net).
-std::vector<float> TraceMonteCarlo(const Tracer &tracer, const Receivers &receivers, uint32_t n, uint32_t seed,
+std::vector<float> TraceMonteCarlo(const Tracer &tracer, const TracedReceivers &receivers, uint32_t n, uint32_t seed,
                                    SampleStats *stats);
 
 }  // namespace slf

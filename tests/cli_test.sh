@@ -426,6 +426,37 @@ else
     echo "SKIP signal: SIGTERM to sample while writing (the temporary file was never seen)"
 fi
 
+# ---------------------------------------------------------------- write errors
+# A full disk (here: a file-size limit, with SIGXFSZ ignored so write() fails
+# with EFBIG) is reported with the file's name; nothing is left behind.
+fresh_out
+"$BIN/sample" "$SCENE" -q --resolution 64x64 --spp 4 --receivers "$TMP/wr.exr" --samples "$TMP/ws.bin" 2>/dev/null
+(
+    trap '' XFSZ
+    ulimit -f 16
+    exec "$BIN/builddb" "$TMP/ws.bin" -o "$O/db.raydb" -q
+) 2>"$TMP/err"
+RC=$?
+why=""
+((RC == 1)) || why+="exit status $RC, expected 1; "
+grep -q "db.raydb" "$TMP/err" || why+="message does not name the output: $(cat "$TMP/err"); "
+grep -qi "write failed\|File too large" "$TMP/err" || why+="message does not say the write failed; "
+[[ -z $(ls -A "$O") ]] || why+="left files behind: $(ls -A "$O" | tr '\n' ' '); "
+result "write error: builddb on a full disk fails cleanly" "$why"
+
+fresh_out
+(
+    trap '' XFSZ
+    ulimit -f 16
+    exec "$BIN/sample" "$SCENE" -q --resolution 64x64 --mc 4 --receivers "$O/r.exr" -o "$O/v.exr"
+) 2>"$TMP/err"
+RC=$?
+why=""
+((RC == 1)) || why+="exit status $RC, expected 1; "
+grep -qi "write failed\|File too large" "$TMP/err" || why+="message does not say the write failed: $(cat "$TMP/err"); "
+[[ -z $(ls -A "$O") ]] || why+="left files behind: $(ls -A "$O" | tr '\n' ' '); "
+result "write error: sample on a full disk leaves neither output" "$why"
+
 # ---------------------------------------------------------------- summary
 echo
 echo "cli_test: $PASSED passed, $FAILED failed"
