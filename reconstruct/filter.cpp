@@ -178,8 +178,12 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
             const uint32_t c = c1 * n_[0] + c0;
             const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
             if (first == last || *first >= below) continue;
-            const float *end = std::lower_bound(first, last, below);  // hits in front of the receiver
-            const double a = *first, b = *(end - 1);
+            // A cell whose depths lie within the bounds found so far cannot
+            // change them: skip it before the search and the frustum test.
+            if (*first >= mn && *(last - 1) <= mx) continue;
+            const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+            const double a = *first, b = *(end - 1);  // the cell's hits in front of the receiver
+            if (a >= mn && b <= mx) continue;
             // The cell must meet the frustum somewhere in its depth range
             // [a, b]: test against the bounding box of the sections at a and b.
             bool meets = true;
@@ -200,14 +204,6 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
     return true;
 }
 
-namespace {
-struct Gathered {
-    float y0, y1, w;
-    bool visible;
-};
-thread_local std::vector<Gathered> tGathered;
-
-}  // namespace
 
 LightStrata ComputeLightStrata(const Light &L) {
     LightStrata bw{};
@@ -238,7 +234,6 @@ GatherContext::GatherContext(const RayDatabase &database)
 bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
                     const FilterShape &f, const FilterParams &params, double *V, GatherStats *stats) {
     const RayDatabase &db = ctx.db;
-    const LightStrata &strata = ctx.strata;
     const float *sampleWeight = ctx.sampleWeight.data();
     const RayDbHeader &h = db.Header();
     const Light &L = h.light;
@@ -247,14 +242,12 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
     // Per light cell [y_lo, y_hi] along each axis, the v cells of rays that
     // cross depth d1 inside the box, dx = y + v d1 - x0 in [-h, h], and whose
     // sheared light coordinate y + s dx can still lie on the light.
-    std::vector<uint32_t> vLo[2], vHi[2];
-    std::vector<bool> vAny[2];
+    uint32_t vLo[2][kRayDbMaxLightCells], vHi[2][kRayDbMaxLightCells];
+    bool vAny[2][kRayDbMaxLightCells];
     for (int k = 0; k < 2; ++k) {
-        vLo[k].resize(m[k]);
-        vHi[k].resize(m[k]);
-        vAny[k].assign(m[k], false);
         const double cell = 2 * L.halfExtent[k] / m[k];
         for (uint32_t l = 0; l < m[k]; ++l) {
+            vAny[k][l] = false;
             // Slack for records at the light's edge (stored within 1e-5).
             const double ylo = -L.halfExtent[k] * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * L.halfExtent[k];
             double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
@@ -270,65 +263,80 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
             vHi[k][l] = GridCell(vhi, *vmin[k], *vmax[k], n[k]);
         }
     }
-    const float validDepth = float(d2max);
-    const double blockedBefore = d1 * (1 - ownTolerance);
-    const double hw0 = f.halfWidth[0], hw1 = f.halfWidth[1];
-    const double sh0 = f.shear[0], sh1 = f.shear[1];
+    // The inner loop runs in float: lateral coordinates are relative to the
+    // light's centre, so float keeps about 1e-7 of the scene's size.
+    const float d1f = float(d1), x00 = float(x0[0]), x01 = float(x0[1]);
+    const float validDepth = float(d2max), blockedBefore = float(d1 * (1 - ownTolerance));
+    const float hw0 = float(f.halfWidth[0]), hw1 = float(f.halfWidth[1]);
+    const float sh0 = float(f.shear[0]), sh1 = float(f.shear[1]);
     const bool correct = params.coverageCorrection && (sh0 * hw0 > 0 || sh1 * hw1 > 0);
-    std::vector<Gathered> &buf = tGathered;
-    buf.clear();
-    uint64_t visited = 0;
+    const bool disc = L.shape == LightShape::Disc, gaussian = L.profile == LightProfile::Gaussian;
+    const float a0 = float(L.halfExtent[0]), a1 = float(L.halfExtent[1]), r2max = a0 * a0;
+    const float negInv2s2 = gaussian ? float(-1 / (2 * L.sigma * L.sigma)) : 0.0f;
+    // Weighted visibility per cell of a 12 x 12 partition of the light's
+    // bounding box, merged below into B x B strata (B = 1..4 divides 12) as
+    // many as the count supports.
+    constexpr int kFine = 12;
+    const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
+    double sw[kFine * kFine] = {0}, swv[kFine * kFine] = {0};
+    uint64_t visited = 0, inside = 0;
     const RayRecord *rec = db.Records();
     for (uint32_t l2 = 0; l2 < m[1]; ++l2)
-    for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
-    if (!vAny[0][l1] || !vAny[1][l2]) continue;
-    for (uint32_t c2 = vLo[1][l2]; c2 <= vHi[1][l2]; ++c2) {
-        const uint64_t begin = db.CellBegin(h.Cell(vLo[0][l1], c2, l1, l2));
-        const uint64_t end = db.CellEnd(h.Cell(vHi[0][l1], c2, l1, l2));
-        visited += end - begin;
-        for (uint64_t i = begin; i < end; ++i) {
-            const RayRecord &r = rec[i];
-            const double dx0 = r.y1 + double(r.v1) * d1 - x0[0];
-            if (std::fabs(dx0) > hw0) continue;
-            const double dx1 = r.y2 + double(r.v2) * d1 - x0[1];
-            if (std::fabs(dx1) > hw1) continue;
-            if (r.d1 < validDepth) continue;  // did not observe every occluder depth
-            const double yp0 = r.y1 + sh0 * dx0, yp1 = r.y2 + sh1 * dx1;
-            double w = L.Profile(yp0, yp1) * sampleWeight[i];
-            if (w <= 0) continue;
-            if (correct) {
-                double cov = LightCoverage(L, yp0, yp1, sh0 * hw0, sh1 * hw1);
-                if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
-                w /= cov;
+        for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
+            if (!vAny[0][l1] || !vAny[1][l2]) continue;
+            for (uint32_t c2 = vLo[1][l2]; c2 <= vHi[1][l2]; ++c2) {
+                const uint64_t begin = db.CellBegin(h.Cell(vLo[0][l1], c2, l1, l2));
+                const uint64_t end = db.CellEnd(h.Cell(vHi[0][l1], c2, l1, l2));
+                visited += end - begin;
+                for (uint64_t i = begin; i < end; ++i) {
+                    const RayRecord &r = rec[i];
+                    const float dx0 = r.y1 + r.v1 * d1f - x00;
+                    if (std::fabs(dx0) > hw0) continue;
+                    const float dx1 = r.y2 + r.v2 * d1f - x01;
+                    if (std::fabs(dx1) > hw1) continue;
+                    if (r.d1 < validDepth) continue;  // did not observe every occluder depth
+                    const float yp0 = r.y1 + sh0 * dx0, yp1 = r.y2 + sh1 * dx1;
+                    const float rr = yp0 * yp0 + yp1 * yp1;
+                    if (disc ? rr > r2max : (std::fabs(yp0) > a0 || std::fabs(yp1) > a1)) continue;
+                    double w = sampleWeight[i] * (gaussian ? std::exp(rr * negInv2s2) : 1.0f);
+                    if (correct) {
+                        double cov = LightCoverage(L, yp0, yp1, sh0 * hw0, sh1 * hw1);
+                        if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
+                        w /= cov;
+                    }
+                    const int b0 = std::min(int((yp0 + a0) * toCell0), kFine - 1);
+                    const int b1 = std::min(int((yp1 + a1) * toCell1), kFine - 1);
+                    sw[b1 * kFine + b0] += w;
+                    if (r.d2 < 0 || r.d2 >= blockedBefore) swv[b1 * kFine + b0] += w;
+                    ++inside;
+                }
             }
-            buf.push_back({float(yp0), float(yp1), float(w), r.d2 < 0 || r.d2 >= blockedBefore});
         }
-    }
-    }
     if (stats) {
         stats->visited += visited;
-        stats->inside += buf.size();
+        stats->inside += inside;
     }
-    if (buf.empty()) return false;
+    if (inside == 0) return false;
     // Post-stratify over the light: the weighted visibility of each cell of a
     // B x B partition of the light, combined with the cells' light weights.
     // Where samples cover the light unevenly (holes in the receivers, image
     // borders, large shears) this removes the bias toward the covered part.
-    const int B = std::clamp(int(std::sqrt(buf.size() / 8.0)), 1, std::clamp(params.lightStrata, 1, 4));
-    double sw[16] = {0}, swv[16] = {0};
-    const double inv0 = B / (2 * L.halfExtent[0]), inv1 = B / (2 * L.halfExtent[1]);
-    for (const Gathered &g : buf) {
-        const int b0 = std::clamp(int((g.y0 + L.halfExtent[0]) * inv0), 0, B - 1);
-        const int b1 = std::clamp(int((g.y1 + L.halfExtent[1]) * inv1), 0, B - 1);
-        sw[b1 * B + b0] += g.w;
-        if (g.visible) swv[b1 * B + b0] += g.w;
-    }
+    const int B = std::clamp(int(std::sqrt(double(inside) / 8.0)), 1, std::clamp(params.lightStrata, 1, 4));
+    const int per = kFine / B;
     double num = 0, den = 0;
-    for (int b = 0; b < B * B; ++b) {
-        if (!(sw[b] > 0)) continue;
-        num += strata.w[B - 1][b] * swv[b] / sw[b];
-        den += strata.w[B - 1][b];
-    }
+    for (int c1 = 0; c1 < B; ++c1)
+        for (int c0 = 0; c0 < B; ++c0) {
+            double w = 0, wv = 0;
+            for (int j = 0; j < per; ++j)
+                for (int i = 0; i < per; ++i) {
+                    w += sw[(c1 * per + j) * kFine + c0 * per + i];
+                    wv += swv[(c1 * per + j) * kFine + c0 * per + i];
+                }
+            if (!(w > 0)) continue;
+            const double lightWeight = ctx.strata.w[B - 1][c1 * B + c0];
+            num += lightWeight * wv / w;
+            den += lightWeight;
+        }
     if (!(den > 0)) return false;
     *V = std::clamp(num / den, 0.0, 1.0);
     return true;
