@@ -106,8 +106,8 @@ test-sanitize: check-deps
 	BIN=bin-asan bash tests/hard_cases_test.sh
 
 # libFuzzer harnesses (clang) for the four readers of untrusted input, and a
-# bounded run of each from tests/fuzz/corpus, after replaying every kept
-# finding in tests/fuzz/regressions (run by .ci/run).
+# bounded run of each from tests/data/fuzz/corpus, after replaying every kept
+# finding in tests/data/fuzz/regressions (run by .ci/run).
 FUZZ_CXX ?= clang++-14
 FUZZ_SANITIZE := -fsanitize=address,undefined -fno-omit-frame-pointer
 FUZZ_SECONDS ?= 15

@@ -4,7 +4,7 @@
 
 // toml++ 3.3 asserts (aborts) on some malformed input, such as "[" and a
 // newline, that its parser reports as an error right after (found by fuzzing;
-// kept in tests/fuzz/regressions/scene/). Disable its asserts without NDEBUG,
+// kept in tests/data/fuzz/regressions/scene/). Disable its asserts without NDEBUG,
 // which would turn them into optimizer assumptions.
 #define TOML_ASSERT(expr) static_cast<void>(0)
 #include <toml++/toml.h>
@@ -234,7 +234,7 @@ class SceneParser {
 
     // toml++ 3.3 reaches __builtin_unreachable (undefined behaviour) on some
     // non-ASCII characters outside comments and strings, e.g. U+0323 (found by
-    // fuzzing; kept in tests/fuzz/regressions/scene/). Nothing in a scene needs
+    // fuzzing; kept in tests/data/fuzz/regressions/scene/). Nothing in a scene needs
     // them there, so refuse them before toml++ sees the text.
     void CheckNonAsciiOnlyInCommentsAndStrings(const std::string &text) const {
         enum { kNormal, kComment, kBasic, kLiteral, kMultiBasic, kMultiLiteral } state = kNormal;

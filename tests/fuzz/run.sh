@@ -3,7 +3,7 @@
 # Usage: bash tests/fuzz/run.sh SECONDS TARGET... (built by `make fuzz-build`)
 # A crash, sanitizer report, timeout or memory blow-up fails the run; the
 # input that caused it is left in build-fuzz/findings/ to be fixed and then
-# kept in tests/fuzz/regressions/TARGET/.
+# kept in tests/data/fuzz/regressions/TARGET/.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 seconds=$1
@@ -11,7 +11,7 @@ shift
 status=0
 for t in "$@"; do
     bin=bin-fuzz/fuzz_$t
-    regressions=tests/fuzz/regressions/$t
+    regressions=tests/data/fuzz/regressions/$t
     if compgen -G "$regressions/*" >/dev/null; then
         echo "fuzz $t: replaying $(ls "$regressions" | wc -l) kept findings"
         "$bin" -rss_limit_mb=2048 -timeout=10 "$regressions"/* >"build-fuzz/replay-$t.log" 2>&1 ||
@@ -21,7 +21,7 @@ for t in "$@"; do
     mkdir -p "$work" build-fuzz/findings
     echo "fuzz $t: ${seconds} s"
     if ! "$bin" -max_total_time="$seconds" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 \
-        -artifact_prefix="build-fuzz/findings/$t-" "$work" "tests/fuzz/corpus/$t" >"build-fuzz/fuzz-$t.log" 2>&1; then
+        -artifact_prefix="build-fuzz/findings/$t-" "$work" "tests/data/fuzz/corpus/$t" >"build-fuzz/fuzz-$t.log" 2>&1; then
         echo "fuzz $t: FINDING (see build-fuzz/fuzz-$t.log and build-fuzz/findings/)"
         tail -30 "build-fuzz/fuzz-$t.log"
         status=1
