@@ -22,7 +22,7 @@ LDFLAGS  += -pthread $(EXTRA_LDFLAGS)
 BUILD ?= build
 BIN   ?= bin
 
-FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp
+FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp formats/depthbounds.cpp
 SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
 BUILDDB_SRC := builddb/build.cpp
 RECON_SRC   := reconstruct/filter.cpp reconstruct/reconstruct.cpp

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "depthbounds.h"
 #include "light.h"
 #include "raydb.h"
 
@@ -59,36 +60,6 @@ double LightCoverage(const Light &light, double y1, double y2, double h1, double
 // Area of the disc of radius R centred at the origin intersected with the
 // rectangle [x0, x1] x [y0, y1].
 double DiscRectangleArea(double R, double x0, double x1, double y0, double y1);
-
-// Depth bounds [d2min, d2max] of the occluders that matter to one receiver
-// (METHOD.md section 6): the occluder hit points of the database's own rays
-// that lie inside the frustum from the light to the receiver's footprint.
-// A uniform grid over the hits' lateral positions, each cell holding its hit
-// depths sorted, so a query takes the hits below the receiver's own depth.
-class DepthBoundsMap {
-  public:
-    explicit DepthBoundsMap(const RayDatabase &db);
-    // margin: half-size of the receiver end of the frustum along each light
-    // axis (the pixel footprint, or the filter's support). Returns false if
-    // no hit lies in the frustum in front of the receiver.
-    bool Query(const double x0[2], double d1, double ownTolerance, const double margin[2], double *d2min,
-               double *d2max) const;
-    size_t HitCount() const { return depth_.size(); }
-
-  private:
-    Light light_;
-    double lo_[2] = {0, 0}, cell_[2] = {1, 1};
-    uint32_t n_[2] = {1, 1};
-    double globalMin_ = -1, globalMax_ = -1;
-    std::vector<uint32_t> start_;  // CSR: hits of cell c are [start_[c], start_[c+1])
-    std::vector<float> depth_;     // sorted within each cell
-};
-
-// Hits within this relative distance in front of the receiver's depth are
-// taken to be the receiver's own surface, neither an occluder nor a block:
-// coplanar faces (the tops of a grid's bars) when the receiver faces the
-// light, else only float rounding (a bar's side face is blocked by its top).
-double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal);
 
 struct GatherStats {
     uint64_t visited = 0;  // records examined

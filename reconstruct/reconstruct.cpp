@@ -55,7 +55,8 @@ struct PixelContext {
     PixelContext(const RayDatabase &database, const Receivers &receivers, const FilterParams &p)
         : db(database), rc(receivers), params(p), gather(database), irradiance(database.Header().light),
           anyOccluder(database.Header().d2max >= 0) {
-        if (params.localBounds && anyOccluder) boundsMap = std::make_unique<DepthBoundsMap>(db);
+        if (params.localBounds && anyOccluder)
+            boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
     }
 };
 
@@ -110,9 +111,7 @@ PixelResult ReconstructPixel(const PixelContext &ctx, uint32_t x, uint32_t y, Ga
     double d2lo = h.d2min, d2hi = h.d2max;
     bool occluderInRange = ctx.anyOccluder;
     if (ctx.boundsMap) {
-        // Frustum from the light to the pixel and its neighbours (a dilation
-        // that keeps bounds from jumping between pixels).
-        const double margin[2] = {2 * fp[0], 2 * fp[1]};
+        const double margin[2] = {PixelFrustumMargin(fp[0]), PixelFrustumMargin(fp[1])};
         occluderInRange = ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
     }
     if (!occluderInRange) {
@@ -127,7 +126,8 @@ PixelResult ReconstructPixel(const PixelContext &ctx, uint32_t x, uint32_t y, Ga
         // The filter gathers rays that reach anywhere in its support: widen
         // the frustum to it and recompute (the range can only grow, so the
         // filter only narrows).
-        const double margin[2] = {std::max(2 * fp[0], shape.halfWidth[0]), std::max(2 * fp[1], shape.halfWidth[1])};
+        const double margin[2] = {std::max(PixelFrustumMargin(fp[0]), shape.halfWidth[0]),
+                                  std::max(PixelFrustumMargin(fp[1]), shape.halfWidth[1])};
         ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
         shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
     }

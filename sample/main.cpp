@@ -50,12 +50,12 @@ int main(int argc, char **argv) {
     app.add_option("--samples", samplesPath, "Output with --spp: sample file, '-' for stdout");
     app.add_option("--near-spp", nearSpp,
                    "Rays per pixel, in all, for near-field pixels (receiver depth below\n"
-                   "--near-factor times the deepest occluder): reconstruct uses their own\n"
-                   "Monte Carlo estimate there")
+                   "--near-factor times the deepest occluder hit in its light frustum):\n"
+                   "reconstruct uses their own Monte Carlo estimate there")
         ->capture_default_str();
     app.add_option("--near-factor", nearFactor,
-                   "Near-field limit as a multiple of the deepest occluder depth d2max;\n"
-                   "keep it >= reconstruct's --blend")
+                   "Near-field limit as a multiple of the deepest occluder depth d2max in\n"
+                   "the receiver's frustum; keep it >= reconstruct's --blend")
         ->capture_default_str();
     app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
     app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <limits>
 
+#include "depthbounds.h"
 #include "progress.h"
 #include "sequence.h"
 
@@ -252,15 +253,17 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             }
         });
     }
-    // Near field (METHOD.md section 6): receivers within nearFactor * d2max
-    // of the light are reconstructed by their own Monte Carlo samples, so
-    // they get nearSpp rays of their own in all.
-    double d2max = -1;
-    for (const auto &row : rows)
-        for (const SampleRecord &s : row) d2max = std::max(d2max, double(s.d2));
+    // Near field (METHOD.md section 6): receivers whose depth is below
+    // nearFactor times the deepest occluder hit in their own light frustum
+    // (the bounds reconstruct will compute from these same rays) are
+    // reconstructed by their own Monte Carlo samples, so they get nearSpp
+    // rays of their own in all.
+    std::vector<SampleRecord> sparse;
+    for (const auto &row : rows) sparse.insert(sparse.end(), row.begin(), row.end());
+    const DepthBoundsMap bounds(L, OccluderHits(sparse));
+    sparse = {};
     std::atomic<uint64_t> nearPixels{0}, extra{0};
-    if (d2max >= 0 && opt.nearSpp > 0) {
-        const double limit = opt.nearFactor * d2max;
+    if (bounds.HitCount() > 0 && opt.nearSpp > 0) {
         Progress progress("sample: near-field rays", H);
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
             SetFloatModes();
@@ -270,7 +273,14 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
                     ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                    if (!r.valid || r.d1 >= limit || have[x] >= opt.nearSpp) continue;
+                    if (!r.valid || have[x] >= opt.nearSpp) continue;
+                    const double x0[2] = {r.x1, r.x2};
+                    const double margin[2] = {PixelFrustumMargin(rc.footprint[0][i]),
+                                              PixelFrustumMargin(rc.footprint[1][i])};
+                    double d2lo, d2hi;
+                    if (!bounds.Query(x0, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)), margin, &d2lo, &d2hi) ||
+                        r.d1 >= opt.nearFactor * d2hi)
+                        continue;
                     ++nearPixels;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
                     for (uint32_t j = have[x]; j < opt.nearSpp; ++j) {

@@ -58,7 +58,7 @@ struct SampleStats {
 struct SparseOptions {
     double spp = 1;           // rays per pixel, fractional allowed
     uint32_t nearSpp = 32;    // rays of their own for near-field pixels
-    double nearFactor = 1.1;  // near field: receiver depth d1 < nearFactor * d2max
+    double nearFactor = 1.1;  // near field: d1 < nearFactor * d2max of the receiver's frustum
     uint32_t seed = 1;
 };
 

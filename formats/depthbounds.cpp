@@ -1,0 +1,130 @@
+#include "depthbounds.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+std::vector<OccluderHit> OccluderHits(const std::vector<SampleRecord> &records) {
+    std::vector<OccluderHit> hits;
+    for (const SampleRecord &r : records) {
+        if (r.d2 < 0) continue;
+        // The ray leaves the light at y and reaches the receiver at x, d1.
+        const double t = double(r.d2) / r.d1;
+        hits.push_back({float(r.y1 + (r.x1 - r.y1) * t), float(r.y2 + (r.x2 - r.y2) * t), r.d2});
+    }
+    return hits;
+}
+
+std::vector<OccluderHit> OccluderHits(const RayDatabase &db) {
+    std::vector<OccluderHit> hits;
+    const RayDbHeader &h = db.Header();
+    for (uint64_t i = 0; i < h.indexedCount; ++i) {
+        const RayRecord &r = db.Records()[i];
+        if (r.d2 < 0) continue;
+        hits.push_back({float(RayCrossing(r.v1, r.y1, r.d2)), float(RayCrossing(r.v2, r.y2, r.d2)), r.d2});
+    }
+    return hits;
+}
+
+DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit> &hits) : light_(light) {
+    if (hits.empty()) {
+        start_.assign(2, 0);
+        return;
+    }
+    double hi[2] = {-INFINITY, -INFINITY};
+    lo_[0] = lo_[1] = INFINITY;
+    globalMin_ = INFINITY;
+    globalMax_ = -INFINITY;
+    for (const OccluderHit &p : hits) {
+        lo_[0] = std::min(lo_[0], double(p.p0));
+        lo_[1] = std::min(lo_[1], double(p.p1));
+        hi[0] = std::max(hi[0], double(p.p0));
+        hi[1] = std::max(hi[1], double(p.p1));
+        globalMin_ = std::min(globalMin_, double(p.depth));
+        globalMax_ = std::max(globalMax_, double(p.depth));
+    }
+    // About 8 hits per cell, at most 256 cells per side.
+    const double cells = std::max(1.0, hits.size() / 8.0);
+    const double span0 = std::max(hi[0] - lo_[0], 1e-9), span1 = std::max(hi[1] - lo_[1], 1e-9);
+    const double side = std::sqrt(span0 * span1 / cells);
+    for (int k = 0; k < 2; ++k) {
+        const double span = k == 0 ? span0 : span1;
+        n_[k] = uint32_t(std::clamp(std::ceil(span / side), 1.0, 256.0));
+        cell_[k] = span / n_[k] * (1 + 1e-9);
+    }
+    auto cellOf = [&](const OccluderHit &p) {
+        uint32_t c0 = std::min(n_[0] - 1, uint32_t(std::max(0.0, (p.p0 - lo_[0]) / cell_[0])));
+        uint32_t c1 = std::min(n_[1] - 1, uint32_t(std::max(0.0, (p.p1 - lo_[1]) / cell_[1])));
+        return c1 * n_[0] + c0;
+    };
+    start_.assign(size_t(n_[0]) * n_[1] + 1, 0);
+    for (const OccluderHit &p : hits) ++start_[cellOf(p) + 1];
+    for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
+    std::vector<uint32_t> fill(start_.begin(), start_.end() - 1);
+    depth_.resize(hits.size());
+    for (const OccluderHit &p : hits) depth_[fill[cellOf(p)]++] = p.depth;
+    for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
+}
+
+double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
+    return std::fabs(Dot(receiverNormal, light.n)) > 0.9 ? 1e-4 : 1e-6;
+}
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                           double *d2min, double *d2max) const {
+    if (depth_.empty() || !(d1 > 0)) return false;
+    const float below = float(d1 * (1 - ownTolerance));
+    // Frustum cross-section at depth z: centred on x0 z / d1, half-size
+    // a (1 - z/d1) + margin z / d1 (light centre at lateral 0).
+    auto box = [&](double z, int k, double *blo, double *bhi) {
+        const double t = std::clamp(z / d1, 0.0, 1.0);
+        const double c = x0[k] * t, r = light_.halfExtent[k] * (1 - t) + margin[k] * t;
+        *blo = c - r;
+        *bhi = c + r;
+    };
+    const double zLo = globalMin_, zHi = std::min(globalMax_, d1);
+    if (zHi < zLo) return false;
+    uint32_t cLo[2], cHi[2];
+    for (int k = 0; k < 2; ++k) {
+        double a0, a1, b0, b1;
+        box(zLo, k, &a0, &a1);
+        box(zHi, k, &b0, &b1);
+        const double l = (std::min(a0, b0) - lo_[k]) / cell_[k], u = (std::max(a1, b1) - lo_[k]) / cell_[k];
+        if (u < 0 || l >= n_[k]) return false;
+        cLo[k] = uint32_t(std::max(l, 0.0));
+        cHi[k] = uint32_t(std::min(u, double(n_[k] - 1)));
+    }
+    double mn = INFINITY, mx = -INFINITY;
+    for (uint32_t c1 = cLo[1]; c1 <= cHi[1]; ++c1)
+        for (uint32_t c0 = cLo[0]; c0 <= cHi[0]; ++c0) {
+            const uint32_t c = c1 * n_[0] + c0;
+            const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
+            if (first == last || *first >= below) continue;
+            // A cell whose depths lie within the bounds found so far cannot
+            // change them: skip it before the search and the frustum test.
+            if (*first >= mn && *(last - 1) <= mx) continue;
+            const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+            const double a = *first, b = *(end - 1);  // the cell's hits in front of the receiver
+            if (a >= mn && b <= mx) continue;
+            // The cell must meet the frustum somewhere in its depth range
+            // [a, b]: test against the bounding box of the sections at a and b.
+            bool meets = true;
+            for (int k = 0; k < 2 && meets; ++k) {
+                double a0, a1, b0, b1;
+                box(a, k, &a0, &a1);
+                box(b, k, &b0, &b1);
+                const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
+                meets = cellHi >= std::min(a0, b0) && cellLo <= std::max(a1, b1);
+            }
+            if (!meets) continue;
+            mn = std::min(mn, a);
+            mx = std::max(mx, b);
+        }
+    if (!(mx >= mn)) return false;
+    *d2min = mn;
+    *d2max = mx;
+    return true;
+}
+
+}  // namespace slf
