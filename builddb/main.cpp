@@ -47,25 +47,14 @@ int main(int argc, char **argv) {
         if (app.count("--cell-occupancy")) {
             return UsageError(app, "give --grid or --cell-occupancy, not both");
         }
-        unsigned a = 0, b = 0;
-        char x = 0, extra = 0;
-        if (sscanf(grid.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || x != 'x' || a < 1 || b < 1 ||
-            a > kRayDbMaxGridSide || b > kRayDbMaxGridSide) {
+        if (!ParseSize(grid, kRayDbMaxGridSide, &opt.gridN1, &opt.gridN2))
             return UsageError(app, StringPrintf("--grid must be N1xN2 with 1 <= N <= %u", kRayDbMaxGridSide));
-        }
-        opt.gridN1 = a;
-        opt.gridN2 = b;
     }
     if (indexedPerPixel < 0 || indexedPerPixel > 1 << 20) return UsageError(app, "--indexed-per-pixel must be within [0, 2^20]");
     opt.indexedPerPixel = uint32_t(indexedPerPixel);
     if (!lightCells.empty()) {
-        unsigned a = 0, b = 0;
-        char x = 0, extra = 0;
-        if (sscanf(lightCells.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || x != 'x' || a < 1 || b < 1 ||
-            a > kRayDbMaxLightCells || b > kRayDbMaxLightCells)
+        if (!ParseSize(lightCells, kRayDbMaxLightCells, &opt.lightN1, &opt.lightN2))
             return UsageError(app, StringPrintf("--light-cells must be M1xM2 with 1 <= M <= %u", kRayDbMaxLightCells));
-        opt.lightN1 = a;
-        opt.lightN2 = b;
     }
     if (input != "-" && output != "-" && input == output) {
         return UsageError(app, "input and output are the same file");

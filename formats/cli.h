@@ -40,6 +40,26 @@ inline int ParseCommandLine(CLI::App &app, int argc, char **argv) {
     }
 }
 
+// Parses "AxB" (also "AXB") with 1 <= A, B <= maxSide, digits only: the
+// form of every size option (--resolution, --grid, --light-cells).
+inline bool ParseSize(const std::string &s, uint32_t maxSide, uint32_t *a, uint32_t *b) {
+    const size_t x = s.find_first_of("xX");
+    if (x == std::string::npos || x == 0 || x + 1 == s.size()) return false;
+    uint64_t v[2] = {0, 0};
+    const std::string part[2] = {s.substr(0, x), s.substr(x + 1)};
+    for (int k = 0; k < 2; ++k) {
+        if (part[k].size() > 9) return false;
+        for (char c : part[k]) {
+            if (c < '0' || c > '9') return false;
+            v[k] = v[k] * 10 + uint64_t(c - '0');
+        }
+        if (v[k] < 1 || v[k] > maxSide) return false;
+    }
+    *a = uint32_t(v[0]);
+    *b = uint32_t(v[1]);
+    return true;
+}
+
 // A usage error found after parsing (contradictory or out-of-range options).
 inline int UsageError(const CLI::App &app, const std::string &message) {
     fprintf(stderr, "%s: %s\nTry '%s --help'.\n", app.get_name().c_str(), message.c_str(), app.get_name().c_str());

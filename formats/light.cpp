@@ -141,8 +141,4 @@ double IrradianceQuadrature::Irradiance(Vec3 p, Vec3 nrm) const {
     return sum;
 }
 
-double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm) {
-    return IrradianceQuadrature(light).Irradiance(p, nrm);
-}
-
 }  // namespace slf

@@ -98,6 +98,5 @@ class IrradianceQuadrature {
     std::vector<Vec3> points_;
     std::vector<double> weights_;  // radiance * profile * cell area
 };
-double UnshadowedIrradiance(const Light &light, Vec3 p, Vec3 nrm);
 
 }  // namespace slf

@@ -16,10 +16,8 @@ using namespace slf;
 
 namespace {
 bool ParseResolution(const std::string &s, uint32_t *w, uint32_t *h) {
-    unsigned a = 0, b = 0;
-    char x = 0, extra = 0;
-    if (sscanf(s.c_str(), "%u%c%u%c", &a, &x, &b, &extra) != 3 || (x != 'x' && x != 'X')) return false;
-    if (a == 0 || b == 0 || a > kMaxImageSide || b > kMaxImageSide || uint64_t(a) * b > kMaxPixels) return false;
+    uint32_t a, b;
+    if (!ParseSize(s, kMaxImageSide, &a, &b) || uint64_t(a) * b > kMaxPixels) return false;
     *w = a;
     *h = b;
     return true;

@@ -35,8 +35,7 @@ done
 # Index: the paper's 2D grid (1x1 light cells) against the default.
 bin/builddb $T/s1.bin -o $T/db1.raydb -q --light-cells 1x1
 run "2D grid over (v1, v2) only" 1
-# All rays in the grid, unweighted pixels would need code changes; all rays
-# in the grid with per-pixel weights:
+# Near-field rays also in the grid (each pixel's rays still weighted as one):
 bin/sample $S --resolution $RES --spp 1 --receivers $T/r.exr --samples $T/s1.bin -q
 bin/builddb $T/s1.bin -o $T/db1.raydb -q --indexed-per-pixel 1000000
 run "near-field rays also in the grid" 1
