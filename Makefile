@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo test test-sanitize fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -93,6 +93,20 @@ test: check-deps
 	bash tests/cli_test.sh
 	bash tests/e2e_test.sh
 	bash tests/hard_cases_test.sh
+	@$(MAKE) --no-print-directory test-python test-interop
+
+# The Python formats package (formats/python) and the Mitsuba 3 adapter
+# (adapters/mitsuba), in a virtual environment of their own.
+PYENV ?= build/pyenv
+$(PYENV)/.ready: tests/install_python_deps.sh formats/python/pyproject.toml
+	bash tests/install_python_deps.sh $(PYENV)
+python-env: $(PYENV)/.ready
+test-python: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	$(PYENV)/bin/python -m pytest -q -p no:cacheprovider formats/python/tests
+test-interop: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	PYTHON=$(PYENV)/bin/python bash tests/interop_test.sh
 
 # The whole suite once under AddressSanitizer and UndefinedBehaviorSanitizer,
 # in its own build and bin folders (run by .ci/run).

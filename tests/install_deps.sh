@@ -12,7 +12,9 @@ set -euo pipefail
 PACKAGES=(
     libembree-dev libopenexr-dev libcgal-dev libtbb-dev
     libtomlplusplus-dev libcli11-dev libgtest-dev libpng-dev libgmp-dev
-    pkg-config g++ make python3 clang-14 libclang-rt-14-dev
+    pkg-config g++ make python3 python3-venv clang-14 libclang-rt-14-dev
+    # Mitsuba 3's LLVM JIT (the interop test, tests/install_python_deps.sh)
+    libllvm19
 )
 
 # Prints the packages that are not fully installed. dpkg-query prints one

@@ -1,0 +1,130 @@
+"""The ray database (.raydb) header, format 1.0: formats/RAYDB.md 2, 3.
+
+Reads and validates the 288-byte header and the section layout it implies
+(RayDatabase::Parse, up to the tables), and maps the records as a numpy
+array when asked. The tables are not validated here: bin/reconstruct does.
+"""
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._io import display_name, read_input, regular_file_size
+from .errors import FormatError, fail_at
+from .light import Light, decode_light_block
+from .samples import check_image_size, check_preamble
+
+MAGIC = bytes([0x89, 0x53, 0x4C, 0x46, 0x44, 0x0D, 0x0A, 0x1A])
+VERSION = (1, 0)
+HEADER_SIZE = 288
+RECORD_SIZE = 24
+MAX_GRID_SIDE = 16384
+MAX_LIGHT_CELLS = 64
+MAX_CELLS = 1 << 28
+
+RAY_DTYPE = np.dtype([("v1", "<f4"), ("v2", "<f4"), ("y1", "<f4"), ("y2", "<f4"), ("d2", "<f4"), ("d1", "<f4")])
+assert RAY_DTYPE.itemsize == RECORD_SIZE
+
+
+def align64(x):
+    return (x + 63) & ~63
+
+
+@dataclass
+class RayDbHeader:
+    width: int
+    height: int
+    count: int
+    light: Light
+    d2min: float
+    d2max: float
+    grid: tuple         # (gridN1, gridN2)
+    light_cells: tuple  # (lightN1, lightN2)
+    v1_bounds: tuple
+    v2_bounds: tuple
+    cells_offset: int
+    records_offset: int
+    pixels_offset: int
+    own_offset: int
+    file_size: int
+    indexed_count: int
+    minor: int = 0
+
+    @property
+    def cell_count(self):
+        return self.grid[0] * self.grid[1] * self.light_cells[0] * self.light_cells[1]
+
+    @property
+    def has_occluder(self):
+        return not (self.d2min == -1 and self.d2max == -1)
+
+
+def place_sections(cells, records, pixels):
+    """Offsets of the sections from the counts alone (RAYDB.md 3)."""
+    c = align64(HEADER_SIZE)
+    r = align64(c + 8 * (cells + 1))
+    p = align64(r + RECORD_SIZE * records)
+    o = align64(p + 8 * (pixels + 1))
+    return c, r, p, o, o + 4 * records
+
+
+def read_raydb_header(path):
+    """Reads and validates a ray database's header; raises FormatError
+    naming the file and offset, with the C++ reader's messages."""
+    name = display_name(path)
+    size = regular_file_size(path)
+    if size is None:
+        raise FormatError(f"{name}: a ray database must be a regular file (it is mapped into memory)")
+    head = read_input(path, HEADER_SIZE)
+    minor = check_preamble(head, name, MAGIC, "a ray database", VERSION[0], HEADER_SIZE)
+    width, height, count, record_size, flags = struct.unpack_from("<IIQII", head, 16)
+    check_image_size(name, 16, width, height)
+    if count >= 1 << 32:
+        fail_at(name, 24, "sample count %d exceeds the format limit 2^32 - 1" % count)
+    if record_size != RECORD_SIZE:
+        fail_at(name, 32, "record size %u; version 1 records are %u bytes" % (record_size, RECORD_SIZE))
+    if flags != 0:
+        fail_at(name, 36, "reserved flags 0x%x must be zero" % flags)
+    light = decode_light_block(head, 40, name)
+    d2min, d2max = struct.unpack_from("<dd", head, 176)
+    no_occluder = d2min == -1 and d2max == -1
+    if not no_occluder and not (math.isfinite(d2min) and math.isfinite(d2max) and 0 <= d2min <= d2max):
+        fail_at(name, 176, "depth bounds [%g, %g] invalid (need 0 <= d2min <= d2max, or both -1)" % (d2min, d2max))
+    g1, g2, l1, l2 = struct.unpack_from("<IIII", head, 192)
+    if not (1 <= g1 <= MAX_GRID_SIDE and 1 <= g2 <= MAX_GRID_SIDE):
+        fail_at(name, 192, "grid size %ux%u out of range (1..%u per side)" % (g1, g2, MAX_GRID_SIDE))
+    if not (1 <= l1 <= MAX_LIGHT_CELLS and 1 <= l2 <= MAX_LIGHT_CELLS):
+        fail_at(name, 200, "light cells %ux%u out of range (1..%u per side)" % (l1, l2, MAX_LIGHT_CELLS))
+    cells = g1 * g2 * l1 * l2
+    if cells > MAX_CELLS:
+        fail_at(name, 192, "%d grid cells exceed the limit %d" % (cells, MAX_CELLS))
+    v1min, v1max, v2min, v2max = struct.unpack_from("<dddd", head, 208)
+    if not all(math.isfinite(v) for v in (v1min, v1max, v2min, v2max)) or not (v1max > v1min and v2max > v2min):
+        fail_at(name, 208, "grid bounds must be finite with max > min")
+    expect = place_sections(cells, count, width * height)
+    if expect[-1] >= 1 << 62:
+        fail_at(name, 24, "header counts describe an impossibly large file")
+    stored = struct.unpack_from("<5Q", head, 240)
+    what = ("cell table offset", "records offset", "pixel table offset", "own-index offset", "file size")
+    for i in range(5):
+        if stored[i] != expect[i]:
+            fail_at(name, 240 + 8 * i, "%s %d, but the counts give %d" % (what[i], stored[i], expect[i]))
+    (indexed,) = struct.unpack_from("<Q", head, 280)
+    if indexed > count:
+        fail_at(name, 280, "indexed count %d exceeds the sample count %d" % (indexed, count))
+    if size != expect[-1]:
+        fail_at(name, min(size, expect[-1]), "file is %d bytes; header counts (%d samples) need %d%s"
+                % (size, count, expect[-1], " (truncated)" if size < expect[-1] else ""))
+    return RayDbHeader(width, height, count, light, d2min, d2max, (g1, g2), (l1, l2), (v1min, v1max),
+                       (v2min, v2max), *expect, indexed, minor)
+
+
+def map_records(path, header=None):
+    """The database's records as a read-only numpy memmap of RAY_DTYPE
+    (RAYDB.md 4), after validating the header."""
+    header = header or read_raydb_header(path)
+    if header.count == 0:
+        return np.zeros(0, dtype=RAY_DTYPE)
+    return np.memmap(path, dtype=RAY_DTYPE, mode="r", offset=header.records_offset, shape=(header.count,))

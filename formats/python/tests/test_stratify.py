@@ -1,0 +1,80 @@
+"""The Python port of bin/sample's stratification (SAMPLES.md 2.5) gives
+the same light points, the same near-field pixels and the same extra rays
+as bin/sample itself, read back from its sample files."""
+
+import os
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_tool
+
+import slfformats as slf
+from slfformats import depthbounds, stratify
+
+
+def test_known_values():
+    # Fixed points of the bit tricks, checked by hand.
+    assert int(stratify.reverse_bits32(1)) == 1 << 31
+    assert int(stratify.reverse_bits32(0x0000FFFF)) == 0xFFFF0000
+    assert int(stratify.morton_index(3, 5)) == 0b100111
+    assert int(stratify.hash32(0)) == 0
+    first, count = stratify.sparse_share(np.arange(8), 0.25)
+    assert list(count) == [0, 0, 0, 1, 0, 0, 0, 1] and list(first[[3, 7]]) == [0, 1]
+    u, v = stratify.sobol_point_2d(np.arange(256, dtype=np.uint64), 7)
+    # A (0, 8, 2)-net: one point in every 16 x 16 stratum.
+    cells = (np.floor(u * 16) * 16 + np.floor(v * 16)).astype(int)
+    assert len(set(cells)) == 256
+
+
+@pytest.fixture(scope="module", params=[1.0, 0.25, 2.5])
+def sampled(request, tmp_path_factory):
+    spp = request.param
+    d = tmp_path_factory.mktemp("strat")
+    rc, err = run_tool("sample", os.path.join(ROOT, "scenes", "grids.toml"), "--resolution", "80x64",
+                       "--receivers", d / "r.exr", "--spp", spp, "--samples", d / "s.slfs", "--seed", 5, "-q")
+    assert rc == 0, err
+    return spp, slf.read_samples(str(d / "s.slfs")), d
+
+
+def test_shared_points_match_sample(sampled):
+    spp, f, _ = sampled
+    r = f.records
+    pixels = np.unique(r["pixel"])
+    owner, u, v = stratify.shared_points(f.width, f.height, spp, 5, pixels)
+    y1, y2 = slf.warp_to_light(f.light, u, v)
+    # Each pixel's records start with its share, in sequence order.
+    start = np.searchsorted(r["pixel"], owner)
+    rank = np.arange(len(owner)) - np.searchsorted(owner, owner)
+    got = r[start + rank]
+    assert np.array_equal(got["pixel"], owner.astype(np.uint32))
+    assert np.array_equal(got["y1"], y1.astype(np.float32)) and np.array_equal(got["y2"], y2.astype(np.float32))
+
+
+def test_near_field_pixels_and_rays_match_sample(sampled):
+    spp, f, d = sampled
+    r = f.records
+    rc = slf.read_receivers(str(d / "r.exr"))
+    pixels = np.nonzero(rc.A.reshape(-1) == 1)[0]
+    owner, _, _ = stratify.shared_points(f.width, f.height, spp, 5, pixels)
+    have = np.bincount(owner, minlength=f.width * f.height)
+    total = np.bincount(r["pixel"], minlength=f.width * f.height)
+    shared_mask = np.zeros(len(r), dtype=bool)
+    start = np.searchsorted(r["pixel"], owner)
+    shared_mask[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
+    cand = pixels[have[pixels] < 32]
+    P = rc.P.reshape(-1, 3)[cand].astype(np.float64)
+    near = depthbounds.near_field_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
+                                         rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand, 1.1)
+    assert near.sum() > 0, "the scene should have near-field receivers"
+    # bin/sample computes the bounds from double positions, we from the file's
+    # floats: allow a borderline pixel or two.
+    cpp_near = total[cand] == 32
+    assert (near != cpp_near).sum() <= max(2, cand.size // 1000)
+    # The extra rays of a near-field pixel follow its own sequence.
+    for p in cand[near & cpp_near][:50]:
+        rows = r[r["pixel"] == p][have[p]:]
+        j = np.arange(have[p], 32, dtype=np.uint64)
+        u, v = stratify.sobol_point_2d(j, stratify.near_field_seed(p, 5))
+        y1, y2 = slf.warp_to_light(rc.light, u, v)
+        assert np.array_equal(rows["y1"], y1.astype(np.float32)) and np.array_equal(rows["y2"], y2.astype(np.float32))
