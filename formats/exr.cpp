@@ -2,6 +2,7 @@
 
 #include <ImfChannelList.h>
 #include <ImfDoubleAttribute.h>
+#include <ImfFloatAttribute.h>
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfIO.h>
@@ -79,15 +80,17 @@ bool GetLight(const Imf::Header &h, const std::string &file, Light *out) {
         if (!a) Fail("%s: attribute %s missing or not a string", file.c_str(), name(f).c_str());
         return a->value();
     };
+    // Doubles are what writers should write; 32-bit float attributes (what
+    // Python's OpenEXR writes for a Python float) are accepted too.
     auto v3 = [&](const char *f) -> Vec3 {
-        auto *a = h.findTypedAttribute<Imf::V3dAttribute>(name(f));
-        if (!a) Fail("%s: attribute %s missing or not a v3d", file.c_str(), name(f).c_str());
-        return {a->value().x, a->value().y, a->value().z};
+        if (auto *a = h.findTypedAttribute<Imf::V3dAttribute>(name(f))) return {a->value().x, a->value().y, a->value().z};
+        if (auto *a = h.findTypedAttribute<Imf::V3fAttribute>(name(f))) return {a->value().x, a->value().y, a->value().z};
+        Fail("%s: attribute %s missing or not a v3d (or v3f)", file.c_str(), name(f).c_str());
     };
     auto dbl = [&](const char *f) -> double {
-        auto *a = h.findTypedAttribute<Imf::DoubleAttribute>(name(f));
-        if (!a) Fail("%s: attribute %s missing or not a double", file.c_str(), name(f).c_str());
-        return a->value();
+        if (auto *a = h.findTypedAttribute<Imf::DoubleAttribute>(name(f))) return a->value();
+        if (auto *a = h.findTypedAttribute<Imf::FloatAttribute>(name(f))) return a->value();
+        Fail("%s: attribute %s missing or not a double (or float)", file.c_str(), name(f).c_str());
     };
     Light l;
     std::string shape = str("shape"), profile = str("profile");
@@ -101,10 +104,15 @@ bool GetLight(const Imf::Header &h, const std::string &file, Light *out) {
     l.e1 = v3("e1");
     l.e2 = v3("e2");
     l.n = v3("n");
-    auto *he = h.findTypedAttribute<Imf::V2dAttribute>(name("halfExtent"));
-    if (!he) Fail("%s: attribute %s missing or not a v2d", file.c_str(), name("halfExtent").c_str());
-    l.halfExtent[0] = he->value().x;
-    l.halfExtent[1] = he->value().y;
+    if (auto *he = h.findTypedAttribute<Imf::V2dAttribute>(name("halfExtent"))) {
+        l.halfExtent[0] = he->value().x;
+        l.halfExtent[1] = he->value().y;
+    } else if (auto *hf = h.findTypedAttribute<Imf::V2fAttribute>(name("halfExtent"))) {
+        l.halfExtent[0] = hf->value().x;
+        l.halfExtent[1] = hf->value().y;
+    } else {
+        Fail("%s: attribute %s missing or not a v2d (or v2f)", file.c_str(), name("halfExtent").c_str());
+    }
     l.sigma = dbl("sigma");
     l.radiance = dbl("radiance");
     std::string problem = l.Validate();

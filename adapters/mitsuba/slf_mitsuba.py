@@ -182,6 +182,7 @@ def extract_light(mi, scene, name):
 class Queries:
     def __init__(self, mi, scene):
         self.mi, self.scene = mi, scene
+        self.seconds, self.rays = 0.0, 0  # in Mitsuba's shadow-ray queries
         bb = scene.bbox()
         lo, hi = np.array(bb.min, dtype=np.float64), np.array(bb.max, dtype=np.float64)
         self.scale = max(float(np.linalg.norm(hi - lo)), 1e-30)
@@ -211,19 +212,25 @@ class Queries:
 
     def closest_t(self, o, d, maxt):
         """t of the closest hit within maxt, or -1."""
+        t0 = time.perf_counter()
+        self.rays += len(o)
         out = []
         for s in range(0, len(o), RAY_BATCH):
             sl = slice(s, s + RAY_BATCH)
             pi = self.scene.ray_intersect_preliminary(self._ray(o[sl], d[sl], maxt[sl]))
             valid = np.array(pi.is_valid(), dtype=bool).reshape(-1)
             out.append(np.where(valid, np.array(pi.t, dtype=np.float64).reshape(-1), -1.0))
+        self.seconds += time.perf_counter() - t0
         return np.concatenate(out) if out else np.zeros(0)
 
     def occluded(self, o, d, maxt):
+        t0 = time.perf_counter()
+        self.rays += len(o)
         out = []
         for s in range(0, len(o), RAY_BATCH):
             sl = slice(s, s + RAY_BATCH)
             out.append(np.array(self.scene.ray_test(self._ray(o[sl], d[sl], maxt[sl])), dtype=bool).reshape(-1))
+        self.seconds += time.perf_counter() - t0
         return np.concatenate(out) if out else np.zeros(0, dtype=bool)
 
 
@@ -436,10 +443,10 @@ def main(argv=None):
             if os.path.exists(tmp_receivers):
                 os.unlink(tmp_receivers)
         if not args.quiet:
-            rays = len(records) if args.spp is not None else len(rr.pixels) * args.mc
-            print("%s: %dx%d, %d receivers (%.2f s), %s in %.2f s (%.2f Mrays/s)"
-                  % (PROG, rc.width, rc.height, len(rr.pixels), t1 - t0, stats, t2 - t1,
-                     rays / max(t2 - t1, 1e-9) / 1e6), file=sys.stderr)
+            print("%s: %dx%d, %d receivers (scene and camera rays %.2f s); %s in %.2f s, of which Mitsuba's ray "
+                  "queries %.2f s (%.2f Mrays/s, including the JIT's compilation)"
+                  % (PROG, rc.width, rc.height, len(rr.pixels), t1 - t0, stats, t2 - t1, queries.seconds,
+                     queries.rays / max(queries.seconds, 1e-9) / 1e6), file=sys.stderr)
         return 0
     except (AdapterError, slf.FormatError) as e:
         print("%s: error: %s" % (PROG, e), file=sys.stderr)

@@ -131,7 +131,10 @@ def near_field_pixels(light, records, receivers_depth, lateral, normals, footpri
     out = np.zeros(len(candidates), dtype=bool)
     if bounds.count == 0:
         return out
-    for k in range(len(candidates)):
+    # A receiver at or beyond near_factor times the deepest hit anywhere
+    # cannot be near field: skip its query (the same answer, much faster).
+    possible = np.nonzero(np.asarray(receivers_depth, dtype=np.float64) < near_factor * bounds.global_max)[0]
+    for k in possible:
         d1 = float(receivers_depth[k])
         margin = (pixel_frustum_margin(float(footprint[k, 0])), pixel_frustum_margin(float(footprint[k, 1])))
         q = bounds.query((float(lateral[k, 0]), float(lateral[k, 1])), d1,

@@ -158,13 +158,17 @@ def read_exr_channels(path):
 
 def _get_light(header, name):
     def attr(field, kind):
+        # Doubles (v3d, v2d, double) are what writers should write; 32-bit
+        # float attributes are accepted too (RECEIVERS.md 3).
         v = header.get("slf.light." + field)
+        is_float_array = isinstance(v, np.ndarray) and v.dtype.kind == "f"
         ok = {"string": isinstance(v, str),
-              "v3d": isinstance(v, np.ndarray) and v.shape == (3,),
-              "v2d": isinstance(v, np.ndarray) and v.shape == (2,),
-              "double": isinstance(v, float) or (isinstance(v, np.ndarray) and v.shape in ((1,), ()))}[kind]
+              "v3d": is_float_array and v.shape == (3,),
+              "v2d": is_float_array and v.shape == (2,),
+              "double": isinstance(v, float) or (is_float_array and v.shape in ((1,), ()))}[kind]
         if not ok:
-            raise FormatError(f"{name}: attribute slf.light.{field} missing or not a {kind}")
+            alt = {"v3d": " (or v3f)", "v2d": " (or v2f)", "double": " (or float)"}.get(kind, "")
+            raise FormatError(f"{name}: attribute slf.light.{field} missing or not a {kind}{alt}")
         if kind == "string":
             return v
         if kind == "double":

@@ -52,6 +52,21 @@ def test_reconstruct_gives_the_same_image_from_a_python_copy(traced):
     assert np.array_equal(out["r"], out["copy"])
 
 
+def test_float_attributes_are_accepted_by_both_readers(traced, tmp_path):
+    # Python's OpenEXR writes a Python float as a 32-bit float attribute and a
+    # float32 array as v3f/v2f; both readers take them as well as doubles.
+    channels, header = read_exr_channels(str(traced / "r.exr"))
+    attributes = {k: v for k, v in header.items() if k.startswith("slf.")}
+    for k, v in list(attributes.items()):
+        if isinstance(v, np.ndarray):
+            attributes[k] = float(v[0]) if v.shape == (1,) else v.astype(np.float32)
+    path = tmp_path / "floats.exr"
+    slf.write_exr_channels(str(path), channels, attributes)
+    assert slf.same_light(slf.read_receivers(str(path)).light, slf.read_receivers(str(traced / "r.exr")).light)
+    rc, err = run_tool("reconstruct", traced / "db.raydb", "--receivers", path, "-o", tmp_path / "v.exr", "-q")
+    assert rc == 0, err
+
+
 def broken(traced, tmp_path, change):
     """A copy of the receivers with one thing changed; change(channels,
     attributes) edits the dictionaries in place."""
