@@ -90,4 +90,9 @@ else
     check "adapter: a scene without an emitter is refused, naming the file" grep -q "nolight.xml: the scene has 0 emitters" <<<"$msg"
 fi
 check "adapter: nothing written for a refused scene" test ! -e "$tmp/x.exr" -a ! -e "$tmp/x.slfs"
+printf '<scene version="3.0.0"><emitter type="constant"/><shape type="sphere"/></scene>\n' >"$tmp/env.xml"
+msg=$("$PY" "$ADAPTER" "$tmp/env.xml" --receivers "$tmp/x.exr" --mc 4 -o "$tmp/x.exr" 2>&1) && msg=accepted
+check "adapter: an environment emitter is refused" grep -q "env.xml: the emitter is .*; it must be an area emitter" <<<"$msg"
+msg=$("$PY" "$ADAPTER" "$tmp/none.xml" --receivers "$tmp/x.exr" --mc 4 -o "$tmp/x.exr" 2>&1) && msg=accepted
+check "adapter: a missing scene file is named" grep -q "none.xml: no such scene file" <<<"$msg"
 exit $fail
