@@ -93,6 +93,7 @@ test: check-deps
 	bash tests/cli_test.sh
 	bash tests/e2e_test.sh
 	bash tests/hard_cases_test.sh
+	bash tests/failure_cases_test.sh
 	@$(MAKE) --no-print-directory test-python test-interop
 
 # The Python formats package (formats/python) and the Mitsuba 3 adapter

@@ -21,10 +21,12 @@ int main(int argc, char **argv) {
         "inside it and writes the visible light fraction V, the shaded diffuse image\n"
         "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
         "(samples in the filter, records visited, primalScale, d2min, d2max, blend\n"
-        "weight of the filter against Monte Carlo, own rays) as OpenEXR.",
+        "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
+        "the failure detection) as OpenEXR.",
         "reconstruct"};
     std::string dbPath, rcPath, outPath;
     FilterParams params;
+    DetectParams detect;
     int64_t threads = 0;
     bool quiet = false, coverage = false;
     app.add_option("database", dbPath, "Ray database from builddb, '-' for stdin")->required();
@@ -55,6 +57,15 @@ int main(int argc, char **argv) {
                    "Post-stratify each filter's samples over the light in up to N x N\n"
                    "cells (1..4; 1 = plain weighted mean)")
         ->capture_default_str();
+    app.add_option("--detect-radius", detect.radius,
+                   "Failure detection, from probes (sample --probe-spacing): a probe whose own\n"
+                   "Monte Carlo estimate differs from the filter by more than --detect-threshold\n"
+                   "and 3 standard errors makes the pixels within this radius suspect\n"
+                   "(diag.suspect); suspect pixels with their own rays (sample --refine) use\n"
+                   "them instead of the filter (diag.routed). 0: no detection")
+        ->capture_default_str();
+    app.add_option("--detect-threshold", detect.threshold, "Smallest disagreement in V that flags a probe")
+        ->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
@@ -67,6 +78,8 @@ int main(int argc, char **argv) {
     if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
         return usage("--max-radius must be within [0.5, 4096]");
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
+    if (detect.radius > 4096) return usage("--detect-radius must be within [0, 4096]");
+    if (!(detect.threshold >= 0 && detect.threshold <= 1)) return usage("--detect-threshold must be within [0, 1]");
     if (rcPath == "-") return usage("--receivers must be a file");
     if (outPath != "-" && (outPath == dbPath || outPath == rcPath)) return usage("output would overwrite an input");
     std::unique_ptr<tbb::global_control> threadLimit;
@@ -79,7 +92,7 @@ int main(int argc, char **argv) {
         CheckCompatible(*db, rc, DisplayName(dbPath, false), rcPath);
         double tLoad = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         ReconstructStats st;
-        ReconstructOutput r = Reconstruct(*db, rc, params, &st);
+        ReconstructOutput r = Reconstruct(*db, rc, params, detect, &st);
         auto t1 = std::chrono::steady_clock::now();
         FloatImage img;
         img.width = rc.width;
@@ -100,6 +113,8 @@ int main(int argc, char **argv) {
         img.channels["diag.d2max"] = std::move(r.d2max);
         img.channels["diag.blend"] = std::move(r.blend);
         img.channels["diag.own"] = std::move(r.own);
+        img.channels["diag.suspect"] = std::move(r.suspect);
+        img.channels["diag.routed"] = std::move(r.routed);
         WriteExr(outPath, img, &db->Header().light);
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
         if (!quiet) {
@@ -114,6 +129,12 @@ int main(int argc, char **argv) {
                     100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
                     st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
                     tLoad, st.seconds, tWrite);
+            if (st.probes > 0)
+                fprintf(stderr,
+                        "reconstruct: failure detection: %llu probes, %llu disagree with the filter; %llu suspect "
+                        "pixels, %llu of them use their own rays\n",
+                        (unsigned long long)st.probes, (unsigned long long)st.flagged, (unsigned long long)st.suspect,
+                        (unsigned long long)st.routed);
         }
     } catch (const std::exception &e) {
         fprintf(stderr, "reconstruct: %s\n", e.what());

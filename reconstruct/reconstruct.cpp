@@ -67,6 +67,7 @@ struct PixelResult {
     PixelKind kind = PixelKind::Lit;
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
+    double ownV = -1;  // filtered pixels with enough rays of their own: their Monte Carlo estimate
 };
 
 // Monte Carlo from the pixel's own rays; without any (fractional spp), from
@@ -91,7 +92,8 @@ bool NearFieldEstimate(const PixelContext &ctx, uint32_t x, uint32_t y, double *
     return true;
 }
 
-PixelResult ReconstructPixel(const PixelContext &ctx, uint32_t x, uint32_t y, GatherStats *gs) {
+PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
+                             GatherStats *gs) {
     const RayDbHeader &h = ctx.db.Header();
     const Light &L = h.light;
     const FilterParams &params = ctx.params;
@@ -164,20 +166,77 @@ PixelResult ReconstructPixel(const PixelContext &ctx, uint32_t x, uint32_t y, Ga
     r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;
     r.V = std::clamp(t * Vf + (1 - t) * Vmc, 0.0, 1.0);
     r.blend = float(t);
+    const uint32_t pixel = uint32_t(i);
+    if (r.kind == PixelKind::Filtered && detect.radius > 0 &&
+        uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays) {
+        double weighted = 0, total = 0;
+        uint32_t count = 0;
+        OwnEstimate(ctx.db, L, pixel, &weighted, &total, &count);
+        r.own = float(count);
+        if (total > 0) r.ownV = weighted / total;
+    }
     return r;
 }
 
 }  // namespace
 
+namespace {
+// The failure detection of DetectParams, after every pixel has its filtered
+// V: flags probes, marks the pixels around them suspect, and routes suspect
+// pixels with enough rays of their own to their Monte Carlo estimate.
+void DetectFailures(const Receivers &rc, const DetectParams &detect, const std::vector<double> &ownV,
+                    const std::vector<uint8_t> &filtered, ReconstructOutput *out, ReconstructStats *stats) {
+    const uint32_t W = rc.width, H = rc.height;
+    const int64_t R = detect.radius;
+    uint64_t probes = 0, flagged = 0, suspect = 0, routed = 0;
+    for (uint32_t y = 0; y < H; ++y)
+        for (uint32_t x = 0; x < W; ++x) {
+            const size_t i = size_t(y) * W + x;
+            if (!filtered[i] || ownV[i] < 0 || out->own[i] < detect.minRays) continue;
+            ++probes;
+            const double f = out->V[i], m = ownV[i], n = out->own[i];
+            // Binomial standard error of the probe's estimate, never below
+            // that of one ray in n (so V = 0 or 1 on both sides is no proof).
+            const double se = std::sqrt(std::max({f * (1 - f), m * (1 - m), 1.0 / n}) / n);
+            if (std::fabs(m - f) <= std::max(detect.threshold, detect.zScore * se)) continue;
+            ++flagged;
+            for (int64_t yy = std::max<int64_t>(0, y - R); yy <= std::min<int64_t>(H - 1, y + R); ++yy)
+                for (int64_t xx = std::max<int64_t>(0, x - R); xx <= std::min<int64_t>(W - 1, x + R); ++xx)
+                    out->suspect[size_t(yy) * W + size_t(xx)] = 1;
+        }
+    const IrradianceQuadrature irradiance(rc.light);
+    for (size_t i = 0; i < out->V.size(); ++i) {
+        if (!out->suspect[i] || !rc.Hit(i)) continue;
+        ++suspect;
+        if (!filtered[i] || ownV[i] < 0 || out->own[i] < detect.minRays) continue;
+        ++routed;
+        out->routed[i] = 1;
+        out->V[i] = float(ownV[i]);
+        const double e0 = irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
+        out->R[i] = float(rc.albedo[0][i] * e0 * ownV[i]);
+        out->G[i] = float(rc.albedo[1][i] * e0 * ownV[i]);
+        out->B[i] = float(rc.albedo[2][i] * e0 * ownV[i]);
+    }
+    if (stats) {
+        stats->probes = probes;
+        stats->flagged = flagged;
+        stats->suspect = suspect;
+        stats->routed = routed;
+    }
+}
+}  // namespace
+
 ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const FilterParams &params,
-                              ReconstructStats *stats) {
+                              const DetectParams &detect, ReconstructStats *stats) {
     auto start = std::chrono::steady_clock::now();
     const uint32_t W = rc.width, H = rc.height;
     const size_t n = size_t(W) * H;
     ReconstructOutput out;
     for (auto *c : {&out.V, &out.R, &out.G, &out.B, &out.A, &out.samples, &out.visited, &out.primalScale, &out.d2min,
-                    &out.d2max, &out.blend, &out.own})
+                    &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
         c->assign(n, 0.0f);
+    std::vector<double> ownV(n, -1.0);
+    std::vector<uint8_t> filtered(n, 0);
     const PixelContext ctx(db, rc, params);
     std::atomic<uint64_t> counts[5] = {};  // pixels, filtered, near field, fallbacks, unlit
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
@@ -189,7 +248,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
             for (uint32_t x = 0; x < W; ++x) {
                 const size_t i = size_t(y) * W + x;
                 if (!rc.Hit(i)) continue;
-                const PixelResult r = ReconstructPixel(ctx, x, y, &gs);
+                const PixelResult r = ReconstructPixel(ctx, detect, x, y, &gs);
                 ++local[0];
                 local[1] += r.kind == PixelKind::Filtered;
                 local[2] += r.kind == PixelKind::NearField;
@@ -204,6 +263,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                 out.d2max[i] = r.d2max;
                 out.blend[i] = r.blend;
                 out.own[i] = r.own;
+                ownV[i] = r.ownV;
+                filtered[i] = r.kind == PixelKind::Filtered;
                 if (r.kind == PixelKind::Unlit) continue;
                 const double e0 = ctx.irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
                 out.R[i] = float(rc.albedo[0][i] * e0 * r.V);
@@ -216,6 +277,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         visitedAll += gs.visited;
         insideAll += gs.inside;
     });
+    if (detect.radius > 0) DetectFailures(rc, detect, ownV, filtered, &out, stats);
     if (stats) {
         stats->pixels = counts[0];
         stats->filtered = counts[1];

@@ -10,8 +10,21 @@
 
 namespace slf {
 
+// Failure detection (METHOD.md's wedge assumption can fail: the paper's
+// Fig. 18). A filtered pixel with at least minRays rays of its own (a probe,
+// sample --probe-spacing) tests the filter against its own Monte Carlo
+// estimate; where they differ by more than max(threshold, zScore standard
+// errors), every pixel within radius pixels is suspect, and a suspect pixel
+// with minRays own rays of its own (sample --refine) uses them instead.
+struct DetectParams {
+    uint32_t radius = 16;  // 0: no detection
+    uint32_t minRays = 16;
+    double threshold = 0.1, zScore = 3;
+};
+
 struct ReconstructStats {
     uint64_t pixels = 0, filtered = 0, nearField = 0, fallbacks = 0, unlit = 0;
+    uint64_t probes = 0, flagged = 0, suspect = 0, routed = 0;
     uint64_t visited = 0, inside = 0;
     double seconds = 0;
 };
@@ -21,6 +34,9 @@ struct ReconstructOutput {
     // Diagnostics: samples inside the filter, records visited, primalScale
     // (min over axes), depth bounds used, blend weight, own-sample count.
     std::vector<float> samples, visited, primalScale, d2min, d2max, blend, own;
+    // Failure detection: 1 where the pixel is suspect, and where its own
+    // Monte Carlo estimate replaced the filter.
+    std::vector<float> suspect, routed;
 };
 
 // Fails if the database and the receivers do not describe the same image
@@ -29,6 +45,6 @@ void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::stri
                      const std::string &rcName);
 
 ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const FilterParams &params,
-                              ReconstructStats *stats);
+                              const DetectParams &detect, ReconstructStats *stats);
 
 }  // namespace slf

@@ -28,6 +28,20 @@ double Seconds(std::chrono::steady_clock::time_point since) {
 }
 }  // namespace
 
+// The suspect pixels of a reconstruct output (channel diag.suspect).
+static std::vector<uint8_t> ReadSuspectMask(const std::string &path, uint32_t width, uint32_t height) {
+    const FloatImage img = ReadExr(path);
+    const std::string name = DisplayName(path, false);
+    if (img.width != width || img.height != height)
+        Fail("%s is %ux%u but the image being sampled is %ux%u", name.c_str(), img.width, img.height, width, height);
+    auto it = img.channels.find("diag.suspect");
+    if (it == img.channels.end())
+        Fail("%s: no channel diag.suspect (expected a reconstruct output of a run with probes)", name.c_str());
+    std::vector<uint8_t> mask(it->second.size());
+    for (size_t i = 0; i < mask.size(); ++i) mask[i] = it->second[i] > 0.5f;
+    return mask;
+}
+
 int main(int argc, char **argv) {
     CLI::App app{"usage: sample SCENE.toml --receivers R.exr (--spp X --samples S.bin | --mc N -o V.exr) [options]\n\n"
         
@@ -37,9 +51,9 @@ int main(int argc, char **argv) {
         "(--spp, written as a sample file, formats/SAMPLES.md) or a stratified Monte\n"
         "Carlo estimate of the visible light fraction V (--mc, written as OpenEXR).",
         "sample"};
-    std::string scenePath, receiversPath, samplesPath, outPath, resolution;
+    std::string scenePath, receiversPath, samplesPath, outPath, resolution, refinePath;
     double spp = -1, nearFactor = 1.1;
-    int64_t mc = -1, nearSpp = 32, seed = 1, threads = 0;
+    int64_t mc = -1, nearSpp = 32, seed = 1, threads = 0, probeSpacing = 0, probeSpp = 64;
     bool quiet = false;
     app.add_option("scene", scenePath, "Scene description (TOML, scenes/README.md)")->required();
     app.add_option("--resolution", resolution, "Image size WxH, overriding the scene's camera resolution");
@@ -55,6 +69,16 @@ int main(int argc, char **argv) {
                    "Near-field limit as a multiple of the deepest occluder depth d2max in\n"
                    "the receiver's frustum; keep it >= reconstruct's --blend")
         ->capture_default_str();
+    app.add_option("--probe-spacing", probeSpacing,
+                   "Failure detection: every Nth pixel along x and y is a probe with --probe-spp\n"
+                   "rays of its own; reconstruct flags the filter where probes disagree with it\n"
+                   "(diag.suspect). 0: no probes")
+        ->capture_default_str();
+    app.add_option("--probe-spp", probeSpp, "Rays per probe pixel, in all")->capture_default_str();
+    app.add_option("--refine", refinePath,
+                   "A reconstruct output: its suspect pixels (diag.suspect = 1) get --near-spp rays\n"
+                   "of their own, which reconstruct then uses instead of the filter. Same scene,\n"
+                   "--spp, --seed and probes as the run that reconstruct read");
     app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
     app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");
     app.add_option("--seed", seed, "Seed of the light-position sequence")->capture_default_str();
@@ -73,6 +97,10 @@ int main(int argc, char **argv) {
     if (nearSpp < 0 || nearSpp > 65536) return usage("--near-spp must be within [0, 65536]");
     if (!(nearFactor >= 1 && nearFactor < 100)) return usage("--near-factor must be within [1, 100)");
     if (seed < 0 || seed > 0xffffffffLL) return usage("--seed must be within [0, 2^32)");
+    if (probeSpacing < 0 || probeSpacing > 65536) return usage("--probe-spacing must be within [0, 65536]");
+    if (probeSpp < 1 || probeSpp > 65536) return usage("--probe-spp must be within [1, 65536]");
+    if (monteCarlo && (probeSpacing > 0 || !refinePath.empty()))
+        return usage("--probe-spacing and --refine are for --spp, not --mc");
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
     if (receiversPath == "-") return usage("--receivers must be a file (stdout is kept for the samples)");
     if (!samplesPath.empty() && samplesPath != "-" && samplesPath == receiversPath)
@@ -106,6 +134,9 @@ int main(int argc, char **argv) {
             opt.nearSpp = uint32_t(nearSpp);
             opt.nearFactor = nearFactor;
             opt.seed = uint32_t(seed);
+            opt.probeSpacing = uint32_t(probeSpacing);
+            opt.probeSpp = uint32_t(probeSpp);
+            if (!refinePath.empty()) opt.refine = ReadSuspectMask(refinePath, rc.width, rc.height);
             std::vector<SampleRecord> records = TraceSparseSamples(tracer, traced, opt, &stats);
             SampleFileHeader header;
             header.width = rc.width;
@@ -143,8 +174,9 @@ int main(int argc, char **argv) {
             fprintf(stderr, "sample: %llu shadow rays in %.3f s (%.2f Mrays/s)", (unsigned long long)stats.shadowRays,
                     stats.seconds, stats.shadowRays / std::max(stats.seconds, 1e-9) / 1e6);
             if (sparse)
-                fprintf(stderr, ", of which %llu near-field rays for %llu pixels",
-                        (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels);
+                fprintf(stderr, ", of which %llu own rays for %llu near-field, %llu probe and %llu refined pixels",
+                        (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels,
+                        (unsigned long long)stats.probePixels, (unsigned long long)stats.refinedPixels);
             fprintf(stderr, "; total %.3f s\n", Seconds(t0));
         }
     } catch (const std::exception &e) {

@@ -262,9 +262,11 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     for (const auto &row : rows) sparse.insert(sparse.end(), row.begin(), row.end());
     const DepthBoundsMap bounds(L, OccluderHits(sparse));
     sparse = {};
-    std::atomic<uint64_t> nearPixels{0}, extra{0};
-    if (bounds.HitCount() > 0 && opt.nearSpp > 0) {
+    std::atomic<uint64_t> nearPixels{0}, extra{0}, probePixels{0}, refinedPixels{0};
+    const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
+    if (nearField || opt.probeSpacing > 0 || !opt.refine.empty()) {
         Progress progress("sample: near-field rays", H);
+        const uint32_t S = opt.probeSpacing, half = S / 2;
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
             SetFloatModes();
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
@@ -273,17 +275,32 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
                     ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                    if (!r.valid || have[x] >= opt.nearSpp) continue;
-                    const double x0[2] = {r.x1, r.x2};
-                    const double margin[2] = {PixelFrustumMargin(rc.footprint[0][i]),
-                                              PixelFrustumMargin(rc.footprint[1][i])};
-                    double d2lo, d2hi;
-                    if (!bounds.Query(x0, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)), margin, &d2lo, &d2hi) ||
-                        r.d1 >= opt.nearFactor * d2hi)
-                        continue;
-                    ++nearPixels;
+                    if (!r.valid) continue;
+                    // A pixel's own rays, whatever asked for them, are the
+                    // first `target` points of its own sequence.
+                    uint32_t target = 0;
+                    if (S > 0 && x % S == half && y % S == half) {
+                        target = opt.probeSpp;
+                        ++probePixels;
+                    }
+                    if (!opt.refine.empty() && opt.refine[i]) {
+                        target = std::max(target, opt.nearSpp);
+                        ++refinedPixels;
+                    }
+                    if (nearField && have[x] < opt.nearSpp) {
+                        const double x0[2] = {r.x1, r.x2};
+                        const double margin[2] = {PixelFrustumMargin(rc.footprint[0][i]),
+                                                  PixelFrustumMargin(rc.footprint[1][i])};
+                        double d2lo, d2hi;
+                        if (bounds.Query(x0, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)), margin, &d2lo, &d2hi) &&
+                            r.d1 < opt.nearFactor * d2hi) {
+                            target = std::max(target, opt.nearSpp);
+                            ++nearPixels;
+                        }
+                    }
+                    if (have[x] >= target) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
-                    for (uint32_t j = have[x]; j < opt.nearSpp; ++j) {
+                    for (uint32_t j = have[x]; j < target; ++j) {
                         double u, v;
                         SobolPoint2D(j, seed, &u, &v);
                         rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
@@ -305,6 +322,8 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         stats->shadowRays = all.size();
         stats->nearFieldPixels = nearPixels;
         stats->extraRays = extra;
+        stats->probePixels = probePixels;
+        stats->refinedPixels = refinedPixels;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }
     return all;

@@ -51,7 +51,7 @@ class Tracer {
 };
 
 struct SampleStats {
-    uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0;
+    uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0, probePixels = 0, refinedPixels = 0;
     double seconds = 0;
 };
 
@@ -60,6 +60,14 @@ struct SparseOptions {
     uint32_t nearSpp = 32;    // rays of their own for near-field pixels
     double nearFactor = 1.1;  // near field: d1 < nearFactor * d2max of the receiver's frustum
     uint32_t seed = 1;
+    // Probes (failure detection, reconstruct's --detect-radius): every
+    // probeSpacing-th pixel along x and y (0: none) gets probeSpp rays of
+    // its own, so reconstruct can test the filter against them.
+    uint32_t probeSpacing = 0, probeSpp = 64;
+    // Refinement: pixels marked here (reconstruct's diag.suspect) get
+    // nearSpp rays of their own, which reconstruct then uses instead of the
+    // filter. Empty: none.
+    std::vector<uint8_t> refine;
 };
 
 // The sparse shadow rays of every receiver, stratified across pixels; rays

@@ -270,6 +270,21 @@ if ((SETUP_OK)) && [[ $(magic "$IN/s16.bin" 8) != "$SAMPLES_MAGIC" ]]; then
     fail "setup: sample file magic" "$IN/s16.bin starts with $(magic "$IN/s16.bin" 8)"
 fi
 
+# Failure detection: --refine takes a reconstruct output of the same image.
+expect "refine: a file without diag.suspect is refused, naming it" 1 --err "$IN/r16.exr" --err diag.suspect \
+    --no-output -- "$BIN/sample" "$SCENE" -q --resolution 16x16 --receivers "$O/r.exr" --spp 1 \
+    --samples "$O/s.bin" --refine "$IN/r16.exr"
+expect "refine: a reconstruct output of another size is refused" 1 --err "$IN/v16.exr" --err 16x16 --no-output -- \
+    "$BIN/sample" "$SCENE" -q --resolution 24x16 --receivers "$O/r.exr" --spp 1 --samples "$O/s.bin" \
+    --refine "$IN/v16.exr"
+expect "refine: probes and refinement with the 16x16 output" 0 -- \
+    "$BIN/sample" "$SCENE" -q --resolution 16x16 --receivers "$O/r.exr" --spp 1 --samples "$O/s.bin" \
+    --probe-spacing 4 --refine "$IN/v16.exr"
+expect "contradiction: sample --probe-spacing with --mc" 2 --err --probe-spacing --no-output -- \
+    "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --mc 4 -o "$O/v.exr" --probe-spacing 8
+expect "contradiction: reconstruct --detect-threshold 2" 2 --err --detect-threshold --no-output -- \
+    "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --detect-threshold 2
+
 : >"$IN/empty.bin"
 head -c 1000 "$IN/s16.bin" >"$IN/truncated.bin"      # inside the records
 head -c 100 "$IN/s16.bin" >"$IN/truncated-header.bin" # inside the header

@@ -196,7 +196,7 @@ Result RunFlatland(const Flatland &f, double spp, const FilterParams &params) {
     auto db = MakeDatabase(f.Sparse(spp, 7));
     Receivers rc = f.MakeReceivers();
     Result r;
-    ReconstructOutput out = Reconstruct(*db, rc, params, &r.stats);
+    ReconstructOutput out = Reconstruct(*db, rc, params, DetectParams(), &r.stats);
     for (float v : out.V) EXPECT_TRUE(std::isfinite(v) && v >= 0 && v <= 1);
     r.ours = ErrorsAgainstExact(f, [&](size_t p) { return double(out.V[p]); });
     std::vector<double> mc = f.MonteCarlo(16, 3);
@@ -361,7 +361,7 @@ TEST(FilterShape, DegenerateCases) {
 TEST(FilterFlatland, FullyLitAndFullyOccludedAreExact) {
     Flatland lit(LightShape::Disc, LightProfile::Gaussian);
     auto db = MakeDatabase(lit.Sparse(1, 1));
-    ReconstructOutput out = Reconstruct(*db, lit.MakeReceivers(), FilterParams(), nullptr);
+    ReconstructOutput out = Reconstruct(*db, lit.MakeReceivers(), FilterParams(), DetectParams(), nullptr);
     for (float v : out.V) EXPECT_EQ(v, 1.0f);
     Flatland dark(LightShape::Disc, LightProfile::Gaussian);
     dark.segments.push_back({2.0, -100, 100});
@@ -369,7 +369,7 @@ TEST(FilterFlatland, FullyLitAndFullyOccludedAreExact) {
         FilterParams params;
         params.localBounds = local;
         auto db2 = MakeDatabase(dark.Sparse(1, 1));
-        ReconstructOutput o2 = Reconstruct(*db2, dark.MakeReceivers(), params, nullptr);
+        ReconstructOutput o2 = Reconstruct(*db2, dark.MakeReceivers(), params, DetectParams(), nullptr);
         for (float v : o2.V) EXPECT_EQ(v, 0.0f);
         for (const auto *c : {&o2.samples, &o2.primalScale, &o2.d2min, &o2.d2max, &o2.blend, &o2.R})
             for (float v : *c) EXPECT_TRUE(std::isfinite(v));
@@ -383,7 +383,7 @@ TEST(FilterFlatland, QuarterSampleRateHasNoHoles) {
     auto db = MakeDatabase(f.Sparse(0.25, 7));
     EXPECT_NEAR(double(db->Header().count), f.width * f.height / 4.0, 1.0);
     ReconstructStats stats;
-    ReconstructOutput out = Reconstruct(*db, f.MakeReceivers(), FilterParams(), &stats);
+    ReconstructOutput out = Reconstruct(*db, f.MakeReceivers(), FilterParams(), DetectParams(), &stats);
     Errors e = ErrorsAgainstExact(f, [&](size_t p) { return double(out.V[p]); });
     printf("quarter rate: rmse %.4f max %.4f\n", e.rmse, e.maxAbs);
     EXPECT_LT(e.rmse, 0.06);

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The paper's failure case (Fig. 18a, scenes/slits.toml): gratings whose
+# shadows beat into a triangle wave outside the wedge. The filter alone must
+# be measurably wrong there; probes (sample --probe-spacing) must flag it,
+# and the refined run (sample --refine, own rays for the suspect pixels) must
+# bring the error down to Monte Carlo's. On the grid scene, where the wedge
+# holds, the same procedure must not make things worse.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${BIN:-bin}
+RES=${FAILURE_RESOLUTION:-128x128}
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+fail=0
+rmse() { "$BIN/slf-compare" "$1" "$2" --csv --check | cut -d, -f2; }
+less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
+check() {
+    local name=$1
+    shift
+    if "$@"; then echo "PASS $name"; else echo "FAIL $name"; fail=1; fi
+}
+
+# run NAME SCENE: plain 1 spp, then probes + detection, then the refined run.
+run() {
+    local name=$1 scene=$2 d="$tmp/$1"
+    mkdir -p "$d"
+    "$BIN/sample" "$scene" --resolution "$RES" --mc 1024 --receivers "$d/r.exr" -o "$d/ref.exr" -q
+    "$BIN/sample" "$scene" --resolution "$RES" --mc 32 --receivers "$d/r.exr" -o "$d/mc32.exr" -q
+    "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --receivers "$d/r.exr" --samples "$d/s.slfs" -q
+    "$BIN/builddb" "$d/s.slfs" -o "$d/db.raydb" -q
+    "$BIN/reconstruct" "$d/db.raydb" --receivers "$d/r.exr" -o "$d/v.exr" -q
+    # Pass 1: probes; reconstruct marks the suspect pixels (diag.suspect).
+    "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --probe-spacing 8 --receivers "$d/r.exr" \
+        --samples "$d/sp.slfs" -q
+    "$BIN/builddb" "$d/sp.slfs" -o "$d/dbp.raydb" -q
+    "$BIN/reconstruct" "$d/dbp.raydb" --receivers "$d/r.exr" -o "$d/vp.exr" -q
+    # Pass 2: the same rays again plus own rays for the suspect pixels, kept
+    # out of the grid (--indexed-per-pixel 1: only the shared ray is shared).
+    "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --probe-spacing 8 --refine "$d/vp.exr" \
+        --receivers "$d/r.exr" --samples "$d/sq.slfs" -q
+    "$BIN/builddb" "$d/sq.slfs" -o "$d/dbq.raydb" --indexed-per-pixel 1 -q
+    "$BIN/reconstruct" "$d/dbq.raydb" --receivers "$d/r.exr" -o "$d/vq.exr" -q
+    before=$(rmse "$d/ref.exr" "$d/v.exr")
+    after=$(rmse "$d/ref.exr" "$d/vq.exr")
+    mc32=$(rmse "$d/ref.exr" "$d/mc32.exr")
+    suspect=$("$BIN/slf-compare" "$d/vp.exr" "$d/vp.exr" --channel diag.suspect --csv | cut -d, -f6)
+    echo "$name $RES: rmse 1 spp $before, after detection and refinement $after, Monte Carlo 32 spp $mc32"
+}
+
+run slits scenes/slits.toml
+check "slits: the filter alone fails (rmse above 0.08)" less_than 0.08 "$before"
+check "slits: refinement halves the error" less_than "$after" "$(awk -v a="$before" 'BEGIN { print a / 2 }')"
+check "slits: refined error within 2x of Monte Carlo 32 spp" \
+    less_than "$after" "$(awk -v a="$mc32" 'BEGIN { print a * 2 }')"
+
+run grids scenes/grids.toml
+check "grids: refinement does not make it worse" less_than "$after" "$(awk -v a="$before" 'BEGIN { print a * 1.02 }')"
+exit $fail
