@@ -13,6 +13,7 @@
 #include <ImfVecAttribute.h>
 
 #include <cmath>
+#include <map>
 
 #include "io.h"
 
@@ -43,7 +44,9 @@ class MemoryIStream : public Imf::IStream {
     MemoryIStream(const std::vector<uint8_t> &data, const std::string &name)
         : Imf::IStream(name.c_str()), data_(data) {}
     bool read(char c[], int n) override {
-        if (n < 0 || pos_ + uint64_t(n) > data_.size()) throw Iex::InputExc("unexpected end of file");
+        // pos_ may be anything a corrupt line-offset table sought to: no wrap-around.
+        if (n < 0 || pos_ > data_.size() || uint64_t(n) > data_.size() - pos_)
+            throw Iex::InputExc("unexpected end of file");
         std::memcpy(c, data_.data() + pos_, size_t(n));
         pos_ += uint64_t(n);
         return pos_ < data_.size();
@@ -160,12 +163,98 @@ void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
     out.Write(mem.bytes.data(), mem.bytes.size());
 }
 
+namespace {
+// OpenEXR (3.1) allocates header attributes before anything can be checked:
+// a string, vector or unknown attribute at the size the file claims, a
+// preview at the size its own fields claim. Typed attributes read what
+// their type needs whatever the size field says, so a size field that lies
+// desynchronises the rest of the header. A 1 KB file could thus make it
+// allocate gigabytes (found by the fuzzer). So walk the header first, the
+// way OpenEXR reads it, and refuse: a size that disagrees with the type, a
+// value larger than the file, a data window out of our limits, and the
+// file kinds we never read (tiled, deep, multi-part: RECEIVERS.md 1).
+void PreCheckHeader(const std::vector<uint8_t> &bytes, const std::string &name) {
+    const size_t size = bytes.size();
+    const char *file = name.c_str();
+    if (size < 8) Fail("%s: truncated OpenEXR header (%zu bytes)", file, size);
+    auto u32 = [&](size_t at) {
+        return uint32_t(bytes[at]) | uint32_t(bytes[at + 1]) << 8 | uint32_t(bytes[at + 2]) << 16 |
+               uint32_t(bytes[at + 3]) << 24;
+    };
+    const uint32_t version = u32(4);
+    if (version & 0x1a00)
+        Fail("%s: a %s OpenEXR file; only single-part scanline images are read", file,
+             (version & 0x1000) ? "multi-part" : (version & 0x800) ? "deep" : "tiled");
+    const size_t maxName = 255;  // OpenEXR's Header::readFrom reads names up to 255 characters
+    size_t pos = 8;
+    // A null-terminated string of at most maxName characters at pos, not past end.
+    auto cstring = [&](const char *what, size_t end) {
+        for (size_t k = pos; k < end && k <= pos + maxName; ++k)
+            if (bytes[k] == 0) {
+                std::string out(reinterpret_cast<const char *>(&bytes[pos]), k - pos);
+                for (char &c : out)
+                    if (c < 0x20 || c > 0x7e) c = '?';  // printable in messages
+                pos = k + 1;
+                return out;
+            }
+        Fail("%s: offset 0x%zx: corrupt OpenEXR header: %s not terminated", file, pos, what);
+    };
+    static const std::map<std::string, int> kFixed = {
+        {"box2i", 16}, {"box2f", 16}, {"compression", 1}, {"lineOrder", 1}, {"envmap", 1}, {"deepImageState", 1},
+        {"float", 4},  {"int", 4},    {"double", 8},      {"rational", 8},  {"timecode", 8}, {"v2i", 8},
+        {"v2f", 8},    {"v2d", 16},   {"v3i", 12},        {"v3f", 12},      {"v3d", 24},     {"m33f", 36},
+        {"m33d", 72},  {"m44f", 64},  {"m44d", 128},      {"keycode", 28},  {"chromaticities", 32},
+        {"tiledesc", 9}};
+    for (;;) {
+        const size_t at = pos;
+        const std::string attr = cstring("attribute name", size);
+        if (attr.empty()) return;  // end of the header
+        const std::string type = cstring("attribute type", size);
+        if (pos + 4 > size) Fail("%s: offset 0x%zx: truncated OpenEXR header (attribute %s)", file, pos, attr.c_str());
+        const int32_t n = int32_t(u32(pos));
+        pos += 4;
+        if (n < 0 || size_t(n) > size - pos)
+            Fail("%s: offset 0x%zx: OpenEXR header attribute %s (%s) claims %d bytes, more than the %zu left in the "
+                 "file",
+                 file, at, attr.c_str(), type.c_str(), int(n), size - pos);
+        const size_t end = pos + size_t(n);
+        auto fixed = kFixed.find(type);
+        if (fixed != kFixed.end() && n != fixed->second)
+            Fail("%s: offset 0x%zx: OpenEXR header attribute %s has size %d; a %s is %d bytes", file, at, attr.c_str(),
+                 int(n), type.c_str(), fixed->second);
+        if (type == "chlist") {  // entries until an empty name: they must fill the size exactly
+            for (;;) {
+                if (cstring("channel name", end).empty()) break;
+                pos += 16;
+                if (pos > end) break;
+            }
+            if (pos != end)
+                Fail("%s: offset 0x%zx: OpenEXR channel list %s does not match its size %d", file, at, attr.c_str(),
+                     int(n));
+        } else if (type == "preview") {
+            if (n < 8 || uint64_t(u32(pos)) * u32(pos + 4) * 4 != uint64_t(n - 8))
+                Fail("%s: offset 0x%zx: OpenEXR preview image %s does not match its size %d", file, at, attr.c_str(),
+                     int(n));
+        } else if (type == "idmanifest") {
+            Fail("%s: offset 0x%zx: OpenEXR attribute %s: type idmanifest is not supported", file, at, attr.c_str());
+        } else if (attr == "dataWindow" && type == "box2i") {
+            const int64_t w = int64_t(int32_t(u32(pos + 8))) - int32_t(u32(pos)) + 1;
+            const int64_t h = int64_t(int32_t(u32(pos + 12))) - int32_t(u32(pos + 4)) + 1;
+            if (w <= 0 || h <= 0 || w > kMaxImageSide || h > kMaxImageSide || uint64_t(w) * uint64_t(h) > kMaxPixels)
+                Fail("%s: image size %lldx%lld out of range", file, (long long)w, (long long)h);
+        }
+        pos = end;
+    }
+}
+}  // namespace
+
 FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
     const std::string name = DisplayName(path, false);
     std::vector<uint8_t> bytes = ReadWholeFile(path);
     if (bytes.empty()) Fail("%s: empty file (expected OpenEXR)", name.c_str());
     if (bytes.size() < 4 || !(bytes[0] == 0x76 && bytes[1] == 0x2f && bytes[2] == 0x31 && bytes[3] == 0x01))
         Fail("%s: not an OpenEXR file (wrong magic number)", name.c_str());
+    PreCheckHeader(bytes, name);
     FloatImage image;
     try {
         MemoryIStream stream(bytes, name);

@@ -131,6 +131,8 @@ def read_exr_channels(path):
         raise FormatError(f"{name}: empty file (expected OpenEXR)")
     if magic != EXR_MAGIC:
         raise FormatError(f"{name}: not an OpenEXR file (wrong magic number)")
+    with open(path, "rb") as f:
+        _precheck_header(f.read(), name)
     OpenEXR = _openexr()
     try:
         header = OpenEXR.File(path, header_only=True).header()
@@ -154,6 +156,76 @@ def read_exr_channels(path):
     except Exception as e:
         raise FormatError(f"{name}: OpenEXR error: {e}") from None
     return channels, header
+
+
+_FIXED_SIZES = {"box2i": 16, "box2f": 16, "compression": 1, "lineOrder": 1, "envmap": 1, "deepImageState": 1,
+                "float": 4, "int": 4, "double": 8, "rational": 8, "timecode": 8, "v2i": 8, "v2f": 8, "v2d": 16,
+                "v3i": 12, "v3f": 12, "v3d": 24, "m33f": 36, "m33d": 72, "m44f": 64, "m44d": 128, "keycode": 28,
+                "chromaticities": 32, "tiledesc": 9}
+
+
+def _precheck_header(data, name):
+    """Walk the header the way OpenEXR reads it and refuse what would make
+    it allocate more than the file holds (PreCheckHeader in
+    formats/exr.cpp, with the same messages): a size field that disagrees
+    with its type, a value larger than the file, a data window out of
+    range, and tiled, deep or multi-part files."""
+    import struct
+    if len(data) < 8:
+        raise FormatError(f"{name}: truncated OpenEXR header ({len(data)} bytes)")
+    (version,) = struct.unpack_from("<I", data, 4)
+    if version & 0x1A00:
+        kind = "multi-part" if version & 0x1000 else "deep" if version & 0x800 else "tiled"
+        raise FormatError(f"{name}: a {kind} OpenEXR file; only single-part scanline images are read")
+    max_name = 255
+    pos = 8
+
+    def cstring(at, what, end):
+        stop = data.find(b"\0", at, min(end, at + max_name + 1))
+        if stop < 0:
+            raise FormatError(f"{name}: offset 0x{at:x}: corrupt OpenEXR header: {what} not terminated")
+        # Printable in messages: other bytes show as '?' (as in formats/exr.cpp).
+        return "".join(chr(b) if 0x20 <= b < 0x7F else "?" for b in data[at:stop]), stop + 1
+
+    while True:
+        at = pos
+        attr, pos = cstring(pos, "attribute name", len(data))
+        if attr == "":
+            return
+        kind, pos = cstring(pos, "attribute type", len(data))
+        if pos + 4 > len(data):
+            raise FormatError(f"{name}: offset 0x{pos:x}: truncated OpenEXR header (attribute {attr})")
+        (n,) = struct.unpack_from("<i", data, pos)
+        pos += 4
+        if n < 0 or n > len(data) - pos:
+            raise FormatError(f"{name}: offset 0x{at:x}: OpenEXR header attribute {attr} ({kind}) claims {n} "
+                              f"bytes, more than the {len(data) - pos} left in the file")
+        end = pos + n
+        fixed = _FIXED_SIZES.get(kind)
+        if fixed is not None and n != fixed:
+            raise FormatError(f"{name}: offset 0x{at:x}: OpenEXR header attribute {attr} has size {n}; a {kind} is "
+                              f"{fixed} bytes")
+        if kind == "chlist":
+            while True:
+                channel, pos = cstring(pos, "channel name", end)
+                if channel == "":
+                    break
+                pos += 16
+                if pos > end:
+                    break
+            if pos != end:
+                raise FormatError(f"{name}: offset 0x{at:x}: OpenEXR channel list {attr} does not match its size {n}")
+        elif kind == "preview":
+            if n < 8 or struct.unpack_from("<I", data, pos)[0] * struct.unpack_from("<I", data, pos + 4)[0] * 4 != n - 8:
+                raise FormatError(f"{name}: offset 0x{at:x}: OpenEXR preview image {attr} does not match its size {n}")
+        elif kind == "idmanifest":
+            raise FormatError(f"{name}: offset 0x{at:x}: OpenEXR attribute {attr}: type idmanifest is not supported")
+        elif attr == "dataWindow" and kind == "box2i":
+            x0, y0, x1, y1 = struct.unpack_from("<4i", data, pos)
+            w, h = x1 - x0 + 1, y1 - y0 + 1
+            if w <= 0 or h <= 0 or w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_PIXELS:
+                raise FormatError(f"{name}: image size {w}x{h} out of range")
+        pos = end
 
 
 def _get_light(header, name):

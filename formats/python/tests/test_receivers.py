@@ -109,6 +109,32 @@ def test_rejects_like_the_cpp_reader(label, traced, tmp_path):
     assert not (tmp_path / "v.exr").exists()
 
 
+@pytest.mark.parametrize("kept", sorted(os.listdir(os.path.join(ROOT, "tests", "data", "fuzz", "regressions", "receivers"))))
+def test_fuzzer_findings_are_refused_like_cpp(kept, traced, tmp_path):
+    # Files that made OpenEXR allocate gigabytes (attributes claiming more than
+    # the file, a channel list that lies about its size) or read past the end
+    # (a corrupt offset table): both readers refuse them, with the same message.
+    path = os.path.join(ROOT, "tests", "data", "fuzz", "regressions", "receivers", kept)
+    with pytest.raises(slf.FormatError) as e:
+        slf.read_receivers(path)
+    expected = cpp_error("reconstruct", traced / "db.raydb", "--receivers", path, "-o", tmp_path / "v.exr")
+    if "OpenEXR error: " in expected:  # from inside OpenEXR: its versions word it differently
+        assert str(e.value).startswith(expected[:expected.index("OpenEXR error: ")] + "OpenEXR error: ")
+    else:
+        assert str(e.value) == expected
+
+
+def test_huge_data_window_is_refused_before_openexr(traced, tmp_path):
+    data = bytearray(open(traced / "r.exr", "rb").read())
+    at = data.find(b"dataWindow\0box2i\0") + len(b"dataWindow\0box2i\0") + 4
+    data[at + 8:at + 16] = (2 ** 31 - 1).to_bytes(4, "little") * 2
+    path = tmp_path / "huge.exr"
+    path.write_bytes(bytes(data))
+    with pytest.raises(slf.FormatError, match="out of range") as e:
+        slf.read_receivers(str(path))
+    assert str(e.value) == cpp_error("reconstruct", traced / "db.raydb", "--receivers", path, "-o", tmp_path / "v.exr")
+
+
 def test_not_an_exr(tmp_path):
     p = tmp_path / "x.exr"
     p.write_bytes(b"")
