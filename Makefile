@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo report test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -104,7 +104,13 @@ $(PYENV)/.ready: tests/install_python_deps.sh formats/python/pyproject.toml
 python-env: $(PYENV)/.ready
 test-python: check-deps python-env
 	@$(MAKE) --no-print-directory all
-	$(PYENV)/bin/python -m pytest -q -p no:cacheprovider formats/python/tests
+	$(PYENV)/bin/python -m pytest -q -p no:cacheprovider formats/python/tests tools/report
+
+# Speed against error on every scene (issue 3): report/REPORT.md, results.csv
+# and pictures. The Monte Carlo references are cached in report/cache.
+report: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	$(PYENV)/bin/python tools/report/report.py --resolution $(if $(RESOLUTION),$(RESOLUTION),256x256)
 test-interop: check-deps python-env
 	@$(MAKE) --no-print-directory all
 	PYTHON=$(PYENV)/bin/python bash tests/interop_test.sh

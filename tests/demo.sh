@@ -18,9 +18,9 @@ declare -A TIME
 
 echo "== demo: $SCENE at $RES (outputs in $OUT/)"
 t=$(now)
-"$BIN/sample" "$SCENE" --resolution "$RES" --mc 1024 --receivers "$OUT/receivers.exr" -o "$OUT/reference.exr" -q
+"$BIN/sample" "$SCENE" --resolution "$RES" --mc 1024 --seed 7919 --receivers "$OUT/receivers.exr" -o "$OUT/reference.exr" -q
 TIME[reference]=$(elapsed "$t")
-echo "reference: Monte Carlo 1024 rays per pixel, ${TIME[reference]} s"
+echo "reference: Monte Carlo 1024 rays per pixel (a seed of its own), ${TIME[reference]} s"
 
 for spp in 1 4; do
     t=$(now)

@@ -22,7 +22,7 @@ check() {  # name, command...
 
 # Grid scene: ours at 1 spp against MC 16, both against MC 1024.
 S=scenes/grids.toml
-"$BIN/sample" $S --resolution $RES --mc 1024 --receivers "$tmp/r.exr" -o "$tmp/ref.exr" -q
+"$BIN/sample" $S --resolution $RES --mc 1024 --seed 7919 --receivers "$tmp/r.exr" -o "$tmp/ref.exr" -q
 "$BIN/sample" $S --resolution $RES --mc 16 --receivers "$tmp/r.exr" -o "$tmp/mc16.exr" -q
 "$BIN/sample" $S --resolution $RES --spp 1 --receivers "$tmp/r.exr" --samples - -q |
     "$BIN/builddb" - -o "$tmp/db.raydb" -q
@@ -39,7 +39,7 @@ check "grids: --bandlimit 8 rerun is valid" "$BIN/slf-compare" "$tmp/ref.exr" "$
 
 # Two occluder layers over a sloped receiver.
 S=tests/scenes/layers.toml
-"$BIN/sample" $S --mc 1024 --receivers "$tmp/lr.exr" -o "$tmp/lref.exr" -q
+"$BIN/sample" $S --mc 1024 --seed 7919 --receivers "$tmp/lr.exr" -o "$tmp/lref.exr" -q
 "$BIN/sample" $S --mc 16 --receivers "$tmp/lr.exr" -o "$tmp/lmc16.exr" -q
 "$BIN/sample" $S --spp 2 --receivers "$tmp/lr.exr" --samples "$tmp/ls.bin" -q
 "$BIN/builddb" "$tmp/ls.bin" -o "$tmp/ldb.raydb" -q
@@ -52,7 +52,7 @@ check "layers: rmse below 0.05" less_than "$ours" 0.05
 
 # An occluder read from an OBJ file (CGAL) casts its shadow.
 S=tests/scenes/mesh.toml
-"$BIN/sample" $S --mc 256 --receivers "$tmp/mr.exr" -o "$tmp/mref.exr" -q
+"$BIN/sample" $S --mc 256 --seed 7919 --receivers "$tmp/mr.exr" -o "$tmp/mref.exr" -q
 "$BIN/sample" $S --spp 4 --receivers "$tmp/mr.exr" --samples "$tmp/ms.bin" -q
 occluded=$("$BIN/builddb" "$tmp/ms.bin" -o "$tmp/mdb.raydb" 2>&1 | sed -n 's/.* \([0-9]*\) occluded.*/\1/p')
 echo "mesh: $occluded occluded samples"

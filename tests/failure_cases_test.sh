@@ -24,7 +24,7 @@ check() {
 run() {
     local name=$1 scene=$2 d="$tmp/$1"
     mkdir -p "$d"
-    "$BIN/sample" "$scene" --resolution "$RES" --mc 1024 --receivers "$d/r.exr" -o "$d/ref.exr" -q
+    "$BIN/sample" "$scene" --resolution "$RES" --mc 1024 --seed 7919 --receivers "$d/r.exr" -o "$d/ref.exr" -q
     "$BIN/sample" "$scene" --resolution "$RES" --mc 32 --receivers "$d/r.exr" -o "$d/mc32.exr" -q
     "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --receivers "$d/r.exr" --samples "$d/s.slfs" -q
     "$BIN/builddb" "$d/s.slfs" -o "$d/db.raydb" -q

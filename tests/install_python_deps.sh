@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Creates the Python environment of the Python tests and the Mitsuba
 # adapter: a virtual environment with the project's formats package
-# (formats/python, editable), numpy, OpenEXR and pytest; then Mitsuba 3.
+# (formats/python, editable), numpy, OpenEXR, pytest and matplotlib (the
+# report's plots); then Mitsuba 3.
 #
 #   bash tests/install_python_deps.sh VENV     # run by `make test`
 #
@@ -19,7 +20,7 @@ if [[ ! -x $VENV/bin/python ]]; then
     "$PY" -m venv "$VENV"
 fi
 pip() { "$VENV/bin/python" -m pip --disable-pip-version-check -q "$@"; }
-pip install 'numpy>=1.21' 'OpenEXR>=3.2' pytest
+pip install 'numpy>=1.21' 'OpenEXR>=3.2' pytest matplotlib
 pip install --no-deps -e formats/python
 rm -f "$VENV/.no-mitsuba"
 # Mitsuba's LLVM variant compiles with the system's libLLVM; Dr.Jit 1.x
@@ -29,5 +30,5 @@ if ! log=$(pip install 'mitsuba>=3.5' 2>&1); then
     printf 'pip could not install mitsuba:\n%s\n' "$log" | tail -5 >"$VENV/.no-mitsuba"
     echo "install_python_deps: $(head -1 "$VENV/.no-mitsuba")" >&2
 fi
-"$VENV/bin/python" -c 'import numpy, OpenEXR, slfformats'
+"$VENV/bin/python" -c 'import numpy, OpenEXR, matplotlib, slfformats'
 touch "$VENV/.ready"

@@ -1,0 +1,79 @@
+"""The report's arithmetic, kept apart from the running so it can be tested:
+error metrics of V, the reference cache key, and the interpolation on the
+Monte Carlo error-time curve behind the headline figures."""
+
+import hashlib
+import math
+
+import numpy as np
+
+
+def error_metrics(reference, test, mask):
+    """RMSE, maximum, 99th percentile of |error|, and the fraction of
+    pixels off by more than 0.05, over the pixels where mask is true (those
+    with a receiver). The percentile is numpy's linear interpolation."""
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        raise ValueError("no pixel with a receiver to compare")
+    err = np.abs(np.asarray(test, dtype=np.float64)[mask] - np.asarray(reference, dtype=np.float64)[mask])
+    return {
+        "rmse": float(np.sqrt(np.mean(err * err))),
+        "max": float(err.max()),
+        "p99": float(np.percentile(err, 99)),
+        "frac05": float(np.mean(err > 0.05)),
+    }
+
+
+def cache_key(scene_files, resolution, spp, seed, receivers_arrays, tool_bytes):
+    """A key that changes with anything the reference depends on: the scene
+    text and every mesh file it reads (scene_files: (name, bytes) pairs), the
+    resolution, the Monte Carlo rays and seed, the receivers themselves (the
+    G-buffer's arrays), and the sampler binary."""
+    h = hashlib.sha256()
+    for name, data in scene_files:
+        h.update(b"file\0" + name.encode() + b"\0" + hashlib.sha256(data).digest())
+    h.update(("res %s spp %d seed %d\0" % (resolution, spp, seed)).encode())
+    for a in receivers_arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    h.update(hashlib.sha256(tool_bytes).digest())
+    return h.hexdigest()[:16]
+
+
+def interpolate_loglog(xs, ys, y):
+    """x at which the piecewise log-log linear curve through (xs, ys) reaches
+    y. The curve is taken in the order of xs; ys should fall as xs grow
+    (error against time). Returns (x, how) with how 'interpolated',
+    'extrapolated' (beyond the last two points, along their slope) or None
+    when y is above the whole curve (reached before its first point)."""
+    pts = sorted(zip(xs, ys))
+    lx = [math.log(p[0]) for p in pts]
+    ly = [math.log(p[1]) for p in pts]
+    t = math.log(y)
+    if t >= ly[0]:
+        return pts[0][0], None
+    for k in range(len(pts) - 1):
+        a, b = ly[k], ly[k + 1]
+        if (a - t) * (b - t) <= 0 and a != b:
+            f = (t - a) / (b - a)
+            return math.exp(lx[k] + f * (lx[k + 1] - lx[k])), "interpolated"
+    # Below the curve's last point: extend the last segment's slope.
+    a, b = ly[-2], ly[-1]
+    if b >= a:
+        return math.inf, "extrapolated"
+    f = (t - a) / (b - a)
+    return math.exp(lx[-2] + f * (lx[-1] - lx[-2])), "extrapolated"
+
+
+def value_at_loglog(xs, ys, x):
+    """y of the piecewise log-log linear curve at x (clamped to its ends)."""
+    pts = sorted(zip(xs, ys))
+    if x <= pts[0][0]:
+        return pts[0][1]
+    if x >= pts[-1][0]:
+        return pts[-1][1]
+    for (x0, y0), (x1, y1) in zip(pts, pts[1:]):
+        if x0 <= x <= x1:
+            f = (math.log(x) - math.log(x0)) / (math.log(x1) - math.log(x0))
+            return math.exp(math.log(y0) + f * (math.log(y1) - math.log(y0)))
+    return pts[-1][1]

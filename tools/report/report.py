@@ -1,0 +1,353 @@
+#!/usr/bin/env python3
+"""make report: speed against error on the project's scenes, in one run.
+
+For each scene: a cached stratified Monte Carlo reference (--ref-spp rays
+per pixel, 2048 by default) at the scene's receivers; Monte Carlo at 1, 4,
+16, 64, 256 and 1024 rays per pixel; ours at 0.25, 0.5, 1, 2, 4 and 8 rays
+per pixel, each reconstructed at light bandlimits 1, 4 and 16 (and at the
+default, 1.5, for the headline). Every run's stage times (wall time of each
+process) and its error against the reference (RMSE, maximum, 99th
+percentile, fraction off by more than 0.05, of V) go to report/results.csv;
+report/REPORT.md has the tables, report/*.png the pictures.
+
+    python3 tools/report/report.py [--resolution 256x256] [--scenes a,b] [--out report]
+"""
+
+import argparse
+import csv
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
+sys.path.insert(0, os.path.join(ROOT, "formats", "python"))
+sys.path.insert(0, HERE)
+import slfformats as slf  # noqa: E402
+from metrics import cache_key, error_metrics, interpolate_loglog, value_at_loglog  # noqa: E402
+
+SCENES = {  # name: (scene file, what it shows)
+    "grids": ("scenes/grids.toml", "three grids of bars at different heights (paper Fig. 9)"),
+    "foliage": ("scenes/foliage.toml", "1.2M-triangle leaf canopy over the ground (provisional framing)"),
+    "parallel": ("tests/scenes/parallel.toml", "one grid parallel to the light and the ground"),
+    "slits": ("scenes/slits.toml", "the paper's failure case: gratings beating into a triangle wave"),
+    "funnel": ("scenes/funnel.toml", "two tilted plates leaving a slot"),
+}
+MC_SPP = [1, 4, 16, 64, 256, 1024]
+OUR_SPP = [0.25, 0.5, 1, 2, 4, 8]
+BANDLIMITS = [1, 4, 16]
+DEFAULT_BANDLIMIT = 1.5
+# The reference's own seed: with the runs' seed (1) its first N rays would be
+# exactly Monte Carlo N's, and the curve would flatter Monte Carlo.
+REF_SEED = 7919
+
+
+def run(cmd, log):
+    """Runs a tool; returns (wall seconds, stderr). Fails loudly."""
+    t0 = time.perf_counter()
+    p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    log.write("$ " + " ".join(map(str, cmd)) + "\n" + p.stderr)
+    if p.returncode != 0:
+        raise SystemExit("report: %s failed (exit %d):\n%s" % (cmd[0], p.returncode, p.stderr.strip()))
+    return dt, p.stderr
+
+
+def read_channel(path, name):
+    channels, _ = slf.read_exr_channels(str(path))
+    return channels[name]
+
+
+def scene_files(scene_path):
+    """The scene text and the mesh files it names, for the cache key."""
+    files = [(os.path.relpath(scene_path, ROOT), open(scene_path, "rb").read())]
+    text = files[0][1].decode("utf-8", "replace")
+    for m in re.finditer(r'^\s*file\s*=\s*"([^"]+)"', text, re.M):
+        path = os.path.join(os.path.dirname(scene_path), m.group(1))
+        if os.path.exists(path):
+            files.append((m.group(1), open(path, "rb").read()))
+    return files
+
+
+def parse_float(pattern, text, default=float("nan")):
+    m = re.search(pattern, text)
+    return float(m.group(1)) if m else default
+
+
+class SceneReport:
+    def __init__(self, name, args, log):
+        self.name, self.args, self.log = name, args, log
+        self.path = os.path.join(ROOT, SCENES[name][0])
+        self.dir = os.path.join(args.out, "runs", name)
+        os.makedirs(self.dir, exist_ok=True)
+        self.rows = []
+        self.bin = args.bin
+
+    def tool(self, name):
+        return os.path.join(self.bin, name)
+
+    def reference(self):
+        """Receivers and the cached reference; returns (receivers path, ref V, mask, cache state)."""
+        a = self.args
+        rc_path = os.path.join(self.dir, "receivers.exr")
+        # Receivers alone are cheap (one Monte Carlo ray per pixel besides).
+        run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers", rc_path, "--mc", 1,
+             "-o", os.path.join(self.dir, "probe.exr"), "-q"], self.log)
+        rc = slf.read_receivers(rc_path)
+        key = cache_key(scene_files(self.path), a.resolution, a.ref_spp, REF_SEED,
+                        [rc.A, rc.P, rc.N, rc.albedo, rc.footprint], open(self.tool("sample"), "rb").read())
+        cache_dir = os.path.join(a.out, "cache")
+        os.makedirs(cache_dir, exist_ok=True)
+        ref_path = os.path.join(cache_dir, "%s-%s-ref%d.exr" % (self.name, key, a.ref_spp))
+        state = "cached"
+        if not os.path.exists(ref_path):
+            state = "computed"
+            dt, _ = run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers",
+                         os.path.join(self.dir, "ref-receivers.exr"), "--mc", a.ref_spp, "--seed", REF_SEED,
+                         "-o", ref_path, "-q"],
+                        self.log)
+            self.ref_seconds = dt
+        self.key = key
+        return rc_path, read_channel(ref_path, "V"), rc.A == 1, state
+
+    def measure(self):
+        a = self.args
+        rc_path, ref, mask, self.cache_state = self.reference()
+        self.mask, self.ref = mask, ref
+        self.images = {}
+        for n in MC_SPP:
+            out = os.path.join(self.dir, "mc%d.exr" % n)
+            dt, err = run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers",
+                           os.path.join(self.dir, "mc-receivers.exr"), "--mc", n, "-o", out], self.log)
+            V = read_channel(out, "V")
+            self.images[("mc", n)] = V
+            self.add("monte carlo", n, None, dt, 0, 0, V, {
+                "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err) * 1e6})
+        for spp in OUR_SPP:
+            s_path = os.path.join(self.dir, "s%g.slfs" % spp)
+            db_path = os.path.join(self.dir, "db%g.raydb" % spp)
+            ts, err_s = run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers",
+                             os.path.join(self.dir, "our-receivers.exr"), "--spp", spp, "--samples", s_path], self.log)
+            tb, err_b = run([self.tool("builddb"), s_path, "-o", db_path], self.log)
+            rays = parse_float(r"sample: (\d+) shadow rays", err_s)
+            for bl in BANDLIMITS + [DEFAULT_BANDLIMIT]:
+                out = os.path.join(self.dir, "ours%g-b%g.exr" % (spp, bl))
+                tr, err_r = run([self.tool("reconstruct"), db_path, "--receivers", rc_path, "--bandlimit", bl,
+                                 "-o", out], self.log)
+                channels, _ = slf.read_exr_channels(out)
+                V = channels["V"]
+                if spp == 1 and bl == DEFAULT_BANDLIMIT:
+                    self.images["ours"] = V
+                    self.images["diag"] = channels
+                self.add("ours", spp, bl, ts, tb, tr, V, {
+                    "rays": rays,
+                    "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err_s) * 1e6,
+                    "db_samples_per_s": parse_float(r"\(([\d.]+) Msamples/s\)", err_b) * 1e6,
+                    "in_filter": parse_float(r"([\d.]+) samples in filter", err_r),
+                    "visited": parse_float(r"and ([\d.]+) visited per filtered pixel", err_r),
+                    "inside_pct": parse_float(r"\(([\d.]+)% inside\)", err_r),
+                    "ns_per_visit": parse_float(r"([\d.]+) ns per visit", err_r)})
+
+    def add(self, method, spp, bandlimit, t_sample, t_builddb, t_reconstruct, V, extra):
+        m = error_metrics(self.ref, V, self.mask)
+        finite = bool(np.all(np.isfinite(V)))
+        row = {"scene": self.name, "method": method, "spp": spp, "bandlimit": "" if bandlimit is None else bandlimit,
+               "t_sample": t_sample, "t_builddb": t_builddb, "t_reconstruct": t_reconstruct,
+               "t_total": t_sample + t_builddb + t_reconstruct, "finite": finite, **m}
+        row.update(extra)
+        self.rows.append(row)
+
+    # -- the headline --
+    def headline(self):
+        mc = [r for r in self.rows if r["method"] == "monte carlo"]
+        ours = next(r for r in self.rows if r["method"] == "ours" and r["spp"] == 1 and
+                    r["bandlimit"] == DEFAULT_BANDLIMIT)
+        times = [max(r["t_total"], 1e-6) for r in mc]
+        errs = [max(r["rmse"], 1e-9) for r in mc]
+        t_equal, how = interpolate_loglog(times, errs, max(ours["rmse"], 1e-9))
+        speedup = t_equal / ours["t_total"]
+        mc_at_our_time = value_at_loglog(times, errs, ours["t_total"])
+        return {"scene": self.name, "ours_rmse": ours["rmse"], "ours_max": ours["max"], "ours_time": ours["t_total"],
+                "mc_time_equal_error": t_equal, "how": how, "speedup": speedup,
+                "mc_rmse_equal_time": mc_at_our_time, "error_ratio": mc_at_our_time / max(ours["rmse"], 1e-9)}
+
+
+# ---- pictures ----
+
+def plot_curves(sr, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    mc = sorted((r["t_total"], r["rmse"], r["spp"]) for r in sr.rows if r["method"] == "monte carlo")
+    ax.loglog([m[0] for m in mc], [m[1] for m in mc], "o-k", label="Monte Carlo")
+    for t, e, n in mc:
+        ax.annotate("%d" % n, (t, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    for bl, style in zip(BANDLIMITS + [DEFAULT_BANDLIMIT], ["s-", "^-", "v-", "D-"]):
+        pts = sorted((r["t_total"], r["rmse"], r["spp"]) for r in sr.rows if r["method"] == "ours" and
+                     r["bandlimit"] == bl)
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, label="ours, bandlimit %g" % bl, ms=4)
+    ax.set_xlabel("total wall time (s)")
+    ax.set_ylabel("RMSE of V")
+    ax.set_title("%s (%s)" % (sr.name, sr.args.resolution))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def to_rgb(V, mask, cmap=None, vmax=1.0):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    x = np.clip(np.asarray(V, dtype=np.float64) / vmax, 0, 1)
+    if cmap is None:
+        rgb = np.repeat(x[..., None], 3, -1)
+    else:
+        rgb = plt.get_cmap(cmap)(x)[..., :3]
+    rgb[~mask] = (0.15, 0.15, 0.2)
+    return (rgb * 255).astype(np.uint8)
+
+
+def image_strip(sr, headline, path):
+    from PIL import Image, ImageDraw
+    mc = [r for r in sr.rows if r["method"] == "monte carlo"]
+    equal_time = min(mc, key=lambda r: abs(math.log(max(r["t_total"], 1e-6) / headline["ours_time"])))
+    mcV = sr.images[("mc", equal_time["spp"])]
+    panels = [("ours, 1 spp", to_rgb(sr.images["ours"], sr.mask)),
+              ("Monte Carlo %d spp (equal time)" % equal_time["spp"], to_rgb(mcV, sr.mask)),
+              ("reference %d spp" % sr.args.ref_spp, to_rgb(sr.ref, sr.mask)),
+              ("|error| ours (0..0.2)", to_rgb(np.abs(sr.images["ours"] - sr.ref), sr.mask, "inferno", 0.2)),
+              ("|error| Monte Carlo (0..0.2)", to_rgb(np.abs(mcV - sr.ref), sr.mask, "inferno", 0.2))]
+    d = sr.images["diag"]
+    rng = np.where(d["diag.d2max"] >= 0, d["diag.d2max"] - d["diag.d2min"], 0)
+    panels.append(("occluder depth range", to_rgb(rng, sr.mask, "viridis", max(float(rng.max()), 1e-9))))
+    samples = d["diag.samples"]
+    panels.append(("samples per filter (0..%d)" % max(1, int(np.percentile(samples, 99))),
+                   to_rgb(samples, sr.mask, "viridis", max(1.0, float(np.percentile(samples, 99))))))
+    h, w = panels[0][1].shape[:2]
+    scale = max(1, 192 // max(h, w))
+    tile_w, tile_h = w * scale, h * scale
+    strip = Image.new("RGB", (tile_w * len(panels), tile_h + 16), (255, 255, 255))
+    draw = ImageDraw.Draw(strip)
+    for k, (label, rgb) in enumerate(panels):
+        im = Image.fromarray(rgb).resize((tile_w, tile_h), Image.NEAREST)
+        strip.paste(im, (k * tile_w, 16))
+        draw.text((k * tile_w + 3, 2), label, fill=(0, 0, 0))
+    strip.save(path)
+
+
+# ---- the document ----
+
+def fmt(x, digits=4):
+    if isinstance(x, str):
+        return x
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return ""
+    if isinstance(x, float) and math.isinf(x):
+        return "inf"
+    return ("%." + str(digits) + "g") % x
+
+
+def write_report(reports, heads, args, seconds):
+    out = args.out
+    fields = ["scene", "method", "spp", "bandlimit", "t_sample", "t_builddb", "t_reconstruct", "t_total", "rmse",
+              "max", "p99", "frac05", "finite", "rays", "rays_per_s", "db_samples_per_s", "in_filter", "visited",
+              "inside_pct", "ns_per_visit"]
+    with open(os.path.join(out, "results.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        for sr in reports:
+            for r in sr.rows:
+                w.writerow(r)
+    L = ["# Speed against error", "",
+         "Generated by `make report RESOLUTION=%s` (`tools/report/report.py`) in %.0f s on this machine "
+         "(%d cores). Every time is the wall time of the tool's process; every error is of the visible "
+         "fraction V against stratified Monte Carlo with %d rays per pixel at the same receivers, with a seed "
+         "of its own (cached, keyed by the scene, its meshes, the receivers and the sampler). All figures: "
+         "`results.csv`."
+         % (args.resolution, seconds, os.cpu_count() or 0, args.ref_spp), "",
+         "## Headline", "",
+         "Ours is 1 spp at the default bandlimit 1.5. Equal-error speedup: the time Monte Carlo needs to reach "
+         "our RMSE (log-log interpolation on its curve) divided by our total time. Equal-time error ratio: "
+         "Monte Carlo's RMSE at our total time divided by ours.", "",
+         "| scene | ours: RMSE | max | time (s) | Monte Carlo time at our RMSE (s) | equal-error speedup | "
+         "Monte Carlo RMSE at our time | equal-time error ratio |",
+         "|---|---|---|---|---|---|---|---|"]
+    for h in heads:
+        note = {"interpolated": "", "extrapolated": " (extrapolated)", None: " (at most: MC 1 spp is already "
+                "as good)"}[h["how"]]
+        L.append("| %s | %s | %s | %s | %s%s | %s | %s | %s |" % (
+            h["scene"], fmt(h["ours_rmse"]), fmt(h["ours_max"], 3), fmt(h["ours_time"], 3),
+            fmt(h["mc_time_equal_error"], 3), note, fmt(h["speedup"], 3), fmt(h["mc_rmse_equal_time"]),
+            fmt(h["error_ratio"], 3)))
+    L += ["", "A speedup below 1 or a ratio below 1 means Monte Carlo wins on that scene at this resolution.", ""]
+    for sr, h in zip(reports, heads):
+        L += ["## %s" % sr.name, "", "%s (`%s`); reference %s (key %s)." % (
+            SCENES[sr.name][1], SCENES[sr.name][0], sr.cache_state, sr.key), "",
+            "![error against time](%s-curves.png)" % sr.name, "",
+            "![ours, Monte Carlo at equal time, reference, errors, diagnostics](%s-strip.png)" % sr.name, "",
+            "| method | spp | bandlimit | sample (s) | builddb (s) | reconstruct (s) | total (s) | RMSE | max | "
+            "p99 | >0.05 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in sr.rows:
+            L.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+                r["method"], fmt(r["spp"]), fmt(r["bandlimit"]), fmt(r["t_sample"], 3), fmt(r["t_builddb"], 3),
+                fmt(r["t_reconstruct"], 3), fmt(r["t_total"], 3), fmt(r["rmse"]), fmt(r["max"], 3),
+                fmt(r["p99"], 3), fmt(r["frac05"], 3)))
+        ours1 = [r for r in sr.rows if r["method"] == "ours" and r["spp"] == 1 and r["bandlimit"] == DEFAULT_BANDLIMIT]
+        mc = [r for r in sr.rows if r["method"] == "monte carlo"]
+        if ours1:
+            r = ours1[0]
+            L += ["", "Throughput: Monte Carlo traces %s rays/s (1024 spp run); `sample` %s rays/s at 1 spp (%s "
+                  "rays); `builddb` %s samples/s; `reconstruct` gathers %s samples per pixel, visits %s (%s%% inside "
+                  "the filter), %s ns per visited sample." % (
+                      fmt(mc[-1]["rays_per_s"], 3), fmt(r["rays_per_s"], 3), fmt(r["rays"], 6),
+                      fmt(r["db_samples_per_s"], 3), fmt(r["in_filter"], 4), fmt(r["visited"], 4),
+                      fmt(r["inside_pct"], 3), fmt(r["ns_per_visit"], 3))]
+        L.append("")
+    with open(os.path.join(out, "REPORT.md"), "w") as f:
+        f.write("\n".join(L) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--resolution", default="256x256")
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--out", default=os.path.join(ROOT, "report"))
+    ap.add_argument("--ref-spp", type=int, default=2048)
+    ap.add_argument("--bin", default=os.path.join(ROOT, "bin"))
+    a = ap.parse_args(argv)
+    if not re.fullmatch(r"\d+x\d+", a.resolution):
+        ap.error("--resolution must be WxH")
+    names = [s for s in a.scenes.split(",") if s]
+    for s in names:
+        if s not in SCENES:
+            ap.error("unknown scene %s (have: %s)" % (s, ", ".join(SCENES)))
+    os.makedirs(a.out, exist_ok=True)
+    t0 = time.perf_counter()
+    reports, heads = [], []
+    with open(os.path.join(a.out, "log.txt"), "w") as log:
+        for s in names:
+            print("report: %s at %s" % (s, a.resolution), file=sys.stderr)
+            sr = SceneReport(s, a, log)
+            sr.measure()
+            h = sr.headline()
+            plot_curves(sr, os.path.join(a.out, "%s-curves.png" % s))
+            image_strip(sr, h, os.path.join(a.out, "%s-strip.png" % s))
+            reports.append(sr)
+            heads.append(h)
+            print("report: %s: ours RMSE %.4f in %.2f s; equal-error speedup %.2f, equal-time error ratio %.2f"
+                  % (s, h["ours_rmse"], h["ours_time"], h["speedup"], h["error_ratio"]), file=sys.stderr)
+    write_report(reports, heads, a, time.perf_counter() - t0)
+    print("report: wrote %s" % os.path.join(a.out, "REPORT.md"), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

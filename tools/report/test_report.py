@@ -1,0 +1,83 @@
+"""The report's pieces: metrics against hand-computed values, the cache key,
+the interpolation behind the headline, and a tiny end-to-end run."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
+sys.path.insert(0, HERE)
+from metrics import cache_key, error_metrics, interpolate_loglog, value_at_loglog  # noqa: E402
+
+
+def test_error_metrics_by_hand():
+    ref = np.array([[0.0, 0.5], [1.0, 0.2]])
+    test = np.array([[0.1, 0.5], [0.7, 9.0]])
+    mask = np.array([[True, True], [True, False]])  # the 9.0 has no receiver
+    m = error_metrics(ref, test, mask)
+    # errors 0.1, 0, 0.3
+    assert m["rmse"] == pytest.approx(math.sqrt((0.01 + 0 + 0.09) / 3))
+    assert m["max"] == pytest.approx(0.3)
+    assert m["frac05"] == pytest.approx(2 / 3)
+    # numpy's linear percentile of [0, 0.1, 0.3] at 99: 0.1 + 0.98 * 0.2
+    assert m["p99"] == pytest.approx(0.1 + 0.98 * 0.2)
+    with pytest.raises(ValueError):
+        error_metrics(ref, test, np.zeros((2, 2), bool))
+
+
+def test_cache_key_changes_with_what_the_reference_depends_on():
+    rc = [np.zeros((4, 4), np.float32), np.ones((4, 4, 3), np.float32)]
+    base = dict(scene_files=[("s.toml", b"a = 1"), ("m.obj", b"v 0 0 0")], resolution="4x4", spp=2048, seed=1,
+                receivers_arrays=rc, tool_bytes=b"binary")
+    k = cache_key(**base)
+    assert k == cache_key(**base)
+    moved = [rc[0], rc[1].copy()]
+    moved[1][2, 2, 1] = 0.5
+    for change in ({"scene_files": [("s.toml", b"a = 2"), ("m.obj", b"v 0 0 0")]},
+                   {"scene_files": [("s.toml", b"a = 1"), ("m.obj", b"v 0 0 1")]},
+                   {"resolution": "8x4"}, {"spp": 4096}, {"seed": 2}, {"receivers_arrays": moved},
+                   {"tool_bytes": b"rebuilt"}):
+        assert cache_key(**{**base, **change}) != k, change
+
+
+def test_interpolation_on_a_power_law():
+    # Monte Carlo error falls as t^-1/2: exact on a log-log line.
+    ts = [1.0, 4.0, 16.0, 64.0]
+    es = [0.1 / math.sqrt(t) for t in ts]
+    t, how = interpolate_loglog(ts, es, 0.1 / math.sqrt(10.0))
+    assert how == "interpolated" and t == pytest.approx(10.0)
+    t, how = interpolate_loglog(ts, es, 0.1 / math.sqrt(256.0))  # below the last point
+    assert how == "extrapolated" and t == pytest.approx(256.0)
+    t, how = interpolate_loglog(ts, es, 0.5)  # worse than the cheapest run
+    assert how is None and t == 1.0
+    assert value_at_loglog(ts, es, 10.0) == pytest.approx(0.1 / math.sqrt(10.0))
+    assert value_at_loglog(ts, es, 0.5) == es[0] and value_at_loglog(ts, es, 1e3) == es[-1]
+
+
+def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
+    out = tmp_path / "report"
+    p = subprocess.run([sys.executable, os.path.join(HERE, "report.py"), "--resolution", "16x16", "--scenes",
+                        "grids,parallel", "--ref-spp", "64", "--out", str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    for f in ("REPORT.md", "results.csv", "grids-curves.png", "grids-strip.png", "parallel-curves.png",
+              "parallel-strip.png"):
+        assert (out / f).stat().st_size > 0, f
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 * (6 + 6 * 4)
+    for r in rows:
+        assert r["finite"] == "True"
+        for k in ("t_total", "rmse", "max", "p99", "frac05"):
+            assert math.isfinite(float(r[k])) and float(r[k]) >= 0, (k, r)
+    text = (out / "REPORT.md").read_text()
+    assert "| grids |" in text and "| parallel |" in text
+    # The second run finds the cached reference.
+    p = subprocess.run([sys.executable, os.path.join(HERE, "report.py"), "--resolution", "16x16", "--scenes",
+                        "parallel", "--ref-spp", "64", "--out", str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "reference cached" in (out / "REPORT.md").read_text()
