@@ -49,6 +49,10 @@ $(BUILD)/%.o: %.cpp
 	@mkdir -p $(dir $@)
 	$(CXX) $(CXXFLAGS) -c $< -o $@
 
+# The filter's inner loop vectorizes only where float compares may not trap
+# (nothing here reads floating-point exception flags).
+$(BUILD)/reconstruct/filter.o: CXXFLAGS += -O3 -fno-trapping-math
+
 # Tests reach into every stage's modules.
 $(BUILD)/tests/%.o: tests/%.cpp
 	@mkdir -p $(dir $@)

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstring>
 
 namespace slf {
 
@@ -125,23 +126,17 @@ GatherContext::GatherContext(const RayDatabase &database)
     }
 }
 
-bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
-                    const FilterShape &f, const FilterParams &params, double *V, GatherStats *stats) {
-    const RayDatabase &db = ctx.db;
-    const float *sampleWeight = ctx.sampleWeight.data();
+VisitRanges ComputeVisitRanges(const RayDatabase &db, const FilterQuery &q) {
     const RayDbHeader &h = db.Header();
     const Light &L = h.light;
-    const double *vmin[2] = {&h.v1min, &h.v2min}, *vmax[2] = {&h.v1max, &h.v2max};
+    const FilterShape &f = q.shape;
+    const double vmin[2] = {h.v1min, h.v2min}, vmax[2] = {h.v1max, h.v2max};
     const uint32_t n[2] = {h.gridN1, h.gridN2}, m[2] = {h.lightN1, h.lightN2};
-    // Per light cell [y_lo, y_hi] along each axis, the v cells of rays that
-    // cross depth d1 inside the box, dx = y + v d1 - x0 in [-h, h], and whose
-    // sheared light coordinate y + s dx can still lie on the light.
-    uint32_t vLo[2][kRayDbMaxLightCells], vHi[2][kRayDbMaxLightCells];
-    bool vAny[2][kRayDbMaxLightCells];
+    VisitRanges r;
     for (int k = 0; k < 2; ++k) {
         const double cell = 2 * L.halfExtent[k] / m[k];
         for (uint32_t l = 0; l < m[k]; ++l) {
-            vAny[k][l] = false;
+            r.any[k][l] = false;
             // Slack for records at the light's edge (stored within 1e-5).
             const double ylo = -L.halfExtent[k] * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * L.halfExtent[k];
             double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
@@ -150,17 +145,271 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
                 dxHi = std::min(dxHi, (L.halfExtent[k] - ylo) / f.shear[k]);
                 if (dxLo > dxHi) continue;
             }
-            const double vlo = (x0[k] + dxLo - yhi) / d1, vhi = (x0[k] + dxHi - ylo) / d1;
-            if (vhi < *vmin[k] || vlo > *vmax[k]) continue;
-            vAny[k][l] = true;
-            vLo[k][l] = GridCell(vlo, *vmin[k], *vmax[k], n[k]);
-            vHi[k][l] = GridCell(vhi, *vmin[k], *vmax[k], n[k]);
+            const double vlo = (q.x0[k] + dxLo - yhi) / q.d1, vhi = (q.x0[k] + dxHi - ylo) / q.d1;
+            if (vhi < vmin[k] || vlo > vmax[k]) continue;
+            r.any[k][l] = true;
+            r.lo[k][l] = GridCell(vlo, vmin[k], vmax[k], n[k]);
+            r.hi[k][l] = GridCell(vhi, vmin[k], vmax[k], n[k]);
         }
     }
-    // The inner loop runs in float: lateral coordinates are relative to the
-    // light's centre, so float keeps about 1e-7 of the scene's size.
-    const float d1f = float(d1), x00 = float(x0[0]), x01 = float(x0[1]);
-    const float validDepth = float(d2max), blockedBefore = float(d1 * (1 - ownTolerance));
+    return r;
+}
+
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const RayDbHeader &h) {
+    const uint32_t m[2] = {h.lightN1, h.lightN2};
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < m[k]; ++l) {
+            if (!r.any[k][l]) continue;
+            if (!into->any[k][l]) {
+                into->any[k][l] = true;
+                into->lo[k][l] = r.lo[k][l];
+                into->hi[k][l] = r.hi[k][l];
+            } else {
+                into->lo[k][l] = std::min(into->lo[k][l], r.lo[k][l]);
+                into->hi[k][l] = std::max(into->hi[k][l], r.hi[k][l]);
+            }
+        }
+}
+
+uint64_t VisitCellCount(const VisitRanges &r, const RayDbHeader &h) {
+    const uint32_t m[2] = {h.lightN1, h.lightN2};
+    uint64_t span[2] = {0, 0};
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < m[k]; ++l)
+            if (r.any[k][l]) span[k] += r.hi[k][l] - r.lo[k][l] + 1;
+    return span[0] * span[1];
+}
+
+uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r) {
+    const RayDbHeader &h = db.Header();
+    uint64_t total = 0;
+    for (uint32_t l2 = 0; l2 < h.lightN2; ++l2)
+        for (uint32_t l1 = 0; l1 < h.lightN1; ++l1) {
+            if (!r.any[0][l1] || !r.any[1][l2]) continue;
+            for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
+                total += db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)) - db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2));
+        }
+    return total;
+}
+
+float RecordRank(uint64_t i) {
+    // Wellons' lowbias32 integer hash; its top 24 bits as a float in [0, 1).
+    uint32_t x = uint32_t(i) ^ uint32_t(i >> 32) * 0x9e3779b9u;
+    x ^= x >> 16;
+    x *= 0x7feb352du;
+    x ^= x >> 15;
+    x *= 0x846ca68bu;
+    x ^= x >> 16;
+    return float(x >> 8) * (1.0f / 16777216.0f);
+}
+
+double KeepFraction(uint64_t records, uint64_t maxCandidates) {
+    return maxCandidates > 0 && records > maxCandidates ? double(maxCandidates) / double(records) : 1.0;
+}
+
+TileBounds BoundsOf(const FilterQuery &q, double keep) {
+    TileBounds b;
+    for (int k = 0; k < 2; ++k) {
+        b.x0lo[k] = b.x0hi[k] = q.x0[k];
+        b.halfWidth[k] = q.shape.halfWidth[k];
+    }
+    b.d1lo = b.d1hi = q.d1;
+    b.validDepth = q.d2max;
+    b.keep = keep;
+    return b;
+}
+
+void MergeTileBounds(TileBounds *into, const TileBounds &b) {
+    for (int k = 0; k < 2; ++k) {
+        into->x0lo[k] = std::min(into->x0lo[k], b.x0lo[k]);
+        into->x0hi[k] = std::max(into->x0hi[k], b.x0hi[k]);
+        into->halfWidth[k] = std::max(into->halfWidth[k], b.halfWidth[k]);
+    }
+    into->d1lo = std::min(into->d1lo, b.d1lo);
+    into->d1hi = std::max(into->d1hi, b.d1hi);
+    into->validDepth = std::min(into->validDepth, b.validDepth);
+    into->keep = std::max(into->keep, b.keep);
+}
+
+void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
+                       CandidateBuffer *out) {
+    const RayDatabase &db = ctx.db;
+    const RayDbHeader &h = db.Header();
+    const uint32_t m[2] = {h.lightN1, h.lightN2};
+    auto runs = [&](auto &&visit) {
+        for (uint32_t l2 = 0; l2 < m[1]; ++l2)
+            for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
+                if (!r.any[0][l1] || !r.any[1][l2]) continue;
+                for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
+                    visit(db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2)), db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)));
+            }
+    };
+    const uint64_t total = VisitRecordCount(db, r);
+    out->read = total;
+    // Pass 1: the records that pass, unsorted, into scratch (8 arrays).
+    constexpr int kArrays = 8;
+    const size_t capacity = size_t(total);
+    if (out->scratch.size() < capacity * kArrays) out->scratch.resize(capacity * kArrays);
+    if (out->bucket.size() < capacity) out->bucket.resize(capacity);
+    float *t = out->scratch.data();
+    float *tv1 = t, *tv2 = t + capacity, *ty1 = t + 2 * capacity, *ty2 = t + 3 * capacity, *td1 = t + 4 * capacity,
+          *td2 = t + 5 * capacity, *tw = t + 6 * capacity, *trank = t + 7 * capacity;
+    uint8_t *bucket = out->bucket.data();
+    const RayRecord *rec = db.Records();
+    const float *weight = ctx.sampleWeight.data();
+    // The tile's box, in float like the filters' own test (a little wider:
+    // a record inside a filter must never fail it).
+    TileBounds tb{};
+    if (bounds) tb = *bounds;
+    const float d1lo = float(tb.d1lo), d1hi = float(tb.d1hi), valid = float(tb.validDepth) * (1 - 1e-6f);
+    const float lo0 = float(tb.x0lo[0]), hi0 = float(tb.x0hi[0]), lo1 = float(tb.x0lo[1]), hi1 = float(tb.x0hi[1]);
+    const float hw0 = float(tb.halfWidth[0]) * (1 + 1e-5f), hw1 = float(tb.halfWidth[1]) * (1 + 1e-5f);
+    const float maxRank = bounds ? float(tb.keep) : 1.0f;
+    size_t n = 0;
+    uint32_t histogram[kRankBuckets] = {0};
+    runs([&](uint64_t b, uint64_t e) {
+        for (uint64_t i = b; i < e; ++i) {
+            const RayRecord &x = rec[i];
+            // Written unconditionally, kept by advancing n: about a third
+            // pass, too many mispredicted branches otherwise.
+            const float rank = RecordRank(i);
+            tv1[n] = x.v1;
+            tv2[n] = x.v2;
+            ty1[n] = x.y1;
+            ty2[n] = x.y2;
+            td1[n] = x.d1;
+            td2[n] = x.d2;
+            tw[n] = weight[i];
+            trank[n] = rank;
+            const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
+            bucket[n] = bk;
+            bool pass = rank < maxRank;
+            if (bounds) {
+                // dx = y + v d1 - x0 over the tile's d1 and x0: within the
+                // largest half-width somewhere?
+                const float a0 = x.v1 * d1lo, b0 = x.v1 * d1hi, a1 = x.v2 * d1lo, b1 = x.v2 * d1hi;
+                pass &= (x.d1 >= valid) & (x.y1 + std::max(a0, b0) - lo0 >= -hw0) &
+                        (x.y1 + std::min(a0, b0) - hi0 <= hw0) & (x.y2 + std::max(a1, b1) - lo1 >= -hw1) &
+                        (x.y2 + std::min(a1, b1) - hi1 <= hw1);
+            }
+            histogram[bk] += pass;
+            n += pass;
+        }
+    });
+    // Pass 2: counting sort by rank bucket into the buffer.
+    out->bucketStart[0] = 0;
+    for (int k = 0; k < kRankBuckets; ++k) out->bucketStart[k + 1] = out->bucketStart[k] + histogram[k];
+    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
+        if (a->size() < n) a->resize(n);
+    uint32_t fill[kRankBuckets];
+    std::copy(out->bucketStart, out->bucketStart + kRankBuckets, fill);
+    float *v1 = out->v1.data(), *v2 = out->v2.data(), *y1 = out->y1.data(), *y2 = out->y2.data(),
+          *d1 = out->d1.data(), *d2 = out->d2.data(), *w = out->w.data(), *rk = out->rank.data();
+    for (size_t j = 0; j < n; ++j) {
+        const uint32_t o = fill[bucket[j]]++;
+        v1[o] = tv1[j];
+        v2[o] = tv2[j];
+        y1[o] = ty1[j];
+        y2[o] = ty2[j];
+        d1[o] = td1[j];
+        d2[o] = td2[j];
+        w[o] = tw[j];
+        rk[o] = trank[j];
+    }
+    out->size = n;
+}
+
+namespace {
+// exp(x) for x <= 0 in float, branch-free so the loop around it vectorizes:
+// 2^x' with x' = x log2(e) split into an integer and a fractional part, a
+// degree-5 polynomial for the latter (relative error about 2e-7).
+inline __attribute__((always_inline)) float ExpNonPositive(float x) {
+    x = std::max(x, -87.0f);
+    const float t = x * 1.44269504f;
+    const float fi = std::floor(t), fr = t - fi;
+    const float p =
+        1.0f + fr * (0.693147182f + fr * (0.240226507f + fr * (0.0555041087f + fr * (0.00961812911f + fr * 0.00133335581f))));
+    const int32_t bits = (int32_t(fi) + 127) << 23;
+    float scale;
+    std::memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
+// What the branch-free pass needs of one filter.
+struct BlockConstants {
+    float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
+};
+constexpr int kFineStrata = 12;  // light cells per axis of the fine partition
+
+// Per candidate of a block: its weight w (zero outside the filter), the
+// part wv of it that saw the light, and its cell of the fine partition of
+// the light. No branches, so the compiler vectorizes it (one instance per
+// light shape and profile keeps the loop free of tests that do not change).
+template <bool kDisc, bool kGaussian>
+inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *__restrict v1,
+                                                       const float *__restrict v2, const float *__restrict y1,
+                                                       const float *__restrict y2, const float *__restrict d1,
+                                                       const float *__restrict d2,
+                                                       const float *__restrict sampleWeight,
+                                                       const float *__restrict rank, const BlockConstants &k,
+                                                       float *__restrict w, float *__restrict wv,
+                                                       int32_t *__restrict cell) {
+    const BlockConstants c = k;
+    for (size_t j = 0; j < len; ++j) {
+        const float dx0 = y1[j] + v1[j] * c.d1 - c.x0, dx1 = y2[j] + v2[j] * c.d1 - c.x1;
+        const float yp0 = y1[j] + c.sh0 * dx0, yp1 = y2[j] + c.sh1 * dx1;
+        const float rr = yp0 * yp0 + yp1 * yp1;
+        // Products of 0/1 factors rather than && or &: no control flow.
+        const float onLight =
+            kDisc ? float(rr <= c.r2max) : float(std::fabs(yp0) <= c.a0) * float(std::fabs(yp1) <= c.a1);
+        // d1 >= validDepth: only rays that observed every occluder depth.
+        // rank < keep: the filter's uniform subset (RecordRank).
+        const float in = float(std::fabs(dx0) <= c.hw0) * float(std::fabs(dx1) <= c.hw1) *
+                         float(d1[j] >= c.validDepth) * float(rank[j] < c.keep);
+        const float profile = kGaussian ? ExpNonPositive(rr * c.negInv2s2) : 1.0f;
+        const float weight = sampleWeight[j] * profile * in * onLight;
+        w[j] = weight;
+        // Unblocked, or blocked only by the receiver's own surface.
+        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] >= c.blockedBefore));
+        const int32_t b0 = std::min(std::max(int32_t((yp0 + c.a0) * c.toCell0), 0), kFineStrata - 1);
+        const int32_t b1 = std::min(std::max(int32_t((yp1 + c.a1) * c.toCell1), 0), kFineStrata - 1);
+        cell[j] = b1 * kFineStrata + b0;
+    }
+}
+
+// One entry point per instance, compiled twice: for x86-64-v3 (AVX2 and
+// FMA: 8 lanes, 16 registers without spills) and for the baseline; the
+// loader picks the one the CPU runs (GCC function multiversioning).
+#define SLF_WEIGHT_BLOCK_ARGS                                                                                 \
+    size_t len, const float *v1, const float *v2, const float *y1, const float *y2, const float *d1,       \
+        const float *d2, const float *sampleWeight, const float *rank, const BlockConstants &k, float *w, float *wv, \
+        int32_t *cell
+#define SLF_WEIGHT_BLOCK(name, disc, gaussian)                                                                \
+    __attribute__((target_clones("arch=x86-64-v3", "default"))) void name(SLF_WEIGHT_BLOCK_ARGS) {           \
+        WeightBlock<disc, gaussian>(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);      \
+    }
+SLF_WEIGHT_BLOCK(WeightBlockDiscGaussian, true, true)
+SLF_WEIGHT_BLOCK(WeightBlockDiscUniform, true, false)
+SLF_WEIGHT_BLOCK(WeightBlockRectGaussian, false, true)
+SLF_WEIGHT_BLOCK(WeightBlockRectUniform, false, false)
+#undef SLF_WEIGHT_BLOCK
+
+void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
+    auto *fn = disc ? (gaussian ? WeightBlockDiscGaussian : WeightBlockDiscUniform)
+                    : (gaussian ? WeightBlockRectGaussian : WeightBlockRectUniform);
+    fn(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);
+}
+#undef SLF_WEIGHT_BLOCK_ARGS
+}  // namespace
+
+bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery &q, double keep,
+                    const FilterParams &params, double *V, GatherStats *stats) {
+    const Light &L = ctx.db.Header().light;
+    const FilterShape &f = q.shape;
+    // Float: lateral coordinates are relative to the light's centre, so
+    // float keeps about 1e-7 of the scene's size.
+    const float d1f = float(q.d1), x00 = float(q.x0[0]), x01 = float(q.x0[1]);
+    const float validDepth = float(q.d2max), blockedBefore = float(q.d1 * (1 - q.ownTolerance));
     const float hw0 = float(f.halfWidth[0]), hw1 = float(f.halfWidth[1]);
     const float sh0 = float(f.shear[0]), sh1 = float(f.shear[1]);
     const bool correct = params.coverageCorrection && (sh0 * hw0 > 0 || sh1 * hw1 > 0);
@@ -170,44 +419,52 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
     // Weighted visibility per cell of a 12 x 12 partition of the light's
     // bounding box, merged below into B x B strata (B = 1..4 divides 12) as
     // many as the count supports.
-    constexpr int kFine = 12;
+    constexpr int kFine = kFineStrata;
     const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
     double sw[kFine * kFine] = {0}, swv[kFine * kFine] = {0};
-    uint64_t visited = 0, inside = 0;
-    const RayRecord *rec = db.Records();
-    for (uint32_t l2 = 0; l2 < m[1]; ++l2)
-        for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
-            if (!vAny[0][l1] || !vAny[1][l2]) continue;
-            for (uint32_t c2 = vLo[1][l2]; c2 <= vHi[1][l2]; ++c2) {
-                const uint64_t begin = db.CellBegin(h.Cell(vLo[0][l1], c2, l1, l2));
-                const uint64_t end = db.CellEnd(h.Cell(vHi[0][l1], c2, l1, l2));
-                visited += end - begin;
-                for (uint64_t i = begin; i < end; ++i) {
-                    const RayRecord &r = rec[i];
-                    const float dx0 = r.y1 + r.v1 * d1f - x00;
-                    if (std::fabs(dx0) > hw0) continue;
-                    const float dx1 = r.y2 + r.v2 * d1f - x01;
-                    if (std::fabs(dx1) > hw1) continue;
-                    if (r.d1 < validDepth) continue;  // did not observe every occluder depth
-                    const float yp0 = r.y1 + sh0 * dx0, yp1 = r.y2 + sh1 * dx1;
-                    const float rr = yp0 * yp0 + yp1 * yp1;
-                    if (disc ? rr > r2max : (std::fabs(yp0) > a0 || std::fabs(yp1) > a1)) continue;
-                    double w = sampleWeight[i] * (gaussian ? std::exp(rr * negInv2s2) : 1.0f);
-                    if (correct) {
-                        double cov = LightCoverage(L, yp0, yp1, sh0 * hw0, sh1 * hw1);
-                        if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
-                        w /= cov;
-                    }
-                    const int b0 = std::min(int((yp0 + a0) * toCell0), kFine - 1);
-                    const int b1 = std::min(int((yp1 + a1) * toCell1), kFine - 1);
-                    sw[b1 * kFine + b0] += w;
-                    if (r.d2 < 0 || r.d2 >= blockedBefore) swv[b1 * kFine + b0] += w;
-                    ++inside;
-                }
+    uint64_t inside = 0;
+    const size_t n = c.Prefix(keep);
+    const float *v1 = c.v1.data(), *v2 = c.v2.data(), *y1 = c.y1.data(), *y2 = c.y2.data(), *d1 = c.d1.data(),
+                *d2 = c.d2.data(), *sampleWeight = c.w.data(), *rank = c.rank.data();
+    // Blocks: a branch-free pass (vectorized) weighs every candidate, zero
+    // outside the filter; a scalar pass adds up the few inside.
+    constexpr size_t kBlock = 256;
+    float wBlock[kBlock], wvBlock[kBlock];
+    int32_t cellBlock[kBlock];
+    const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
+                           toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0))};
+    for (size_t base = 0; base < n; base += kBlock) {
+        const size_t len = std::min(kBlock, n - base);
+        WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
+                       sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
+        if (!correct) {
+            // Branch-free: adding the zeros costs less than mispredicting
+            // which candidates are inside.
+            for (size_t j = 0; j < len; ++j) {
+                sw[cellBlock[j]] += wBlock[j];
+                swv[cellBlock[j]] += wvBlock[j];
+                inside += wBlock[j] > 0;
             }
+            continue;
         }
+        for (size_t j = 0; j < len; ++j) {
+            if (!(wBlock[j] > 0)) continue;
+            double w = wBlock[j], wv = wvBlock[j];
+            {
+                const size_t i = base + j;
+                const float dx0 = y1[i] + v1[i] * d1f - x00, dx1 = y2[i] + v2[i] * d1f - x01;
+                const double cov = LightCoverage(L, y1[i] + sh0 * dx0, y2[i] + sh1 * dx1, sh0 * hw0, sh1 * hw1);
+                if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
+                w /= cov;
+                wv /= cov;
+            }
+            sw[cellBlock[j]] += w;
+            swv[cellBlock[j]] += wv;
+            ++inside;
+        }
+    }
     if (stats) {
-        stats->visited += visited;
+        stats->visited += n;
         stats->inside += inside;
     }
     if (inside == 0) return false;
@@ -234,6 +491,20 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
     if (!(den > 0)) return false;
     *V = std::clamp(num / den, 0.0, 1.0);
     return true;
+}
+
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
+                    const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats) {
+    FilterQuery q;
+    q.x0[0] = x0[0];
+    q.x0[1] = x0[1];
+    q.d1 = d1;
+    q.ownTolerance = ownTolerance;
+    q.d2max = d2max;
+    q.shape = shape;
+    CandidateBuffer c;
+    CollectCandidates(ctx, ComputeVisitRanges(ctx.db, q), nullptr, &c);
+    return EvaluateFilter(ctx, c, q, 1.0, params, V, stats);
 }
 
 }  // namespace slf

@@ -20,6 +20,12 @@ struct FilterParams {
     // Cap on the filter half-width, in pixel footprints (the parallel-plane
     // case has unbounded width; the data never covers more than the image).
     double maxRadiusPixels = 32;
+    // Cap on the records one filter draws its samples from (0: none):
+    // beyond it a uniform random subset (RecordRank). Keeps the cost per
+    // pixel bounded as filters widen with the image's resolution.
+    uint64_t maxCandidates = 4096;
+    // Pixels per side of the tiles that gather their candidates together.
+    uint32_t tileSize = 8;
     // Divide each sample's weight by the light coverage of its sheared light
     // coordinate (see LightCoverage).
     // Off by default: with post-stratification it changed RMSE by under 2%
@@ -85,11 +91,93 @@ struct GatherContext {
     std::vector<float> sampleWeight;
 };
 
-// Weighted estimate sum(w vis) / sum(w) over the database samples inside the
-// filter centred on lateral x0 at depth d1. Only samples whose own receiver
-// lies beyond d2max are used: they alone observed every occluder depth.
-// The weighted samples are post-stratified over the light (LightStrata).
-// Returns false if no sample had weight.
+// One receiver's filter: what a gather needs to know about it.
+struct FilterQuery {
+    double x0[2] = {0, 0};     // receiver's lateral position in the light frame
+    double d1 = 0;             // its depth
+    double ownTolerance = 0;   // OwnSurfaceTolerance of the receiver
+    double d2max = 0;          // occluder depth bound: only samples with d1 >= d2max are valid
+    FilterShape shape;
+};
+
+// Per light cell and light axis, the range of v cells whose records can lie
+// inside a filter: rays that cross depth d1 inside the box,
+// dx = y + v d1 - x0 in [-h, h], with a sheared light coordinate y + s dx
+// that can still lie on the light. Several filters' ranges merge into one
+// that covers them all (a tile of pixels gathers once).
+struct VisitRanges {
+    uint32_t lo[2][kRayDbMaxLightCells], hi[2][kRayDbMaxLightCells];
+    bool any[2][kRayDbMaxLightCells];
+};
+VisitRanges ComputeVisitRanges(const RayDatabase &db, const FilterQuery &q);
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const RayDbHeader &h);
+// Grid cells the ranges cover: the cost of collecting them.
+uint64_t VisitCellCount(const VisitRanges &r, const RayDbHeader &h);
+// Records in the ranges' cells.
+uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r);
+
+// Every record has a rank in [0, 1), a hash of its index in the database:
+// the records of rank below k are a uniform random subset of fraction k of
+// any set of records, nested in k. A filter whose cells hold more records
+// than FilterParams::maxCandidates uses only those below
+// k = maxCandidates / records (METHOD.md section 8: a wide filter holds far
+// more samples than its variance needs). Neighbouring filters keep nearly
+// the same subset, so the subsampling noise varies smoothly.
+float RecordRank(uint64_t index);
+// The fraction of a filter's records it keeps.
+double KeepFraction(uint64_t records, uint64_t maxCandidates);
+
+// Candidate samples for one or more filters, copied out of the database into
+// structure-of-arrays so every filter of a tile evaluates them from cache;
+// sorted into kRankBuckets buckets of rank, so a filter keeping fraction k
+// reads only the first ceil(k kRankBuckets) buckets.
+constexpr int kRankBuckets = 64;
+struct CandidateBuffer {
+    // The first size entries of each array are the candidates (the arrays
+    // only grow, so a buffer reused tile after tile stops allocating).
+    std::vector<float> v1, v2, y1, y2, d1, d2, w, rank;  // w: GatherContext::sampleWeight
+    uint32_t bucketStart[kRankBuckets + 1] = {0};
+    size_t size = 0;
+    uint64_t read = 0;  // records in the visited cells
+    size_t Size() const { return size; }
+    // Candidates of rank below keep are among the first Prefix(keep).
+    size_t Prefix(double keep) const {
+        return keep >= 1 ? size : bucketStart[std::min<int>(kRankBuckets, int(std::ceil(keep * kRankBuckets)))];
+    }
+    // Scratch for the sort.
+    std::vector<float> scratch;
+    std::vector<uint8_t> bucket;
+};
+
+// What all filters of a tile have in common: a box every record inside any
+// of them passes, tested while copying so the buffer holds few that no
+// filter of the tile wants.
+struct TileBounds {
+    double x0lo[2], x0hi[2];  // receivers' lateral positions
+    double d1lo, d1hi;        // receivers' depths
+    double halfWidth[2];      // largest filter half-width
+    double validDepth;        // smallest d2max: records with d1 below it are valid for no filter
+    double keep;              // largest fraction kept: records of higher rank are needed by none
+};
+TileBounds BoundsOf(const FilterQuery &q, double keep);
+void MergeTileBounds(TileBounds *into, const TileBounds &b);
+
+// Copies the records in the ranges' cells that pass the tile's bounds
+// (null: all), sorted by rank bucket.
+void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, const TileBounds *bounds,
+                       CandidateBuffer *out);
+
+// Weighted estimate sum(w vis) / sum(w) over the candidates of rank below
+// keep inside the filter centred on lateral x0 at depth d1. Only samples
+// whose own receiver lies beyond d2max are used: they alone observed every
+// occluder depth. The weighted samples are post-stratified over the light
+// (LightStrata). Returns false if no sample had weight. stats->visited
+// counts the candidates examined.
+bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates, const FilterQuery &q, double keep,
+                    const FilterParams &params, double *V, GatherStats *stats);
+
+// One filter on its own, every record: ComputeVisitRanges, CollectCandidates
+// and EvaluateFilter.
 bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
                     const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats);
 

@@ -41,6 +41,13 @@ int main(int argc, char **argv) {
         ->capture_default_str();
     app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
         ->capture_default_str();
+    app.add_option("--max-candidates", params.maxCandidates,
+                   "Cap on the database samples a tile of filters evaluates; wider filters use a uniform "
+                   "random subset of this size (0 = all; cost per pixel grows with the filter's area)")
+        ->capture_default_str();
+    app.add_option("--tile", params.tileSize, "Pixels per side of the tiles that gather their samples together")
+        ->capture_default_str()
+        ->check(CLI::Range(1, 64));
     app.add_flag("--coverage-correction", coverage,
                  "Reweight samples by the inverse light coverage of their sheared light\n"
                  "coordinate (slower; little effect with --light-strata > 1)");
@@ -98,8 +105,10 @@ int main(int argc, char **argv) {
         img.width = rc.width;
         img.height = rc.height;
         img.stringAttributes["slf.method"] =
-            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px, %s bounds, light strata %d%s",
+            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px, %s bounds, light strata %d, "
+                         "max candidates %llu, tile %u%s",
                          params.bandlimit, params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
+                         (unsigned long long)params.maxCandidates, params.tileSize,
                          params.coverageCorrection ? ", coverage correction" : "");
         img.channels["V"] = std::move(r.V);
         img.channels["R"] = std::move(r.R);
@@ -120,14 +129,16 @@ int main(int argc, char **argv) {
         if (!quiet) {
             fprintf(stderr,
                     "reconstruct: %llu receivers (%llu filtered, %llu near-field blend, %llu fallbacks, %llu unlit); "
-                    "%.1f samples in filter and %.1f visited per filtered pixel (%.1f%% inside), %.1f ns per visit; "
-                    "load %.3f s, filter %.3f s, write %.3f s\n",
+                    "%.1f samples in filter and %.1f candidates evaluated per filtered pixel (%.1f%% inside), "
+                    "%.1f ns per candidate, %.1f records read per filtered pixel; load %.3f s, filter %.3f s, "
+                    "write %.3f s\n",
                     (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
                     (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
                     double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
                     double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
                     100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
                     st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
+                    double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
                     tLoad, st.seconds, tWrite);
             if (st.probes > 0)
                 fprintf(stderr,

@@ -92,34 +92,46 @@ bool NearFieldEstimate(const PixelContext &ctx, uint32_t x, uint32_t y, double *
     return true;
 }
 
-PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
-                             GatherStats *gs) {
+// A pixel's depth bounds and filter (steps 1 and 2), before any gather.
+struct PixelPlan {
+    PixelResult r;
+    bool done = false;  // r is final: unlit, or no occluder in the frustum
+    FilterQuery q;
+};
+
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     const RayDbHeader &h = ctx.db.Header();
     const Light &L = h.light;
     const FilterParams &params = ctx.params;
     const size_t i = size_t(y) * ctx.rc.width + x;
     const Vec3 p = ctx.rc.Position(i);
-    const double d1 = L.Depth(p);
-    PixelResult r;
-    if (!(d1 > 0)) {
+    PixelPlan plan;
+    PixelResult &r = plan.r;
+    FilterQuery &q = plan.q;
+    q.d1 = L.Depth(p);
+    if (!(q.d1 > 0)) {
         r.kind = PixelKind::Unlit;  // on or behind the light plane: no light arrives
-        return r;
+        plan.done = true;
+        return plan;
     }
-    const double x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
+    const double d1 = q.d1;
+    q.x0[0] = L.Lateral(p, 0);
+    q.x0[1] = L.Lateral(p, 1);
     const double fp[2] = {ctx.rc.footprint[0][i], ctx.rc.footprint[1][i]};
-    const double ownTol = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+    q.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
 
     // 1. Depth bounds of the occluders between the light and this receiver.
     double d2lo = h.d2min, d2hi = h.d2max;
     bool occluderInRange = ctx.anyOccluder;
     if (ctx.boundsMap) {
         const double margin[2] = {PixelFrustumMargin(fp[0]), PixelFrustumMargin(fp[1])};
-        occluderInRange = ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
+        occluderInRange = ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
     }
     if (!occluderInRange) {
         r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
         r.blend = 1;
-        return r;
+        plan.done = true;
+        return plan;
     }
 
     // 2. The sheared filter.
@@ -130,27 +142,30 @@ PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect
         // filter only narrows).
         const double margin[2] = {std::max(PixelFrustumMargin(fp[0]), shape.halfWidth[0]),
                                   std::max(PixelFrustumMargin(fp[1]), shape.halfWidth[1])};
-        ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
+        ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
         shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
     }
     r.d2min = float(d2lo);
     r.d2max = float(d2hi);
     r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
+    q.d2max = d2hi;
+    q.shape = shape;
+    return plan;
+}
 
-    // 3. Gather.
-    double Vf = 0, t = 0;
-    bool haveFilter = false;
-    if (shape.useFilter) {
-        GatherStats one;
-        haveFilter = GatherFiltered(ctx.gather, x0, d1, ownTol, d2hi, shape, params, &Vf, &one);
+// Steps 3 (with the gather's result) and 4: the near field's Monte Carlo
+// estimate blended in, and the probe's own estimate for failure detection.
+PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
+                        const PixelPlan &plan, bool haveFilter, double Vf, const GatherStats &one) {
+    const Light &L = ctx.db.Header().light;
+    PixelResult r = plan.r;
+    if (plan.done) return r;
+    double t = 0;
+    if (plan.q.shape.useFilter) {
         r.samples = float(one.inside);
         r.visited = float(one.visited);
-        gs->visited += one.visited;
-        gs->inside += one.inside;
-        t = haveFilter ? shape.blendT : 0;
+        t = haveFilter ? plan.q.shape.blendT : 0;
     }
-
-    // 4. Near field: the pixel's own Monte Carlo estimate, blended in.
     double Vmc = 0;
     if (t < 1) {
         uint32_t own = 0;
@@ -166,7 +181,7 @@ PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect
     r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;
     r.V = std::clamp(t * Vf + (1 - t) * Vmc, 0.0, 1.0);
     r.blend = float(t);
-    const uint32_t pixel = uint32_t(i);
+    const uint32_t pixel = y * ctx.rc.width + x;
     if (r.kind == PixelKind::Filtered && detect.radius > 0 &&
         uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays) {
         double weighted = 0, total = 0;
@@ -177,6 +192,76 @@ PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect
     }
     return r;
 }
+
+// One tile's filters, gathered together: their candidates are collected
+// once into a buffer every filter evaluates from cache. Filters that need
+// far apart parts of the database (a tile across an occluder's edge, where
+// depths jump) are split into halves until the merged ranges cost at most
+// twice the largest single one.
+struct TileGather {
+    const PixelContext &ctx;
+    std::vector<PixelPlan> &plans;
+    const std::vector<uint32_t> &px, &py;  // tile pixel coordinates of each plan
+    std::vector<VisitRanges> ranges;
+    std::vector<uint64_t> cost;
+    std::vector<double> keep;
+    std::vector<double> V;
+    std::vector<uint8_t> have;
+    std::vector<GatherStats> stats;
+    CandidateBuffer buffer;
+    uint64_t read = 0;
+
+    void Run(std::vector<uint32_t> &members) {
+        const RayDbHeader &h = ctx.db.Header();
+        for (uint32_t m : members) {
+            ranges[m] = ComputeVisitRanges(ctx.db, plans[m].q);
+            cost[m] = VisitCellCount(ranges[m], h);
+            keep[m] = ctx.params.maxCandidates > 0
+                          ? KeepFraction(VisitRecordCount(ctx.db, ranges[m]), ctx.params.maxCandidates)
+                          : 1.0;
+        }
+        Gather(members.data(), members.size());
+    }
+
+    void Gather(uint32_t *members, size_t count) {
+        const RayDbHeader &h = ctx.db.Header();
+        VisitRanges merged = ranges[members[0]];
+        TileBounds bounds = BoundsOf(plans[members[0]].q, keep[members[0]]);
+        uint64_t largest = cost[members[0]];
+        for (size_t k = 1; k < count; ++k) {
+            MergeVisitRanges(&merged, ranges[members[k]], h);
+            MergeTileBounds(&bounds, BoundsOf(plans[members[k]].q, keep[members[k]]));
+            largest = std::max(largest, cost[members[k]]);
+        }
+        if (count > 1 && VisitCellCount(merged, h) > 2 * largest + 16) {
+            // Split along the longer side of the members' bounding box.
+            uint32_t x0 = UINT32_MAX, x1 = 0, y0 = UINT32_MAX, y1 = 0;
+            for (size_t k = 0; k < count; ++k) {
+                x0 = std::min(x0, px[members[k]]), x1 = std::max(x1, px[members[k]]);
+                y0 = std::min(y0, py[members[k]]), y1 = std::max(y1, py[members[k]]);
+            }
+            const bool alongX = x1 - x0 >= y1 - y0;
+            const uint32_t mid = alongX ? (x0 + x1 + 1) / 2 : (y0 + y1 + 1) / 2;
+            uint32_t *split = std::partition(members, members + count, [&](uint32_t m) {
+                return (alongX ? px[m] : py[m]) < mid;
+            });
+            const size_t left = size_t(split - members);
+            if (left > 0 && left < count) {
+                Gather(members, left);
+                Gather(split, count - left);
+                return;
+            }
+        }
+        CollectCandidates(ctx.gather, merged, &bounds, &buffer);
+        read += buffer.read;
+        for (size_t k = 0; k < count; ++k) {
+            const uint32_t m = members[k];
+            double v = 0;
+            have[m] = EvaluateFilter(ctx.gather, buffer, plans[m].q, keep[m], ctx.params, &v, &stats[m]);
+            V[m] = v;
+        }
+    }
+};
 
 }  // namespace
 
@@ -240,42 +325,74 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     const PixelContext ctx(db, rc, params);
     std::atomic<uint64_t> counts[5] = {};  // pixels, filtered, near field, fallbacks, unlit
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
-    Progress progress("reconstruct", H);
-    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &rows) {
+    const uint32_t T = std::max<uint32_t>(1, params.tileSize);
+    const uint32_t tilesX = (W + T - 1) / T, tilesY = (H + T - 1) / T;
+    std::atomic<uint64_t> readAll{0};
+    Progress progress("reconstruct", tilesY);
+    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &tileRows) {
         uint64_t local[5] = {0};
         GatherStats gs;
-        for (uint32_t y = rows.begin(); y < rows.end(); ++y) {
-            for (uint32_t x = 0; x < W; ++x) {
-                const size_t i = size_t(y) * W + x;
-                if (!rc.Hit(i)) continue;
-                const PixelResult r = ReconstructPixel(ctx, detect, x, y, &gs);
-                ++local[0];
-                local[1] += r.kind == PixelKind::Filtered;
-                local[2] += r.kind == PixelKind::NearField;
-                local[3] += r.fallback;
-                local[4] += r.kind == PixelKind::Unlit;
-                out.A[i] = 1;
-                out.V[i] = float(r.V);
-                out.samples[i] = r.samples;
-                out.visited[i] = r.visited;
-                out.primalScale[i] = r.primalScale;
-                out.d2min[i] = r.d2min;
-                out.d2max[i] = r.d2max;
-                out.blend[i] = r.blend;
-                out.own[i] = r.own;
-                ownV[i] = r.ownV;
-                filtered[i] = r.kind == PixelKind::Filtered;
-                if (r.kind == PixelKind::Unlit) continue;
-                const double e0 = ctx.irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
-                out.R[i] = float(rc.albedo[0][i] * e0 * r.V);
-                out.G[i] = float(rc.albedo[1][i] * e0 * r.V);
-                out.B[i] = float(rc.albedo[2][i] * e0 * r.V);
+        std::vector<PixelPlan> plans;
+        std::vector<uint32_t> px, py, members;
+        TileGather tile{ctx, plans, px, py, {}, {}, {}, {}, {}, {}, {}, 0};
+        for (uint32_t ty = tileRows.begin(); ty < tileRows.end(); ++ty) {
+            for (uint32_t tx = 0; tx < tilesX; ++tx) {
+                plans.clear();
+                px.clear();
+                py.clear();
+                members.clear();
+                for (uint32_t y = ty * T; y < std::min(H, ty * T + T); ++y)
+                    for (uint32_t x = tx * T; x < std::min(W, tx * T + T); ++x) {
+                        if (!rc.Hit(size_t(y) * W + x)) continue;
+                        plans.push_back(PlanPixel(ctx, x, y));
+                        px.push_back(x);
+                        py.push_back(y);
+                        if (!plans.back().done && plans.back().q.shape.useFilter)
+                            members.push_back(uint32_t(plans.size() - 1));
+                    }
+                const size_t count = plans.size();
+                tile.ranges.resize(count);
+                tile.cost.assign(count, 0);
+                tile.keep.assign(count, 1.0);
+                tile.V.assign(count, 0);
+                tile.have.assign(count, 0);
+                tile.stats.assign(count, GatherStats{});
+                if (!members.empty()) tile.Run(members);
+                for (size_t k = 0; k < count; ++k) {
+                    const uint32_t x = px[k], y = py[k];
+                    const size_t i = size_t(y) * W + x;
+                    const PixelResult r = FinishPixel(ctx, detect, x, y, plans[k], tile.have[k], tile.V[k], tile.stats[k]);
+                    gs.visited += tile.stats[k].visited;
+                    gs.inside += tile.stats[k].inside;
+                    ++local[0];
+                    local[1] += r.kind == PixelKind::Filtered;
+                    local[2] += r.kind == PixelKind::NearField;
+                    local[3] += r.fallback;
+                    local[4] += r.kind == PixelKind::Unlit;
+                    out.A[i] = 1;
+                    out.V[i] = float(r.V);
+                    out.samples[i] = r.samples;
+                    out.visited[i] = r.visited;
+                    out.primalScale[i] = r.primalScale;
+                    out.d2min[i] = r.d2min;
+                    out.d2max[i] = r.d2max;
+                    out.blend[i] = r.blend;
+                    out.own[i] = r.own;
+                    ownV[i] = r.ownV;
+                    filtered[i] = r.kind == PixelKind::Filtered;
+                    if (r.kind == PixelKind::Unlit) continue;
+                    const double e0 = ctx.irradiance.Irradiance(rc.Position(i), rc.Normal(i)) / M_PI;
+                    out.R[i] = float(rc.albedo[0][i] * e0 * r.V);
+                    out.G[i] = float(rc.albedo[1][i] * e0 * r.V);
+                    out.B[i] = float(rc.albedo[2][i] * e0 * r.V);
+                }
             }
             progress.Add(1);
         }
         for (int k = 0; k < 5; ++k) counts[k] += local[k];
         visitedAll += gs.visited;
         insideAll += gs.inside;
+        readAll += tile.read;
     });
     if (detect.radius > 0) DetectFailures(rc, detect, ownV, filtered, &out, stats);
     if (stats) {
@@ -286,6 +403,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->unlit = counts[4];
         stats->visited = visitedAll;
         stats->inside = insideAll;
+        stats->read = readAll;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }
     return out;

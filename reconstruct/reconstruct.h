@@ -25,7 +25,9 @@ struct DetectParams {
 struct ReconstructStats {
     uint64_t pixels = 0, filtered = 0, nearField = 0, fallbacks = 0, unlit = 0;
     uint64_t probes = 0, flagged = 0, suspect = 0, routed = 0;
-    uint64_t visited = 0, inside = 0;
+    // visited: candidates the filters evaluated; inside: those with weight;
+    // read: records the tiles copied out of the database.
+    uint64_t visited = 0, inside = 0, read = 0;
     double seconds = 0;
 };
 

@@ -224,6 +224,85 @@ TEST(FilterFlatland, RandomSegmentsBeatMonteCarlo16) {
     }
 }
 
+// Tiles share one candidate buffer; the result must be the same as every
+// pixel gathering alone (the tile's box test only drops records no filter
+// of the tile wants).
+TEST(FilterTiles, SharedGatherEqualsPerPixel) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    f.height = 24;
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    Receivers rc = f.MakeReceivers();
+    FilterParams alone, shared;
+    alone.tileSize = 1;
+    alone.maxCandidates = shared.maxCandidates = 0;
+    shared.tileSize = 8;
+    ReconstructStats sa, ss;
+    ReconstructOutput a = Reconstruct(*db, rc, alone, DetectParams(), &sa);
+    ReconstructOutput b = Reconstruct(*db, rc, shared, DetectParams(), &ss);
+    ASSERT_EQ(a.V.size(), b.V.size());
+    double worst = 0;
+    for (size_t i = 0; i < a.V.size(); ++i) worst = std::max(worst, double(std::fabs(a.V[i] - b.V[i])));
+    EXPECT_LT(worst, 1e-6);
+    EXPECT_EQ(sa.inside, ss.inside);  // the same samples, gathered once per tile
+    EXPECT_LT(ss.read, sa.read);
+}
+
+// Record ranks: uniform over [0, 1) and fixed per record, so the records
+// below k are a uniform subset of fraction k, nested in k.
+TEST(FilterTiles, RecordRanksAreUniform) {
+    constexpr int kBins = 16;
+    std::vector<int> hist(kBins, 0);
+    const int n = 1 << 16;
+    for (int i = 0; i < n; ++i) {
+        const float r = RecordRank(uint64_t(i));
+        ASSERT_GE(r, 0.0f);
+        ASSERT_LT(r, 1.0f);
+        ++hist[int(r * kBins)];
+    }
+    for (int b = 0; b < kBins; ++b) EXPECT_NEAR(hist[b], n / kBins, 5 * std::sqrt(n / kBins)) << "bin " << b;
+    // Neighbouring indices are not correlated (records of one cell are
+    // consecutive in the database).
+    double sxy = 0;
+    for (int i = 0; i + 1 < n; ++i) sxy += (RecordRank(i) - 0.5) * (RecordRank(i + 1) - 0.5);
+    EXPECT_NEAR(sxy / (n - 1) * 12, 0, 0.03);
+    EXPECT_DOUBLE_EQ(KeepFraction(100, 0), 1.0);
+    EXPECT_DOUBLE_EQ(KeepFraction(100, 400), 1.0);
+    EXPECT_DOUBLE_EQ(KeepFraction(1000, 250), 0.25);
+}
+
+// A cap on the records per filter subsamples them uniformly: fewer samples,
+// but an unbiased estimate, so the error grows only as noise does.
+TEST(FilterTiles, CappedRecordsStayAccurate) {
+    Flatland f(LightShape::Rectangle, LightProfile::Gaussian);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    FilterParams all, capped;
+    all.localBounds = capped.localBounds = false;
+    all.bandlimit = capped.bandlimit = 4;
+    all.maxCandidates = 0;
+    Result full = RunFlatland(f, 4, all);
+    // Records per filter (pixels gathering alone), then a cap at half.
+    uint64_t perFilter = 0;
+    {
+        auto db = MakeDatabase(f.Sparse(4, 7));
+        Receivers rc = f.MakeReceivers();
+        FilterParams one = all;
+        one.tileSize = 1;
+        ReconstructStats st;
+        Reconstruct(*db, rc, one, DetectParams(), &st);
+        perFilter = st.read / std::max<uint64_t>(1, st.filtered);
+    }
+    capped.maxCandidates = perFilter / 2;
+    Result half = RunFlatland(f, 4, capped);
+    printf("records per filter %llu: all rmse %.4f (%.0f samples), half rmse %.4f (%.0f samples)\n",
+           (unsigned long long)perFilter, full.ours.rmse, double(full.stats.inside) / full.stats.filtered,
+           half.ours.rmse, double(half.stats.inside) / half.stats.filtered);
+    EXPECT_LT(double(half.stats.inside), 0.7 * double(full.stats.inside));
+    EXPECT_GT(double(half.stats.inside), 0.3 * double(full.stats.inside));
+    EXPECT_LT(half.ours.rmse, 1.3 * full.ours.rmse);
+    EXPECT_LT(half.ours.rmse, 0.035);
+}
+
 TEST(FilterFlatland, DISABLED_BandlimitScan) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian})
         for (bool local : {false, true})
