@@ -95,21 +95,38 @@ TriangleMesh MakeGrid(Vec3 c, double sx, double sy, int bars, double barWidth, d
     return m;
 }
 
+double Uniform01(uint64_t x) {
+    const double u = double(x) * 0x1p-64;  // round to nearest, then an exact scaling
+    return u < 1 ? u : std::nextafter(1.0, 0.0);
+}
+
+namespace {
+// One leaf centred at c, a rectangle of 2s x s with random orientation; seven
+// draws, in this order (scenes/README.md, "leaves"): w1..w3 for the long axis
+// a, w4..w6 for the helper r, w7 for the size. The reversed components are
+// the order GCC evaluated the Vec3 constructor's arguments in when the draws
+// were written inline, kept so that the shipped scenes keep their geometry.
+void AddLeaf(TriangleMesh &m, Vec3 c, double leafSize, std::mt19937_64 &rng) {
+    double w[7];
+    for (double &x : w) x = Uniform01(rng);
+    Vec3 a = Normalize(Vec3(w[2] - 0.5, w[1] - 0.5, w[0] - 0.5) + Vec3(1e-9, 0, 0));
+    Vec3 r = Vec3(w[5] - 0.5, w[4] - 0.5, w[3] - 0.5);
+    Vec3 b = Cross(a, r);
+    if (Length(b) < 1e-6) b = Cross(a, Vec3(0, 0, 1));
+    b = Normalize(b);
+    double s = leafSize * (0.5 + w[6]);
+    AddQuad(m, c - a * s - b * (s / 2), c + a * s - b * (s / 2), c + a * s + b * (s / 2), c - a * s + b * (s / 2));
+}
+}  // namespace
+
 TriangleMesh MakeLeaves(Vec3 lo, Vec3 hi, int count, double leafSize, uint64_t seed) {
     TriangleMesh m;
     m.name = "leaves";
     std::mt19937_64 rng(seed);
-    std::uniform_real_distribution<double> u(0, 1);
     for (int i = 0; i < count; ++i) {
-        Vec3 c{lo.x + (hi.x - lo.x) * u(rng), lo.y + (hi.y - lo.y) * u(rng), lo.z + (hi.z - lo.z) * u(rng)};
-        // Random orientation: two random perpendicular in-plane axes.
-        Vec3 a = Normalize(Vec3(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5) + Vec3(1e-9, 0, 0));
-        Vec3 r = Vec3(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5);
-        Vec3 b = Cross(a, r);
-        if (Length(b) < 1e-6) b = Cross(a, Vec3(0, 0, 1));
-        b = Normalize(b);
-        double s = leafSize * (0.5 + u(rng));
-        AddQuad(m, c - a * s - b * (s / 2), c + a * s - b * (s / 2), c + a * s + b * (s / 2), c - a * s + b * (s / 2));
+        const double u1 = Uniform01(rng), u2 = Uniform01(rng), u3 = Uniform01(rng);
+        Vec3 c{lo.x + (hi.x - lo.x) * u1, lo.y + (hi.y - lo.y) * u2, lo.z + (hi.z - lo.z) * u3};
+        AddLeaf(m, c, leafSize, rng);
     }
     return m;
 }

@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -49,6 +50,15 @@ TriangleMesh MakeBox(Vec3 lo, Vec3 hi);
 // Parallel bars of a grid in the plane z = centre.z, bars along x (or y).
 TriangleMesh MakeGrid(Vec3 centre, double sizeX, double sizeY, int bars, double barWidth, double thickness,
                       bool barsAlongX, bool crossBars);
+// A uniform double in [0, 1) from one draw x of the generator: x * 2^-64
+// rounded to the nearest double, or the largest double below 1 where that
+// rounds to 1. This is what libstdc++'s std::uniform_real_distribution<double>
+// (0, 1) returns for std::mt19937_64, but spelt out: the standard leaves that
+// distribution's algorithm to the library, the generator itself is fixed.
+// The random generators use it so that a seed gives the same geometry with
+// any compiler and standard library.
+double Uniform01(uint64_t x);
+inline double Uniform01(std::mt19937_64 &rng) { return Uniform01(rng()); }
 // Random leaf-like quads in a box, deterministic from the seed.
 TriangleMesh MakeLeaves(Vec3 lo, Vec3 hi, int count, double leafSize, uint64_t seed);
 

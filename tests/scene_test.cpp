@@ -2,7 +2,9 @@
 // file:line:column, never a crash (METHOD-independent; see scenes/README.md).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <random>
 #include <string>
 
 #include "error.h"
@@ -103,6 +105,44 @@ TEST(Scene, MeshFileMustBeARegularFile) {
     TriangleMesh m = ReadMeshFile("tests/data/occluder.obj");
     EXPECT_EQ(m.vertices.size(), 8u);
     EXPECT_EQ(m.triangles.size(), 8u);  // four quads fanned into triangles
+}
+
+// ---- procedural generators ----
+
+void ExpectNear(Vec3 v, double x, double y, double z) {
+    // Not exact: the formulas are exact, but libm's sin and cos and fused
+    // multiply-adds may differ in the last bits on other platforms.
+    EXPECT_NEAR(v.x, x, 1e-12);
+    EXPECT_NEAR(v.y, y, 1e-12);
+    EXPECT_NEAR(v.z, z, 1e-12);
+}
+
+TEST(Scene, Uniform01IsInUnitIntervalAndMatchesLibstdcxx) {
+    std::mt19937_64 a(42), b(42);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int i = 0; i < 100000; ++i) {
+        const double x = Uniform01(a);
+        EXPECT_GE(x, 0.0);
+        EXPECT_LT(x, 1.0);
+#ifdef __GLIBCXX__
+        ASSERT_EQ(x, u(b));  // the leaves kept their geometry when MakeLeaves moved to Uniform01
+#endif
+    }
+    EXPECT_EQ(Uniform01(uint64_t(0)), 0.0);
+    EXPECT_EQ(Uniform01(uint64_t(1) << 63), 0.5);
+    // The top 1024 outputs round to 2^64; they give the largest double below 1.
+    EXPECT_EQ(Uniform01(~uint64_t(0)), std::nextafter(1.0, 0.0));
+    EXPECT_EQ(Uniform01(~uint64_t(0) - 1023), std::nextafter(1.0, 0.0));
+    EXPECT_LT(Uniform01(~uint64_t(0) - 1024 - 1023), 1.0);
+}
+
+// Pinned values: scenes/README.md gives the formulas; a change here is a
+// change of the documented geometry (and of every scene that uses it).
+TEST(Scene, GeneratorsMatchPinnedVertices) {
+    TriangleMesh leaves = MakeLeaves({0, 0, 0}, {1, 1, 1}, 3, 0.05, 7);
+    ExpectNear(leaves.vertices[0], 0.81523568871667529, 0.97666987707024011, 0.10386876796248004);
+    ExpectNear(leaves.vertices[5], 0.72365280901588036, 0.62427853845492909, 0.39271369172691156);
+    ExpectNear(leaves.vertices[11], 0.6434116109286887, 0.30353938557912796, 0.10177402405088001);
 }
 
 }  // namespace
