@@ -131,6 +131,127 @@ TriangleMesh MakeLeaves(Vec3 lo, Vec3 hi, int count, double leafSize, uint64_t s
     return m;
 }
 
+namespace {
+// Two unit vectors completing d (a unit vector) to a right-handed frame
+// (e1, e2, d): e1 = normalize(d x h) with h = x unless |d.x| >= 0.9, then y.
+void Frame(Vec3 d, Vec3 *e1, Vec3 *e2) {
+    Vec3 h = std::fabs(d.x) < 0.9 ? Vec3(1, 0, 0) : Vec3(0, 1, 0);
+    *e1 = Normalize(Cross(d, h));
+    *e2 = Cross(d, *e1);
+}
+
+// A tapered tube from p (radius r0) to q (radius r1) with `sides` sides, the
+// end at q closed by a fan, the one at p too when capStart.
+void AddTube(TriangleMesh &m, Vec3 p, Vec3 q, double r0, double r1, int sides, bool capStart) {
+    Vec3 e1, e2;
+    Frame(Normalize(q - p), &e1, &e2);
+    const uint32_t a = uint32_t(m.vertices.size()), b = a + uint32_t(sides);
+    for (int ring = 0; ring < 2; ++ring)
+        for (int j = 0; j < sides; ++j) {
+            const double t = 2 * M_PI * j / sides;
+            const Vec3 radial = e1 * std::cos(t) + e2 * std::sin(t);
+            m.vertices.push_back(ring == 0 ? p + radial * r0 : q + radial * r1);
+        }
+    for (uint32_t j = 0; j < uint32_t(sides); ++j) {
+        const uint32_t k = (j + 1) % uint32_t(sides);
+        m.triangles.push_back({a + j, a + k, b + k});
+        m.triangles.push_back({a + j, b + k, b + j});
+    }
+    for (uint32_t j = 1; j + 1 < uint32_t(sides); ++j) {
+        m.triangles.push_back({b, b + j, b + j + 1});
+        if (capStart) m.triangles.push_back({a, a + j + 1, a + j});
+    }
+}
+
+struct TreeBuilder {
+    const TreeParams &p;
+    std::mt19937_64 rng;
+    TriangleMesh &m;
+    std::vector<std::pair<Vec3, double>> tips;  // terminal branch ends and lengths, in build order
+
+    // The branch from `start` along unit `d`, of length `len` and start
+    // radius `r0`, at depth `level` (0: the trunk), and everything above it.
+    void Grow(Vec3 start, Vec3 d, double len, double r0, int level) {
+        const Vec3 end = start + d * len;
+        const double r1 = kTreeTaper * r0;
+        AddTube(m, start, end, r0, r1, p.sides, level == 0);
+        if (level == p.levels) {
+            tips.push_back({end, len});
+            return;
+        }
+        Vec3 e1, e2;
+        Frame(d, &e1, &e2);
+        const double phi0 = 2 * M_PI * Uniform01(rng);
+        for (int k = 0; k < p.branches; ++k) {
+            const double uTheta = Uniform01(rng), uPhi = Uniform01(rng), uLen = Uniform01(rng);
+            const double theta = p.angleDegrees * (M_PI / 180) * (0.6 + 0.8 * uTheta);
+            const double phi = phi0 + 2 * M_PI * (k + 0.5 * uPhi - 0.25) / p.branches;
+            const Vec3 tilted = d * std::cos(theta) + (e1 * std::cos(phi) + e2 * std::sin(phi)) * std::sin(theta);
+            const Vec3 child = Normalize(tilted + Vec3(0, 0, kTreeTropism));
+            Grow(end, child, len * kTreeLengthRatio * (0.7 + 0.6 * uLen), kTreeChildRadius * r1, level + 1);
+        }
+    }
+};
+}  // namespace
+
+size_t TreeTriangleCount(const TreeParams &p) {
+    size_t segments = 0, n = 1;
+    for (int level = 0; level <= p.levels; ++level, n *= size_t(p.branches)) segments += n;
+    return segments * size_t(3 * p.sides - 2) + size_t(p.sides - 2) + 2 * size_t(p.leaves);
+}
+
+TriangleMesh MakeTree(const TreeParams &p) {
+    TriangleMesh m;
+    m.name = "tree";
+    TreeBuilder tb{p, std::mt19937_64(p.seed), m, {}};
+    const double trunk = p.height * (1 - kTreeLengthRatio) / (1 - std::pow(kTreeLengthRatio, p.levels + 1));
+    tb.Grow(p.base, Vec3(0, 0, 1), trunk, p.radius, 0);
+    for (int i = 0; i < p.leaves; ++i) {
+        const auto &tip = tb.tips[size_t(i) % tb.tips.size()];
+        Vec3 v;
+        do {
+            const double u1 = Uniform01(tb.rng), u2 = Uniform01(tb.rng), u3 = Uniform01(tb.rng);
+            v = Vec3(2 * u1 - 1, 2 * u2 - 1, 2 * u3 - 1);
+        } while (Dot(v, v) > 1);
+        AddLeaf(m, tip.first + v * tip.second, p.leafSize, tb.rng);
+    }
+    return m;
+}
+
+TriangleMesh MakeTerrain(Vec3 c, double sx, double sy, int n, double curvature, double displacement,
+                         double frequency, uint64_t seed) {
+    TriangleMesh m;
+    m.name = "terrain";
+    std::mt19937_64 rng(seed);
+    struct Wave { double cx, cy, phase; };
+    Wave waves[kTerrainWaves];
+    for (Wave &w : waves) {
+        const double alpha = 2 * M_PI * Uniform01(rng);
+        const double f = frequency * (0.5 + Uniform01(rng));
+        w.phase = 2 * M_PI * Uniform01(rng);
+        w.cx = 2 * M_PI * f * std::cos(alpha);
+        w.cy = 2 * M_PI * f * std::sin(alpha);
+    }
+    m.vertices.reserve(size_t(n + 1) * size_t(n + 1));
+    for (int j = 0; j <= n; ++j)
+        for (int i = 0; i <= n; ++i) {
+            const double X = sx * (double(i) / n - 0.5), Y = sy * (double(j) / n - 0.5);
+            const double r2 = (2 * X / sx) * (2 * X / sx) + (2 * Y / sy) * (2 * Y / sy);
+            double h = 0;
+            for (const Wave &w : waves) h += std::sin(w.cx * X + w.cy * Y + w.phase);
+            m.vertices.push_back({c.x + X, c.y + Y, c.z + curvature * (1 - r2) + displacement * h / kTerrainWaves});
+        }
+    m.triangles.reserve(2 * size_t(n) * size_t(n));
+    const uint32_t row = uint32_t(n + 1);
+    for (uint32_t j = 0; j < uint32_t(n); ++j)
+        for (uint32_t i = 0; i < uint32_t(n); ++i) {
+            const uint32_t v = j * row + i;
+            m.triangles.push_back({v, v + 1, v + row + 1});
+            m.triangles.push_back({v, v + row + 1, v + row});
+        }
+    return m;
+}
+
 size_t CleanMesh(TriangleMesh &mesh) {
     for (size_t i = 0; i < mesh.vertices.size(); ++i)
         if (!IsFinite(mesh.vertices[i])) Fail("%s: vertex %zu is not finite", mesh.name.c_str(), i);
@@ -391,7 +512,7 @@ class SceneParser {
         const std::string where = StringPrintf("object %d", index);
         const toml::node *typeNode = t.get("type");
         if (!typeNode) FailAtRegion(t.source(), where + ": missing key 'type'");
-        std::string type = GetString(t, "type", "", {"plane", "box", "grid", "leaves", "mesh"});
+        std::string type = GetString(t, "type", "", {"plane", "box", "grid", "leaves", "tree", "terrain", "mesh"});
         TriangleMesh m;
         const auto common = {"type", "albedo", "translate", "rotate", "scale"};
         auto keys = [&](std::initializer_list<const char *> extra) {
@@ -430,6 +551,34 @@ class SceneParser {
             int count = int(GetInt(t, "count", 1000, 1, 5000000));
             uint64_t seed = uint64_t(GetInt(t, "seed", int64_t(sceneSeed + uint64_t(index)), 0, INT64_MAX));
             m = MakeLeaves(lo, hi, count, GetPositive(t, "leaf_size", 0.05), seed);
+        } else if (type == "tree") {
+            keys({"base", "height", "radius", "levels", "branches", "angle", "leaves", "leaf_size", "sides", "seed"});
+            TreeParams p;
+            p.base = GetVec3(t, "base", false);
+            p.height = GetPositive(t, "height", 2);
+            p.radius = GetPositive(t, "radius", 0.04 * p.height);
+            // At most 55,987 segments (6 levels of 6) and 4 million leaf triangles.
+            p.levels = int(GetInt(t, "levels", 4, 1, 6));
+            p.branches = int(GetInt(t, "branches", 3, 2, 6));
+            p.angleDegrees = GetPositive(t, "angle", 35);
+            if (p.angleDegrees > 90) FailAt(*t.get("angle"), "'angle' must be within (0, 90] degrees");
+            p.leaves = int(GetInt(t, "leaves", 20000, 0, 2000000));
+            p.leafSize = GetPositive(t, "leaf_size", 0.01 * p.height);
+            p.sides = int(GetInt(t, "sides", 8, 3, 16));
+            p.seed = uint64_t(GetInt(t, "seed", int64_t(sceneSeed + uint64_t(index)), 0, INT64_MAX));
+            m = MakeTree(p);
+        } else if (type == "terrain") {
+            keys({"centre", "size", "resolution", "curvature", "displacement", "frequency", "seed"});
+            auto s = Numbers(t, "size", 2, true, {});
+            if (!(s[0] > 0 && s[1] > 0)) FailAt(*t.get("size"), "terrain 'size' entries must be > 0");
+            // 2048 cells a side are 8.4 million triangles.
+            int n = int(GetInt(t, "resolution", 256, 1, 2048));
+            double curvature = GetNumber(t, "curvature", 0);
+            double displacement = GetNumber(t, "displacement", 0);
+            if (displacement < 0) FailAt(*t.get("displacement"), "'displacement' must be >= 0");
+            double frequency = GetPositive(t, "frequency", 1);
+            uint64_t seed = uint64_t(GetInt(t, "seed", int64_t(sceneSeed + uint64_t(index)), 0, INT64_MAX));
+            m = MakeTerrain(GetVec3(t, "centre", false), s[0], s[1], n, curvature, displacement, frequency, seed);
         } else {  // mesh
             keys({"file"});
             const toml::node *f = t.get("file");

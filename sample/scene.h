@@ -62,6 +62,38 @@ inline double Uniform01(std::mt19937_64 &rng) { return Uniform01(rng()); }
 // Random leaf-like quads in a box, deterministic from the seed.
 TriangleMesh MakeLeaves(Vec3 lo, Vec3 hi, int count, double leafSize, uint64_t seed);
 
+// A tree (scenes/README.md, "tree"): a trunk and `levels` generations of
+// `branches` children each, tapered tubes with `sides` sides, and `leaves`
+// leaves (as in MakeLeaves) clustered round the terminal branches' ends.
+// Deterministic from the seed.
+struct TreeParams {
+    Vec3 base{0, 0, 0};     // foot of the trunk
+    double height = 2;      // sum of the nominal segment lengths from foot to tip
+    double radius = 0.08;   // trunk radius at the foot
+    int levels = 4;         // generations of branches above the trunk
+    int branches = 3;       // children per branch
+    double angleDegrees = 35;  // nominal tilt of a child from its parent
+    int leaves = 20000;
+    double leafSize = 0.02;
+    int sides = 8;
+    uint64_t seed = 1;
+};
+// The tree's shape constants (scenes/README.md gives the formulas).
+constexpr double kTreeLengthRatio = 0.7;  // nominal child length / parent length
+constexpr double kTreeTaper = 0.7;        // end radius / start radius of a segment
+constexpr double kTreeChildRadius = 0.85;  // child start radius / parent end radius
+constexpr double kTreeTropism = 0.3;      // upward pull added to a child's direction
+TriangleMesh MakeTree(const TreeParams &params);
+// Triangles MakeTree makes: segments (3 sides - 2) + (sides - 2) + 2 leaves,
+// with segments = 1 + b + b^2 + ... + b^levels (b = branches).
+size_t TreeTriangleCount(const TreeParams &params);
+// A heightfield over the rectangle centre +- size / 2 with n x n cells
+// (2 n^2 triangles): a paraboloid of height `curvature` plus the mean of
+// kTerrainWaves seeded sinusoids of amplitude `displacement` (README).
+constexpr int kTerrainWaves = 8;
+TriangleMesh MakeTerrain(Vec3 centre, double sizeX, double sizeY, int n, double curvature, double displacement,
+                         double frequency, uint64_t seed);
+
 // Reads an OBJ, PLY, OFF or STL file as a triangle soup (polygons fanned
 // into triangles). Implemented with CGAL in meshio.cpp.
 TriangleMesh ReadMeshFile(const std::string &path);
