@@ -332,4 +332,19 @@ TEST(Scene, TreeAndTerrainKeysAreChecked) {
     expectError("type = \"forest\"\n", "11:8:", "expected one of \"plane\", \"box\", \"grid\", \"leaves\", \"tree\", \"terrain\"");
 }
 
+// The triangle counts scenes/README.md gives for the shipped generated scenes.
+TEST(Scene, ShippedGeneratedScenes) {
+    for (const char *name : {"scenes/trees.toml", "scenes/trees-large.toml"}) {
+        Scene s = LoadScene(name);
+        EXPECT_EQ(s.TriangleCount(), 235132u) << name;
+        ASSERT_EQ(s.meshes.size(), 3u);
+        EXPECT_EQ(s.meshes[0].triangles.size(), 2u * 256 * 256) << name;
+    }
+    EXPECT_DOUBLE_EQ(LoadScene("scenes/trees-large.toml").light.halfExtent[0],
+                     4 * LoadScene("scenes/trees.toml").light.halfExtent[0]);
+    Scene c = LoadScene("scenes/complex.toml");
+    EXPECT_EQ(c.TriangleCount(), 395222u);
+    EXPECT_EQ(c.meshes[0].triangles.size(), 2u * 384 * 384);
+}
+
 }  // namespace
