@@ -33,7 +33,10 @@ from metrics import cache_key, error_metrics, interpolate_loglog, value_at_loglo
 
 SCENES = {  # name: (scene file, what it shows)
     "grids": ("scenes/grids.toml", "three grids of bars at different heights (paper Fig. 9)"),
-    "foliage": ("scenes/foliage.toml", "1.2M-triangle leaf canopy over the ground (provisional framing)"),
+    "foliage": ("scenes/foliage.toml", "1.2M-triangle leaf canopy over the ground (paper Fig. 1)"),
+    "trees": ("scenes/trees.toml", "two trees over a domed ground, small light (paper Fig. 11)"),
+    "trees-large": ("scenes/trees-large.toml", "the same trees under a 4x larger light (paper Fig. 11)"),
+    "complex": ("scenes/complex.toml", "trees, boxes, grids and leaves at mixed depths over bumpy curved ground (Figs. 12-13)"),
     "parallel": ("tests/scenes/parallel.toml", "one grid parallel to the light and the ground"),
     "slits": ("scenes/slits.toml", "the paper's failure case: gratings beating into a triangle wave"),
     "funnel": ("scenes/funnel.toml", "two tilted plates leaving a slot"),
@@ -149,9 +152,10 @@ class SceneReport:
                     "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err_s) * 1e6,
                     "db_samples_per_s": parse_float(r"\(([\d.]+) Msamples/s\)", err_b) * 1e6,
                     "in_filter": parse_float(r"([\d.]+) samples in filter", err_r),
-                    "visited": parse_float(r"and ([\d.]+) visited per filtered pixel", err_r),
+                    "visited": parse_float(r"and ([\d.]+) candidates evaluated per filtered pixel", err_r),
                     "inside_pct": parse_float(r"\(([\d.]+)% inside\)", err_r),
-                    "ns_per_visit": parse_float(r"([\d.]+) ns per visit", err_r)})
+                    "ns_per_visit": parse_float(r"([\d.]+) ns per candidate", err_r),
+                    "records_read": parse_float(r"([\d.]+) records read per filtered pixel", err_r)})
 
     def add(self, method, spp, bandlimit, t_sample, t_builddb, t_reconstruct, V, extra):
         m = error_metrics(self.ref, V, self.mask)
@@ -255,11 +259,11 @@ def fmt(x, digits=4):
     return ("%." + str(digits) + "g") % x
 
 
-def write_report(reports, heads, args, seconds):
+def write_report(reports, heads, args, seconds, mp=None):
     out = args.out
     fields = ["scene", "method", "spp", "bandlimit", "t_sample", "t_builddb", "t_reconstruct", "t_total", "rmse",
               "max", "p99", "frac05", "finite", "rays", "rays_per_s", "db_samples_per_s", "in_filter", "visited",
-              "inside_pct", "ns_per_visit"]
+              "inside_pct", "ns_per_visit", "records_read"]
     with open(os.path.join(out, "results.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
@@ -288,6 +292,16 @@ def write_report(reports, heads, args, seconds):
             fmt(h["mc_time_equal_error"], 3), note, fmt(h["speedup"], 3), fmt(h["mc_rmse_equal_time"]),
             fmt(h["error_ratio"], 3)))
     L += ["", "A speedup below 1 or a ratio below 1 means Monte Carlo wins on that scene at this resolution.", ""]
+    if mp:
+        L += ["## Reconstruction time at %s" % mp["resolution"], "",
+              "The grid scene, 1 spp (%s rays): `sample` %s s, `builddb` %s s. `reconstruct` with the default cap "
+              "on the records per filter (`--max-candidates 4096`): %s s (filter %s s, %s samples per filter); "
+              "with every record (`--max-candidates 0`): %s s (filter %s s, %s samples per filter). RMS difference "
+              "of V between the two: %s." % (
+                  fmt(mp["rays"], 7), fmt(mp["t_sample"], 3), fmt(mp["t_builddb"], 3),
+                  fmt(mp["t_reconstruct_default"], 3), fmt(mp["filter_default"], 3), fmt(mp["in_filter_default"], 4),
+                  fmt(mp["t_reconstruct_all"], 3), fmt(mp["filter_all"], 3), fmt(mp["in_filter_all"], 4),
+                  fmt(mp["rms_default_vs_all"], 3)), ""]
     for sr, h in zip(reports, heads):
         L += ["## %s" % sr.name, "", "%s (`%s`); reference %s (key %s)." % (
             SCENES[sr.name][1], SCENES[sr.name][0], sr.cache_state, sr.key), "",
@@ -305,14 +319,42 @@ def write_report(reports, heads, args, seconds):
         if ours1:
             r = ours1[0]
             L += ["", "Throughput: Monte Carlo traces %s rays/s (1024 spp run); `sample` %s rays/s at 1 spp (%s "
-                  "rays); `builddb` %s samples/s; `reconstruct` gathers %s samples per pixel, visits %s (%s%% inside "
-                  "the filter), %s ns per visited sample." % (
+                  "rays); `builddb` %s samples/s; `reconstruct` gathers %s samples per pixel from %s candidates "
+                  "evaluated (%s%% inside the filter), %s ns per candidate (core time), and its tiles read %s database "
+                  "records per pixel." % (
                       fmt(mc[-1]["rays_per_s"], 3), fmt(r["rays_per_s"], 3), fmt(r["rays"], 6),
                       fmt(r["db_samples_per_s"], 3), fmt(r["in_filter"], 4), fmt(r["visited"], 4),
-                      fmt(r["inside_pct"], 3), fmt(r["ns_per_visit"], 3))]
+                      fmt(r["inside_pct"], 3), fmt(r["ns_per_visit"], 3), fmt(r["records_read"], 4))]
         L.append("")
     with open(os.path.join(out, "REPORT.md"), "w") as f:
         f.write("\n".join(L) + "\n")
+
+
+def megapixel(a, log):
+    """The reconstruction target: one 1 spp database at --megapixel resolution
+    on the grid scene; sample, builddb and reconstruct (default cap, and every
+    record) timed. No reference: the error at this size is measured in the
+    scene tables when RESOLUTION is set to it."""
+    d = os.path.join(a.out, "runs", "megapixel")
+    os.makedirs(d, exist_ok=True)
+    tool = lambda n: os.path.join(a.bin, n)  # noqa: E731
+    scene = os.path.join(ROOT, SCENES["grids"][0])
+    rc, smp, db = (os.path.join(d, f) for f in ("receivers.exr", "samples.bin", "db.raydb"))
+    res = {"resolution": a.megapixel}
+    res["t_sample"], err = run([tool("sample"), scene, "--resolution", a.megapixel, "--spp", 1, "--receivers", rc,
+                                "--samples", smp], log)
+    res["rays"] = parse_float(r"sample: (\d+) shadow rays", err)
+    res["t_builddb"], _ = run([tool("builddb"), smp, "-o", db], log)
+    for label, extra in (("default", []), ("all", ["--max-candidates", 0])):
+        dt, err = run([tool("reconstruct"), db, "--receivers", rc, "-o", os.path.join(d, "ours-%s.exr" % label)]
+                      + extra, log)
+        res["t_reconstruct_" + label] = dt
+        res["filter_" + label] = parse_float(r"filter ([\d.]+) s", err)
+        res["in_filter_" + label] = parse_float(r"([\d.]+) samples in filter", err)
+    a_default = read_channel(os.path.join(d, "ours-default.exr"), "V")
+    a_all = read_channel(os.path.join(d, "ours-all.exr"), "V")
+    res["rms_default_vs_all"] = float(np.sqrt(np.mean((a_default - a_all) ** 2)))
+    return res
 
 
 def main(argv=None):
@@ -322,9 +364,13 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(ROOT, "report"))
     ap.add_argument("--ref-spp", type=int, default=2048)
     ap.add_argument("--bin", default=os.path.join(ROOT, "bin"))
+    ap.add_argument("--megapixel", default="1024x1024",
+                    help="resolution of the reconstruction-time benchmark on grids ('none' to skip)")
     a = ap.parse_args(argv)
     if not re.fullmatch(r"\d+x\d+", a.resolution):
         ap.error("--resolution must be WxH")
+    if a.megapixel != "none" and not re.fullmatch(r"\d+x\d+", a.megapixel):
+        ap.error("--megapixel must be WxH or none")
     names = [s for s in a.scenes.split(",") if s]
     for s in names:
         if s not in SCENES:
@@ -344,7 +390,11 @@ def main(argv=None):
             heads.append(h)
             print("report: %s: ours RMSE %.4f in %.2f s; equal-error speedup %.2f, equal-time error ratio %.2f"
                   % (s, h["ours_rmse"], h["ours_time"], h["speedup"], h["error_ratio"]), file=sys.stderr)
-    write_report(reports, heads, a, time.perf_counter() - t0)
+        mp = None
+        if a.megapixel != "none":
+            print("report: reconstruction benchmark at %s" % a.megapixel, file=sys.stderr)
+            mp = megapixel(a, log)
+    write_report(reports, heads, a, time.perf_counter() - t0, mp)
     print("report: wrote %s" % os.path.join(a.out, "REPORT.md"), file=sys.stderr)
     return 0
 

@@ -63,7 +63,8 @@ def test_interpolation_on_a_power_law():
 def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
     out = tmp_path / "report"
     p = subprocess.run([sys.executable, os.path.join(HERE, "report.py"), "--resolution", "16x16", "--scenes",
-                        "grids,parallel", "--ref-spp", "64", "--out", str(out)], capture_output=True, text=True)
+                        "grids,parallel", "--ref-spp", "64", "--megapixel", "32x32", "--out", str(out)],
+                       capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     for f in ("REPORT.md", "results.csv", "grids-curves.png", "grids-strip.png", "parallel-curves.png",
               "parallel-strip.png"):
@@ -76,8 +77,10 @@ def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
             assert math.isfinite(float(r[k])) and float(r[k]) >= 0, (k, r)
     text = (out / "REPORT.md").read_text()
     assert "| grids |" in text and "| parallel |" in text
+    assert "## Reconstruction time at 32x32" in text and "nan" not in text.split("## Reconstruction time")[1][:600]
     # The second run finds the cached reference.
     p = subprocess.run([sys.executable, os.path.join(HERE, "report.py"), "--resolution", "16x16", "--scenes",
-                        "parallel", "--ref-spp", "64", "--out", str(out)], capture_output=True, text=True)
+                        "parallel", "--ref-spp", "64", "--megapixel", "none", "--out", str(out)],
+                       capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert "reference cached" in (out / "REPORT.md").read_text()
