@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo report test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo report bench-depthbounds test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -79,6 +79,25 @@ $(BIN)/slf-png: $(BUILD)/tools/png.o $(TOOLS_LIB) $(FORMATS_LIB)
 # One test binary for all unit tests (gtest), like pbrt.
 $(BIN)/unit_tests: $(call obj,$(TEST_SRC)) $(SAMPLE_LIB) $(BUILDDB_LIB) $(RECON_LIB) $(TOOLS_LIB) $(FORMATS_LIB)
 	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ -lgtest -lgtest_main $(LIBS_EMBREE) $(LIBS_COMMON) -lpng -lgmp
+
+# Candidate indexes for the per-receiver depth bounds (docs/DEPTHBOUNDS.md):
+# build and query times, tightness against exact bounds, neighbour jumps.
+# Needs libflann-dev and liblz4-dev besides the build's packages; not part of
+# `make test`. BENCH_DIR holds the sample files it makes (out/bench).
+BENCH_DIR ?= out/bench
+BENCH_SCENES ?= grids:512 funnel:512 foliage:256
+$(BIN)/bench_depthbounds: $(BUILD)/tests/bench_depthbounds.o $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -llz4 -lgmp
+bench-depthbounds: check-deps
+	@test -f /usr/include/flann/flann.hpp || { echo "bench-depthbounds needs: apt-get install -y libflann-dev liblz4-dev"; exit 1; }
+	@$(MAKE) --no-print-directory $(BIN)/sample $(BIN)/bench_depthbounds
+	@mkdir -p $(BENCH_DIR)
+	@set -e; specs=; for sr in $(BENCH_SCENES); do s=$${sr%%:*}; r=$${sr##*:}; \
+		b=$(BENCH_DIR)/$$s$$r; \
+		[ -f $$b.s.bin ] || $(BIN)/sample scenes/$$s.toml --resolution $${r}x$$r --spp 1 --receivers $$b.r.exr \
+			--samples $$b.s.bin -q; \
+		specs="$$specs $$s-$$r=$$b.s.bin:$$b.r.exr"; done; \
+	$(BIN)/bench_depthbounds $$specs
 
 check-deps:
 	@bash tests/install_deps.sh

@@ -1,10 +1,12 @@
 // Depth bounds [d2min, d2max] of the occluders that matter to one receiver
 // (METHOD.md section 6): the occluder hit points of the rays traced so far
 // that lie inside the frustum from the light to the receiver's footprint.
-// A uniform grid over the hits' lateral positions, each cell holding its hit
-// depths sorted, so a query takes the hits below the receiver's own depth.
-// Shared by sample (which receivers are in the near field and need rays of
-// their own) and reconstruct (the filter's wedge), so both agree.
+// A uniform grid over the hits' lateral positions, each cell holding its hits
+// sorted by depth; a query tests hits, not cells, so its bounds are exact
+// (docs/DEPTHBOUNDS.md: the measured candidates, CGAL's and FLANN's
+// kd-trees among them, and why this grid won). Shared by sample (which
+// receivers are in the near field and need rays of their own) and
+// reconstruct (the filter's wedge), so both agree.
 #pragma once
 
 #include <cstdint>
@@ -27,23 +29,32 @@ struct OccluderHit {
 std::vector<OccluderHit> OccluderHits(const std::vector<SampleRecord> &records);
 std::vector<OccluderHit> OccluderHits(const RayDatabase &db);
 
+// The frustum from the light's bounding box (half extents a = halfExtent) to
+// the receiver's box (lateral centre x0, depth d1, half-size margin): a hit
+// is inside if it lies in front of the receiver's own surface,
+// d2 < d1 (1 - ownTolerance) (compared in float), and within the section at
+// its depth, |p_k - x0_k t| <= a_k (1 - t) + margin_k t with t = d2 / d1.
+bool HitInFrustum(const Light &light, const OccluderHit &hit, const double x0[2], double d1, double ownTolerance,
+                  const double margin[2]);
+
 class DepthBoundsMap {
   public:
     DepthBoundsMap(const Light &light, const std::vector<OccluderHit> &hits);
     // margin: half-size of the receiver end of the frustum along each light
     // axis (the pixel footprint, or the filter's support). Returns false if
-    // no hit lies in the frustum in front of the receiver.
+    // no hit lies in the frustum (HitInFrustum); else the least and greatest
+    // depth of the hits in it, exactly.
     bool Query(const double x0[2], double d1, double ownTolerance, const double margin[2], double *d2min,
                double *d2max) const;
-    size_t HitCount() const { return depth_.size(); }
+    size_t HitCount() const { return hits_.size(); }
 
   private:
     Light light_;
     double lo_[2] = {0, 0}, cell_[2] = {1, 1};
     uint32_t n_[2] = {1, 1};
     double globalMin_ = -1, globalMax_ = -1;
-    std::vector<uint32_t> start_;  // CSR: hits of cell c are [start_[c], start_[c+1])
-    std::vector<float> depth_;     // sorted within each cell
+    std::vector<uint32_t> start_;    // CSR: hits of cell c are [start_[c], start_[c+1])
+    std::vector<OccluderHit> hits_;  // sorted by depth within each cell
 };
 
 // Hits within this relative distance in front of the receiver's depth are

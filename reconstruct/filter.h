@@ -32,6 +32,12 @@ struct FilterParams {
     bool localBounds = true;
     // Widen the local-bounds frustum to the filter's support and recompute.
     bool frustumFromSupport = false;
+    // Experimental (hidden options, docs/DEPTHBOUNDS.md): the local-bounds
+    // frustum's receiver end in pixel footprints (PixelFrustumMargin: 2; the
+    // near-field decision of sample keeps 2), and a post-pass widening each
+    // receiver's bounds to the union of its same-surface 3x3 neighbours'.
+    double frustumMargin = 2;
+    bool smoothBounds = false;
 };
 
 struct FilterShape {

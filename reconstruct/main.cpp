@@ -53,6 +53,9 @@ int main(int argc, char **argv) {
     app.add_flag("--frustum-from-support", params.frustumFromSupport,
                  "With local bounds: widen each receiver's frustum from its pixel to the\n"
                  "filter's support and recompute the bounds (conservative, narrower filters)");
+    // Experiments of docs/DEPTHBOUNDS.md, hidden from --help.
+    app.add_option("--frustum-margin", params.frustumMargin, "")->group("");
+    app.add_flag("--bounds-smooth", params.smoothBounds, "")->group("");
     app.add_option("--light-strata", params.lightStrata,
                    "Post-stratify each filter's samples over the light in up to N x N\n"
                    "cells (1..4; 1 = plain weighted mean)")
@@ -72,6 +75,7 @@ int main(int argc, char **argv) {
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
     params.coverageCorrection = coverage;
     params.localBounds = bounds == "local";
+    if (!(params.frustumMargin >= 0 && params.frustumMargin <= 64)) return usage("--frustum-margin must be within [0, 64]");
     if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
     if (!(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4)) return usage("--bandlimit must be within [0.001, 10000]");
     if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");

@@ -51,12 +51,55 @@ struct PixelContext {
     const IrradianceQuadrature irradiance;
     std::unique_ptr<DepthBoundsMap> boundsMap;  // null: global bounds
     bool anyOccluder;
+    // With params.smoothBounds: every receiver's bounds, widened to the union
+    // of its same-surface 3x3 neighbours' (d2max < 0: none in its frustum).
+    std::vector<float> smoothLo, smoothHi;
 
     PixelContext(const RayDatabase &database, const Receivers &receivers, const FilterParams &p)
         : db(database), rc(receivers), params(p), gather(database), irradiance(database.Header().light),
           anyOccluder(database.Header().d2max >= 0) {
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
+        if (boundsMap && params.smoothBounds) SmoothBounds();
+    }
+
+    bool PixelBounds(size_t i, double *lo, double *hi) const {
+        const Light &L = db.Header().light;
+        const Vec3 p = rc.Position(i);
+        const double d1 = L.Depth(p), x0[2] = {L.Lateral(p, 0), L.Lateral(p, 1)};
+        const double margin[2] = {params.frustumMargin * rc.footprint[0][i], params.frustumMargin * rc.footprint[1][i]};
+        return rc.Hit(i) && d1 > 0 && boundsMap->Query(x0, d1, OwnSurfaceTolerance(L, rc.Normal(i)), margin, lo, hi);
+    }
+
+    void SmoothBounds() {
+        const Light &L = db.Header().light;
+        const uint32_t W = rc.width, H = rc.height;
+        std::vector<float> lo(size_t(W) * H, -1), hi(size_t(W) * H, -1);
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, lo.size()), [&](const tbb::blocked_range<size_t> &range) {
+            for (size_t i = range.begin(); i < range.end(); ++i) {
+                double a, b;
+                if (PixelBounds(i, &a, &b)) lo[i] = float(a), hi[i] = float(b);
+            }
+        });
+        smoothLo = lo;
+        smoothHi = hi;
+        for (uint32_t y = 0; y < H; ++y)
+            for (uint32_t x = 0; x < W; ++x) {
+                const size_t i = size_t(y) * W + x;
+                if (hi[i] < 0) continue;
+                const double di = L.Depth(rc.Position(i));
+                for (int dy = -1; dy <= 1; ++dy)
+                    for (int dx = -1; dx <= 1; ++dx) {
+                        const int64_t xx = int64_t(x) + dx, yy = int64_t(y) + dy;
+                        if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
+                        const size_t n = size_t(yy) * W + size_t(xx);
+                        if (hi[n] < 0 || Dot(rc.Normal(i), rc.Normal(n)) < 0.95) continue;
+                        const double dn = L.Depth(rc.Position(n));
+                        if (std::fabs(di - dn) > 0.05 * std::max(di, dn)) continue;
+                        smoothLo[i] = std::min(smoothLo[i], lo[n]);
+                        smoothHi[i] = std::max(smoothHi[i], hi[n]);
+                    }
+            }
     }
 };
 
@@ -112,8 +155,12 @@ PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect
     // 1. Depth bounds of the occluders between the light and this receiver.
     double d2lo = h.d2min, d2hi = h.d2max;
     bool occluderInRange = ctx.anyOccluder;
-    if (ctx.boundsMap) {
-        const double margin[2] = {PixelFrustumMargin(fp[0]), PixelFrustumMargin(fp[1])};
+    if (ctx.boundsMap && params.smoothBounds) {
+        occluderInRange = ctx.smoothHi[i] >= 0;
+        d2lo = ctx.smoothLo[i];
+        d2hi = ctx.smoothHi[i];
+    } else if (ctx.boundsMap) {
+        const double margin[2] = {params.frustumMargin * fp[0], params.frustumMargin * fp[1]};
         occluderInRange = ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
     }
     if (!occluderInRange) {
@@ -128,8 +175,8 @@ PixelResult ReconstructPixel(const PixelContext &ctx, const DetectParams &detect
         // The filter gathers rays that reach anywhere in its support: widen
         // the frustum to it and recompute (the range can only grow, so the
         // filter only narrows).
-        const double margin[2] = {std::max(PixelFrustumMargin(fp[0]), shape.halfWidth[0]),
-                                  std::max(PixelFrustumMargin(fp[1]), shape.halfWidth[1])};
+        const double margin[2] = {std::max(params.frustumMargin * fp[0], shape.halfWidth[0]),
+                                  std::max(params.frustumMargin * fp[1], shape.halfWidth[1])};
         ctx.boundsMap->Query(x0, d1, ownTol, margin, &d2lo, &d2hi);
         shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
     }

@@ -1,5 +1,5 @@
-// Per-receiver occluder depth bounds (formats/depthbounds.h): the frustum
-// test against brute force, the receiver's own surface, and that sample and
+// Per-receiver occluder depth bounds (formats/depthbounds.h): the map's
+// bounds equal brute force over the exact frustum test, the receiver's own surface, and that sample and
 // reconstruct see the same hits.
 #include <gtest/gtest.h>
 
@@ -24,17 +24,34 @@ Light TestLight() {
     return L;
 }
 
-// Inside the frustum from the light's bounding box to the receiver's box of
-// half-size margin: the cross-section at depth z is centred on x0 z / d1 with
-// half-size a (1 - z / d1) + margin z / d1.
-bool InFrustum(const OccluderHit &h, const double x0[2], double d1, const double margin[2], double a) {
-    const double t = h.depth / d1;
-    if (!(h.depth < d1)) return false;
-    return std::fabs(h.p0 - x0[0] * t) <= a * (1 - t) + margin[0] * t &&
-           std::fabs(h.p1 - x0[1] * t) <= a * (1 - t) + margin[1] * t;
+// Brute force over every hit with the exact test (HitInFrustum).
+bool BruteBounds(const Light &L, const std::vector<OccluderHit> &hits, const double x0[2], double d1, double tol,
+                 const double margin[2], double *lo, double *hi) {
+    *lo = INFINITY;
+    *hi = -INFINITY;
+    for (const OccluderHit &h : hits)
+        if (HitInFrustum(L, h, x0, d1, tol, margin)) *lo = std::min(*lo, double(h.depth)), *hi = std::max(*hi, double(h.depth));
+    return *hi >= *lo;
 }
 
-TEST(DepthBounds, ContainsEveryHitInTheFrustum) {
+// Inside the frustum from the light's bounding box to the receiver's box of
+// half-size margin: the cross-section at depth z is centred on x0 z / d1 with
+// half-size a (1 - z / d1) + margin z / d1 (the definition, written out).
+TEST(DepthBounds, HitInFrustumIsTheSectionTest) {
+    const Light L = TestLight();
+    const double x0[2] = {1, -0.5}, margin[2] = {0.25, 0.5}, d1 = 2;
+    // At depth 1 (t = 1/2) the section is centred on (0.5, -0.25) with
+    // half-sizes 0.375 and 0.5.
+    EXPECT_TRUE(HitInFrustum(L, {0.875f, -0.25f, 1.0f}, x0, d1, 1e-6, margin));  // on the edge
+    EXPECT_TRUE(HitInFrustum(L, {0.125f, -0.75f, 1.0f}, x0, d1, 1e-6, margin));  // on the opposite corner
+    EXPECT_FALSE(HitInFrustum(L, {std::nextafter(0.875f, 1.0f), -0.25f, 1.0f}, x0, d1, 1e-6, margin));
+    EXPECT_FALSE(HitInFrustum(L, {0.5f, std::nextafter(0.25f, 1.0f), 1.0f}, x0, d1, 1e-6, margin));
+    EXPECT_FALSE(HitInFrustum(L, {1.0f, -0.5f, 2.0f}, x0, d1, 1e-6, margin));  // on the receiver: its own surface
+    EXPECT_FALSE(HitInFrustum(L, {1.0f, -0.5f, 2.5f}, x0, d1, 1e-6, margin));  // behind it
+    EXPECT_FALSE(HitInFrustum(L, {0.5f, -0.25f, 1.0f}, x0, -1, 1e-6, margin));
+}
+
+TEST(DepthBounds, EqualsBruteForceOnEveryHitInTheFrustum) {
     const Light L = TestLight();
     std::mt19937 rng(4);
     std::uniform_real_distribution<double> u(-3, 3), z(1, 3);
@@ -43,17 +60,82 @@ TEST(DepthBounds, ContainsEveryHitInTheFrustum) {
     const DepthBoundsMap map(L, hits);
     for (int q = 0; q < 200; ++q) {
         const double x0[2] = {u(rng), u(rng)}, d1 = 3.5, margin[2] = {0.05, 0.05};
-        double lo = INFINITY, hi = -INFINITY;
-        for (const OccluderHit &h : hits)
-            if (InFrustum(h, x0, d1, margin, 0.5)) lo = std::min(lo, double(h.depth)), hi = std::max(hi, double(h.depth));
-        double a = 0, b = 0;
-        const bool found = map.Query(x0, d1, 1e-6, margin, &a, &b);
-        ASSERT_EQ(found, std::isfinite(lo)) << q;
-        if (!found) continue;
-        // The map tests cells, not hits: its range contains the exact one.
-        EXPECT_LE(a, lo);
-        EXPECT_GE(b, hi);
+        double lo, hi, a = 0, b = 0;
+        const bool exact = BruteBounds(L, hits, x0, d1, 1e-6, margin, &lo, &hi);
+        ASSERT_EQ(map.Query(x0, d1, 1e-6, margin, &a, &b), exact) << q;
+        if (!exact) continue;
+        EXPECT_EQ(a, lo) << q;
+        EXPECT_EQ(b, hi) << q;
     }
+}
+
+// Random hit sets of every size, clustered and spread, non-square lights,
+// margins from a fraction of a cell to the whole scene (cells wholly inside
+// the frustum), receivers in front of, among and behind the hits.
+TEST(DepthBounds, RandomHitSetsEqualBruteForce) {
+    std::mt19937 rng(17);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int set = 0; set < 60; ++set) {
+        Light L = TestLight();
+        L.halfExtent[0] = 0.1 + u(rng);
+        L.halfExtent[1] = 0.1 + u(rng);
+        const size_t n = set % 6 == 0 ? 1 : size_t(std::pow(10.0, 4 * u(rng)));
+        const double spread = 0.2 + 4 * u(rng), z0 = 0.5 + u(rng), dz = set % 5 == 0 ? 0 : 2 * u(rng);
+        std::vector<OccluderHit> hits;
+        for (size_t i = 0; i < n; ++i) {
+            const double c = set % 2 ? std::floor(u(rng) * 4) / 4 : 0;  // clusters
+            hits.push_back({float((u(rng) - 0.5) * spread + c), float((u(rng) - 0.5) * spread - c), float(z0 + dz * u(rng))});
+        }
+        const DepthBoundsMap map(L, hits);
+        for (int q = 0; q < 150; ++q) {
+            const double x0[2] = {(u(rng) - 0.5) * 2 * spread, (u(rng) - 0.5) * 2 * spread};
+            const double d1 = z0 + (dz + 1) * 1.5 * u(rng);
+            const double scale = std::pow(10.0, 3 * u(rng) - 2.5);
+            const double margin[2] = {scale * (0.5 + u(rng)), scale * (0.5 + u(rng))};
+            const double tol = q % 2 ? 1e-4 : 1e-6;
+            double lo, hi, a = 0, b = 0;
+            const bool exact = BruteBounds(L, hits, x0, d1, tol, margin, &lo, &hi);
+            ASSERT_EQ(map.Query(x0, d1, tol, margin, &a, &b), exact) << set << " " << q;
+            if (!exact) continue;
+            ASSERT_EQ(a, lo) << set << " " << q;
+            ASSERT_EQ(b, hi) << set << " " << q;
+        }
+    }
+}
+
+TEST(DepthBounds, EdgeCases) {
+    const Light L = TestLight();
+    const double x0[2] = {1, -0.5}, margin[2] = {0.25, 0.5};
+    double a = 0, b = 0;
+    EXPECT_FALSE(DepthBoundsMap(L, {}).Query(x0, 2.0, 1e-6, margin, &a, &b));  // no hits
+    // All hits behind the receiver, or on its own surface.
+    const DepthBoundsMap behind(L, {{1.0f, -0.5f, 2.0f}, {0.9f, -0.4f, 3.0f}, {1.0f, -0.5f, 2.5f}});
+    EXPECT_FALSE(behind.Query(x0, 2.0, 1e-6, margin, &a, &b));
+    EXPECT_FALSE(behind.Query(x0, 1.0, 1e-6, margin, &a, &b));
+    // A single hit: in, out by one float step, behind.
+    const DepthBoundsMap single(L, {{0.875f, -0.25f, 1.0f}});
+    ASSERT_TRUE(single.Query(x0, 2.0, 1e-6, margin, &a, &b));
+    EXPECT_EQ(a, 1.0);
+    EXPECT_EQ(b, 1.0);
+    const double narrower[2] = {0.25 * (1 - 1e-12), 0.5};
+    EXPECT_FALSE(single.Query(x0, 2.0, 1e-6, narrower, &a, &b));
+    EXPECT_FALSE(single.Query(x0, 1.0, 1e-6, margin, &a, &b));
+    // Hits exactly on the frustum's boundary count, one step outside do not,
+    // among others that fill their cells.
+    std::vector<OccluderHit> hits = {{0.875f, -0.25f, 1.0f},
+                                     {0.125f, -0.75f, 1.0f},
+                                     {std::nextafter(0.875f, 1.0f), -0.25f, 0.75f},
+                                     {0.5f, std::nextafter(0.25f, 1.0f), 1.25f}};
+    for (int i = 0; i < 64; ++i) hits.push_back({float(3 + i % 8), float(3 + i / 8), float(0.5 + i / 64.0)});
+    const DepthBoundsMap edge(L, hits);
+    ASSERT_TRUE(edge.Query(x0, 2.0, 1e-6, margin, &a, &b));
+    EXPECT_EQ(a, 1.0);
+    EXPECT_EQ(b, 1.0);
+    // The receiver's own depth: a hit at d1 (1 - tol) in float is its own surface.
+    const float own = float(2.0 * (1 - 1e-4));
+    const DepthBoundsMap near(L, {{1.0f, -0.5f, own}, {1.0f, -0.5f, std::nextafter(own, 0.0f)}});
+    ASSERT_TRUE(near.Query(x0, 2.0, 1e-4, margin, &a, &b));
+    EXPECT_EQ(b, double(std::nextafter(own, 0.0f)));
 }
 
 // Two occluder layers side by side: each receiver's bounds hold only the
