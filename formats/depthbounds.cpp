@@ -27,67 +27,15 @@ std::vector<OccluderHit> OccluderHits(const RayDatabase &db) {
     return hits;
 }
 
-namespace {
-
-// The frustum of one query, and the tests of a hit and of a box against it.
-struct Frustum {
-    double x0[2], d1, a[2], m[2];
-    float below;  // hits at or behind this depth are the receiver's own surface or behind it
-    Frustum(const Light &L, const double x0_[2], double d1_, double ownTolerance, const double margin[2]) {
-        for (int k = 0; k < 2; ++k) x0[k] = x0_[k], a[k] = L.halfExtent[k], m[k] = margin[k];
-        d1 = d1_;
-        below = float(d1_ * (1 - ownTolerance));
-    }
-    bool Contains(float p0, float p1, float d) const {
-        if (!(d < below)) return false;
-        const double t = double(d) / d1;
-        return std::fabs(p0 - x0[0] * t) <= a[0] * (1 - t) + m[0] * t &&
-               std::fabs(p1 - x0[1] * t) <= a[1] * (1 - t) + m[1] * t;
-    }
-    double Slack(int k, const double l[2], const double h[2]) const {
-        return 1e-9 * (std::fabs(x0[k]) + a[k] + m[k] + std::fabs(l[k]) + std::fabs(h[k]));
-    }
-    // False only if no point of the box [l, h] x [za, zb] lies in the
-    // frustum. The section edges are linear in t = z / d1, so per axis the
-    // depths where the section meets [l_k, h_k] form an interval; the box
-    // meets the frustum if these and [za, zb] share a depth (with a slack
-    // against rounding: a box this lets through is still tested hit by hit).
-    bool BoxMeets(const double l[2], const double h[2], double za, double zb) const {
-        double tlo = za / d1, thi = zb / d1;
-        for (int k = 0; k < 2; ++k) {
-            const double eps = Slack(k, l, h);
-            // lower edge -a + t A <= h, upper edge a + t B >= l
-            const double A = x0[k] + a[k] - m[k], B = x0[k] - a[k] + m[k];
-            const double r1 = h[k] + a[k] + eps, r2 = l[k] - a[k] - eps;
-            if (A > 0) thi = std::min(thi, r1 / A);
-            else if (A < 0) tlo = std::max(tlo, r1 / A);
-            else if (r1 < 0) return false;
-            if (B > 0) tlo = std::max(tlo, r2 / B);
-            else if (B < 0) thi = std::min(thi, r2 / B);
-            else if (r2 > 0) return false;
-        }
-        return tlo <= thi * (1 + 1e-12) + 1e-12;
-    }
-    // True only if every point of the box lies in the frustum, with a slack
-    // the other way (linear edges: the two end sections decide).
-    bool BoxInside(const double l[2], const double h[2], double za, double zb) const {
-        if (!(zb < below)) return false;
-        for (double z : {za, zb}) {
-            const double t = z / d1;
-            for (int k = 0; k < 2; ++k) {
-                const double eps = Slack(k, l, h), c = x0[k] * t, r = a[k] * (1 - t) + m[k] * t;
-                if (!(l[k] >= c - r + eps && h[k] <= c + r - eps)) return false;
-            }
-        }
-        return true;
-    }
-};
-
-}  // namespace
-
 bool HitInFrustum(const Light &light, const OccluderHit &hit, const double x0[2], double d1, double ownTolerance,
                   const double margin[2]) {
-    return d1 > 0 && Frustum(light, x0, d1, ownTolerance, margin).Contains(hit.p0, hit.p1, hit.depth);
+    if (!(d1 > 0) || !(hit.depth < float(d1 * (1 - ownTolerance)))) return false;
+    const double t = double(hit.depth) / d1;
+    for (int k = 0; k < 2; ++k) {
+        const double p = k == 0 ? hit.p0 : hit.p1;
+        if (!(std::fabs(p - x0[k] * t) <= light.halfExtent[k] * (1 - t) + margin[k] * t)) return false;
+    }
+    return true;
 }
 
 DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit> &hits) : light_(light) {
@@ -107,14 +55,13 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
         globalMin_ = std::min(globalMin_, double(p.depth));
         globalMax_ = std::max(globalMax_, double(p.depth));
     }
-    // About 16 hits per cell (faster than 4 or 8, docs/DEPTHBOUNDS.md), at
-    // most 1024 cells per side.
-    const double cells = std::max(1.0, hits.size() / 16.0);
+    // About 8 hits per cell, at most 256 cells per side.
+    const double cells = std::max(1.0, hits.size() / 8.0);
     const double span0 = std::max(hi[0] - lo_[0], 1e-9), span1 = std::max(hi[1] - lo_[1], 1e-9);
     const double side = std::sqrt(span0 * span1 / cells);
     for (int k = 0; k < 2; ++k) {
         const double span = k == 0 ? span0 : span1;
-        n_[k] = uint32_t(std::clamp(std::ceil(span / side), 1.0, 1024.0));
+        n_[k] = uint32_t(std::clamp(std::ceil(span / side), 1.0, 256.0));
         cell_[k] = span / n_[k] * (1 + 1e-9);
     }
     auto cellOf = [&](const OccluderHit &p) {
@@ -126,11 +73,9 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
     for (const OccluderHit &p : hits) ++start_[cellOf(p) + 1];
     for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
     std::vector<uint32_t> fill(start_.begin(), start_.end() - 1);
-    hits_.resize(hits.size());
-    for (const OccluderHit &p : hits) hits_[fill[cellOf(p)]++] = p;
-    for (size_t c = 0; c + 1 < start_.size(); ++c)
-        std::sort(hits_.begin() + start_[c], hits_.begin() + start_[c + 1],
-                  [](const OccluderHit &x, const OccluderHit &y) { return x.depth < y.depth; });
+    depth_.resize(hits.size());
+    for (const OccluderHit &p : hits) depth_[fill[cellOf(p)]++] = p.depth;
+    for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
 }
 
 double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
@@ -139,21 +84,24 @@ double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
 
 bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
                            double *d2min, double *d2max) const {
-    if (hits_.empty() || !(d1 > 0)) return false;
-    const Frustum f(light_, x0, d1, ownTolerance, margin);
-    const double zLo = globalMin_, zHi = std::min(globalMax_, double(f.below));
-    if (!(zHi >= zLo)) return false;
-    // The cells under the frustum's part in the hits' depth range: the box
-    // of its end sections (light centre at lateral 0).
+    if (depth_.empty() || !(d1 > 0)) return false;
+    const float below = float(d1 * (1 - ownTolerance));
+    // Frustum cross-section at depth z: centred on x0 z / d1, half-size
+    // a (1 - z/d1) + margin z / d1 (light centre at lateral 0).
+    auto box = [&](double z, int k, double *blo, double *bhi) {
+        const double t = std::clamp(z / d1, 0.0, 1.0);
+        const double c = x0[k] * t, r = light_.halfExtent[k] * (1 - t) + margin[k] * t;
+        *blo = c - r;
+        *bhi = c + r;
+    };
+    const double zLo = globalMin_, zHi = std::min(globalMax_, d1);
+    if (zHi < zLo) return false;
     uint32_t cLo[2], cHi[2];
     for (int k = 0; k < 2; ++k) {
-        double l = INFINITY, u = -INFINITY;
-        for (double z : {zLo, zHi}) {
-            const double t = z / d1, c = x0[k] * t, r = f.a[k] * (1 - t) + f.m[k] * t;
-            l = std::min(l, c - r);
-            u = std::max(u, c + r);
-        }
-        l = (l - lo_[k]) / cell_[k], u = (u - lo_[k]) / cell_[k];
+        double a0, a1, b0, b1;
+        box(zLo, k, &a0, &a1);
+        box(zHi, k, &b0, &b1);
+        const double l = (std::min(a0, b0) - lo_[k]) / cell_[k], u = (std::max(a1, b1) - lo_[k]) / cell_[k];
         if (u < 0 || l >= n_[k]) return false;
         cLo[k] = uint32_t(std::max(l, 0.0));
         cHi[k] = uint32_t(std::min(u, double(n_[k] - 1)));
@@ -162,43 +110,27 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
     for (uint32_t c1 = cLo[1]; c1 <= cHi[1]; ++c1)
         for (uint32_t c0 = cLo[0]; c0 <= cHi[0]; ++c0) {
             const uint32_t c = c1 * n_[0] + c0;
-            const OccluderHit *first = hits_.data() + start_[c], *last = hits_.data() + start_[c + 1];
-            if (first == last || !(first->depth < f.below)) continue;
+            const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
+            if (first == last || *first >= below) continue;
             // A cell whose depths lie within the bounds found so far cannot
-            // change them: skip it before any test.
-            if (first->depth >= mn && (last - 1)->depth <= mx) continue;
-            const OccluderHit *end =
-                (last - 1)->depth < f.below
-                    ? last
-                    : std::lower_bound(first, last, f.below, [](const OccluderHit &h, float z) { return h.depth < z; });
-            const double a = first->depth, b = (end - 1)->depth;  // the cell's hits in front of the receiver
+            // change them: skip it before the search and the frustum test.
+            if (*first >= mn && *(last - 1) <= mx) continue;
+            const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+            const double a = *first, b = *(end - 1);  // the cell's hits in front of the receiver
             if (a >= mn && b <= mx) continue;
-            const double cl[2] = {lo_[0] + c0 * cell_[0], lo_[1] + c1 * cell_[1]};
-            const double ch[2] = {cl[0] + cell_[0], cl[1] + cell_[1]};
-            if (!f.BoxMeets(cl, ch, a, b)) continue;
-            if (f.BoxInside(cl, ch, a, b)) {  // every hit counts: the cell's range whole
-                mn = std::min(mn, a);
-                mx = std::max(mx, b);
-                continue;
+            // The cell must meet the frustum somewhere in its depth range
+            // [a, b]: test against the bounding box of the sections at a and b.
+            bool meets = true;
+            for (int k = 0; k < 2 && meets; ++k) {
+                double a0, a1, b0, b1;
+                box(a, k, &a0, &a1);
+                box(b, k, &b0, &b1);
+                const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
+                meets = cellHi >= std::min(a0, b0) && cellLo <= std::max(a1, b1);
             }
-            // Hit by hit: from the front for a new minimum, from the back for
-            // a new maximum, each scan ending at its first hit inside or at
-            // the bound found so far.
-            const OccluderHit *h = first;
-            for (; h != end && h->depth < mn; ++h)
-                if (f.Contains(h->p0, h->p1, h->depth)) {
-                    mn = h->depth;
-                    mx = std::max(mx, mn);
-                    break;
-                }
-            if (h == end) continue;  // no hit of the cell inside: none for the maximum either
-            for (const OccluderHit *g = end; g != first && (g - 1)->depth > mx;) {
-                --g;
-                if (f.Contains(g->p0, g->p1, g->depth)) {
-                    mx = g->depth;
-                    break;
-                }
-            }
+            if (!meets) continue;
+            mn = std::min(mn, a);
+            mx = std::max(mx, b);
         }
     if (!(mx >= mn)) return false;
     *d2min = mn;

@@ -1,12 +1,13 @@
 // Depth bounds [d2min, d2max] of the occluders that matter to one receiver
 // (METHOD.md section 6): the occluder hit points of the rays traced so far
 // that lie inside the frustum from the light to the receiver's footprint.
-// A uniform grid over the hits' lateral positions, each cell holding its hits
-// sorted by depth; a query tests hits, not cells, so its bounds are exact
-// (docs/DEPTHBOUNDS.md: the measured candidates, CGAL's and FLANN's
-// kd-trees among them, and why this grid won). Shared by sample (which
-// receivers are in the near field and need rays of their own) and
-// reconstruct (the filter's wedge), so both agree.
+// A uniform grid over the hits' lateral positions, each cell holding its hit
+// depths sorted, so a query takes the hits below the receiver's own depth;
+// it tests cells, not hits, so its bounds contain the exact ones
+// (docs/DEPTHBOUNDS.md: the measured candidates, an exact grid and CGAL's
+// and FLANN's kd-trees among them, and why this grid stays). Shared by
+// sample (which receivers are in the near field and need rays of their own)
+// and reconstruct (the filter's wedge), so both agree.
 #pragma once
 
 #include <cstdint>
@@ -42,19 +43,20 @@ class DepthBoundsMap {
     DepthBoundsMap(const Light &light, const std::vector<OccluderHit> &hits);
     // margin: half-size of the receiver end of the frustum along each light
     // axis (the pixel footprint, or the filter's support). Returns false if
-    // no hit lies in the frustum (HitInFrustum); else the least and greatest
-    // depth of the hits in it, exactly.
+    // no hit lies in the frustum in front of the receiver; else bounds that
+    // contain the depths of every hit that passes HitInFrustum (conservative:
+    // a cell that meets the frustum counts whole).
     bool Query(const double x0[2], double d1, double ownTolerance, const double margin[2], double *d2min,
                double *d2max) const;
-    size_t HitCount() const { return hits_.size(); }
+    size_t HitCount() const { return depth_.size(); }
 
   private:
     Light light_;
     double lo_[2] = {0, 0}, cell_[2] = {1, 1};
     uint32_t n_[2] = {1, 1};
     double globalMin_ = -1, globalMax_ = -1;
-    std::vector<uint32_t> start_;    // CSR: hits of cell c are [start_[c], start_[c+1])
-    std::vector<OccluderHit> hits_;  // sorted by depth within each cell
+    std::vector<uint32_t> start_;  // CSR: hits of cell c are [start_[c], start_[c+1])
+    std::vector<float> depth_;     // sorted within each cell
 };
 
 // Hits within this relative distance in front of the receiver's depth are

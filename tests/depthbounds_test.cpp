@@ -1,5 +1,5 @@
 // Per-receiver occluder depth bounds (formats/depthbounds.h): the map's
-// bounds equal brute force over the exact frustum test, the receiver's own surface, and that sample and
+// bounds contain brute force's over the exact frustum test, the receiver's own surface, and that sample and
 // reconstruct see the same hits.
 #include <gtest/gtest.h>
 
@@ -51,7 +51,17 @@ TEST(DepthBounds, HitInFrustumIsTheSectionTest) {
     EXPECT_FALSE(HitInFrustum(L, {0.5f, -0.25f, 1.0f}, x0, -1, 1e-6, margin));
 }
 
-TEST(DepthBounds, EqualsBruteForceOnEveryHitInTheFrustum) {
+// The map's bounds against brute force: found wherever a hit is in the
+// frustum, and containing every such hit's depth (the map tests cells, not
+// hits, so it may be wider, never narrower).
+::testing::AssertionResult Conservative(bool found, double a, double b, bool exact, double lo, double hi) {
+    if (exact && !found) return ::testing::AssertionFailure() << "missed hits in [" << lo << ", " << hi << "]";
+    if (exact && !(a <= lo && b >= hi))
+        return ::testing::AssertionFailure() << "[" << a << ", " << b << "] narrower than [" << lo << ", " << hi << "]";
+    return ::testing::AssertionSuccess();
+}
+
+TEST(DepthBounds, ContainsEveryHitInTheFrustum) {
     const Light L = TestLight();
     std::mt19937 rng(4);
     std::uniform_real_distribution<double> u(-3, 3), z(1, 3);
@@ -62,17 +72,15 @@ TEST(DepthBounds, EqualsBruteForceOnEveryHitInTheFrustum) {
         const double x0[2] = {u(rng), u(rng)}, d1 = 3.5, margin[2] = {0.05, 0.05};
         double lo, hi, a = 0, b = 0;
         const bool exact = BruteBounds(L, hits, x0, d1, 1e-6, margin, &lo, &hi);
-        ASSERT_EQ(map.Query(x0, d1, 1e-6, margin, &a, &b), exact) << q;
-        if (!exact) continue;
-        EXPECT_EQ(a, lo) << q;
-        EXPECT_EQ(b, hi) << q;
+        const bool found = map.Query(x0, d1, 1e-6, margin, &a, &b);
+        EXPECT_TRUE(Conservative(found, a, b, exact, lo, hi)) << q;
     }
 }
 
 // Random hit sets of every size, clustered and spread, non-square lights,
 // margins from a fraction of a cell to the whole scene (cells wholly inside
 // the frustum), receivers in front of, among and behind the hits.
-TEST(DepthBounds, RandomHitSetsEqualBruteForce) {
+TEST(DepthBounds, RandomHitSetsAreConservative) {
     std::mt19937 rng(17);
     std::uniform_real_distribution<double> u(0, 1);
     for (int set = 0; set < 60; ++set) {
@@ -95,10 +103,12 @@ TEST(DepthBounds, RandomHitSetsEqualBruteForce) {
             const double tol = q % 2 ? 1e-4 : 1e-6;
             double lo, hi, a = 0, b = 0;
             const bool exact = BruteBounds(L, hits, x0, d1, tol, margin, &lo, &hi);
-            ASSERT_EQ(map.Query(x0, d1, tol, margin, &a, &b), exact) << set << " " << q;
-            if (!exact) continue;
-            ASSERT_EQ(a, lo) << set << " " << q;
-            ASSERT_EQ(b, hi) << set << " " << q;
+            const bool found = map.Query(x0, d1, tol, margin, &a, &b);
+            ASSERT_TRUE(Conservative(found, a, b, exact, lo, hi)) << set << " " << q;
+            // The cell test's slack lies within the hits' depth range.
+            if (found) {
+                ASSERT_TRUE(a >= z0 - 1e-6 && b <= z0 + dz + 1e-6) << set << " " << q;
+            }
         }
     }
 }
@@ -117,11 +127,9 @@ TEST(DepthBounds, EdgeCases) {
     ASSERT_TRUE(single.Query(x0, 2.0, 1e-6, margin, &a, &b));
     EXPECT_EQ(a, 1.0);
     EXPECT_EQ(b, 1.0);
-    const double narrower[2] = {0.25 * (1 - 1e-12), 0.5};
-    EXPECT_FALSE(single.Query(x0, 2.0, 1e-6, narrower, &a, &b));
-    EXPECT_FALSE(single.Query(x0, 1.0, 1e-6, margin, &a, &b));
-    // Hits exactly on the frustum's boundary count, one step outside do not,
-    // among others that fill their cells.
+    EXPECT_FALSE(single.Query(x0, 1.0, 1e-6, margin, &a, &b));  // the hit is the receiver's own surface
+    // Hits exactly on the frustum's boundary count (one step outside, the
+    // cell test may count them too), among others that fill their cells.
     std::vector<OccluderHit> hits = {{0.875f, -0.25f, 1.0f},
                                      {0.125f, -0.75f, 1.0f},
                                      {std::nextafter(0.875f, 1.0f), -0.25f, 0.75f},
@@ -129,8 +137,10 @@ TEST(DepthBounds, EdgeCases) {
     for (int i = 0; i < 64; ++i) hits.push_back({float(3 + i % 8), float(3 + i / 8), float(0.5 + i / 64.0)});
     const DepthBoundsMap edge(L, hits);
     ASSERT_TRUE(edge.Query(x0, 2.0, 1e-6, margin, &a, &b));
-    EXPECT_EQ(a, 1.0);
-    EXPECT_EQ(b, 1.0);
+    EXPECT_LE(a, 1.0);
+    EXPECT_GE(b, 1.0);
+    EXPECT_GE(a, 0.75);
+    EXPECT_LE(b, 1.25);
     // The receiver's own depth: a hit at d1 (1 - tol) in float is its own surface.
     const float own = float(2.0 * (1 - 1e-4));
     const DepthBoundsMap near(L, {{1.0f, -0.5f, own}, {1.0f, -0.5f, std::nextafter(own, 0.0f)}});
