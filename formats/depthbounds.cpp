@@ -76,6 +76,23 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
     depth_.resize(hits.size());
     for (const OccluderHit &p : hits) depth_[fill[cellOf(p)]++] = p.depth;
     for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
+    const size_t cellCount = size_t(n_[0]) * n_[1];
+    cellMin_.assign(cellCount, INFINITY);
+    cellMax_.assign(cellCount, -INFINITY);
+    blocks_[0] = (n_[0] + kBlock - 1) / kBlock;
+    blocks_[1] = (n_[1] + kBlock - 1) / kBlock;
+    blockMin_.assign(size_t(blocks_[0]) * blocks_[1], INFINITY);
+    blockMax_.assign(size_t(blocks_[0]) * blocks_[1], -INFINITY);
+    for (uint32_t c1 = 0; c1 < n_[1]; ++c1)
+        for (uint32_t c0 = 0; c0 < n_[0]; ++c0) {
+            const size_t c = size_t(c1) * n_[0] + c0;
+            if (start_[c] == start_[c + 1]) continue;
+            cellMin_[c] = depth_[start_[c]];
+            cellMax_[c] = depth_[start_[c + 1] - 1];
+            const size_t b = size_t(c1 / kBlock) * blocks_[0] + c0 / kBlock;
+            blockMin_[b] = std::min(blockMin_[b], cellMin_[c]);
+            blockMax_[b] = std::max(blockMax_[b], cellMax_[c]);
+        }
 }
 
 double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
@@ -107,30 +124,39 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
         cHi[k] = uint32_t(std::min(u, double(n_[k] - 1)));
     }
     double mn = INFINITY, mx = -INFINITY;
-    for (uint32_t c1 = cLo[1]; c1 <= cHi[1]; ++c1)
-        for (uint32_t c0 = cLo[0]; c0 <= cHi[0]; ++c0) {
-            const uint32_t c = c1 * n_[0] + c0;
-            const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
-            if (first == last || *first >= below) continue;
-            // A cell whose depths lie within the bounds found so far cannot
-            // change them: skip it before the search and the frustum test.
-            if (*first >= mn && *(last - 1) <= mx) continue;
-            const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
-            const double a = *first, b = *(end - 1);  // the cell's hits in front of the receiver
-            if (a >= mn && b <= mx) continue;
-            // The cell must meet the frustum somewhere in its depth range
-            // [a, b]: test against the bounding box of the sections at a and b.
-            bool meets = true;
-            for (int k = 0; k < 2 && meets; ++k) {
-                double a0, a1, b0, b1;
-                box(a, k, &a0, &a1);
-                box(b, k, &b0, &b1);
-                const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
-                meets = cellHi >= std::min(a0, b0) && cellLo <= std::max(a1, b1);
-            }
-            if (!meets) continue;
-            mn = std::min(mn, a);
-            mx = std::max(mx, b);
+    for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
+        for (uint32_t b0 = cLo[0] / kBlock; b0 <= cHi[0] / kBlock; ++b0) {
+            const size_t b = size_t(b1) * blocks_[0] + b0;
+            // Empty, wholly behind the receiver, or within the bounds so far.
+            if (blockMin_[b] >= below || (blockMin_[b] >= mn && blockMax_[b] <= mx)) continue;
+            const uint32_t y0 = std::max(cLo[1], b1 * kBlock), y1 = std::min(cHi[1], b1 * kBlock + kBlock - 1);
+            const uint32_t x0c = std::max(cLo[0], b0 * kBlock), x1c = std::min(cHi[0], b0 * kBlock + kBlock - 1);
+            for (uint32_t c1 = y0; c1 <= y1; ++c1)
+                for (uint32_t c0 = x0c; c0 <= x1c; ++c0) {
+                    const uint32_t c = c1 * n_[0] + c0;
+                    // A cell whose depths lie within the bounds found so far
+                    // cannot change them: skip it before the search and the
+                    // frustum test (empty cells have min +inf).
+                    if (cellMin_[c] >= below || (cellMin_[c] >= mn && cellMax_[c] <= mx)) continue;
+                    const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
+                    const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+                    const double a = *first, bz = *(end - 1);  // the cell's hits in front of the receiver
+                    if (a >= mn && bz <= mx) continue;
+                    // The cell must meet the frustum somewhere in its depth
+                    // range [a, bz]: test against the bounding box of the
+                    // sections at a and bz.
+                    bool meets = true;
+                    for (int k = 0; k < 2 && meets; ++k) {
+                        double a0, a1, e0, e1;
+                        box(a, k, &a0, &a1);
+                        box(bz, k, &e0, &e1);
+                        const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
+                        meets = cellHi >= std::min(a0, e0) && cellLo <= std::max(a1, e1);
+                    }
+                    if (!meets) continue;
+                    mn = std::min(mn, a);
+                    mx = std::max(mx, bz);
+                }
         }
     if (!(mx >= mn)) return false;
     *d2min = mn;

@@ -57,6 +57,13 @@ class DepthBoundsMap {
     double globalMin_ = -1, globalMax_ = -1;
     std::vector<uint32_t> start_;  // CSR: hits of cell c are [start_[c], start_[c+1])
     std::vector<float> depth_;     // sorted within each cell
+    // Each cell's least and greatest depth (+inf, -inf if empty), and the
+    // same over blocks of kBlock x kBlock cells: a query skips a block or a
+    // cell whose depths lie within the bounds found so far, or behind the
+    // receiver, reading two contiguous floats.
+    static constexpr uint32_t kBlock = 4;
+    uint32_t blocks_[2] = {1, 1};
+    std::vector<float> cellMin_, cellMax_, blockMin_, blockMax_;
 };
 
 // Hits within this relative distance in front of the receiver's depth are
