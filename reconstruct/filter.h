@@ -24,6 +24,9 @@ struct FilterParams {
     // beyond it a uniform random subset (RecordRank). Keeps the cost per
     // pixel bounded as filters widen with the image's resolution.
     uint64_t maxCandidates = 4096;
+    // Fewest samples a filter may hold: below, it is widened (the bandlimit
+    // halved, up to three times). 0: never.
+    uint64_t minSamples = 32;
     // Pixels per side of the tiles that gather their candidates together.
     uint32_t tileSize = 8;
     // Divide each sample's weight by the light coverage of its sheared light

@@ -45,6 +45,10 @@ int main(int argc, char **argv) {
                    "Cap on the database samples a tile of filters evaluates; wider filters use a uniform "
                    "random subset of this size (0 = all; cost per pixel grows with the filter's area)")
         ->capture_default_str();
+    app.add_option("--min-samples", params.minSamples,
+                   "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4, 1/8 of "
+                   "the bandlimit until it has them (diag.widened: the factor; 0 = never)")
+        ->capture_default_str();
     app.add_option("--tile", params.tileSize, "Pixels per side of the tiles that gather their samples together")
         ->capture_default_str()
         ->check(CLI::Range(1, 64));
@@ -128,6 +132,7 @@ int main(int argc, char **argv) {
         img.channels["diag.own"] = std::move(r.own);
         img.channels["diag.suspect"] = std::move(r.suspect);
         img.channels["diag.routed"] = std::move(r.routed);
+        img.channels["diag.widened"] = std::move(r.widened);
         WriteExr(outPath, img, &db->Header().light);
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
         if (!quiet) {

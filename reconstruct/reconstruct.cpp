@@ -110,6 +110,7 @@ struct PixelResult {
     PixelKind kind = PixelKind::Lit;
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
+    float widened = 1;  // factor the bandlimit was divided by (MinSamples)
     double ownV = -1;  // filtered pixels with enough rays of their own: their Monte Carlo estimate
 };
 
@@ -140,6 +141,7 @@ struct PixelPlan {
     PixelResult r;
     bool done = false;  // r is final: unlit, or no occluder in the frustum
     FilterQuery q;
+    double footprint[2] = {0, 0}, d2min = 0;  // to recompute the filter (MinSamples)
 };
 
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
@@ -196,6 +198,9 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     r.d2max = float(d2hi);
     r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
     q.d2max = d2hi;
+    plan.footprint[0] = fp[0];
+    plan.footprint[1] = fp[1];
+    plan.d2min = d2lo;
     q.shape = shape;
     return plan;
 }
@@ -306,8 +311,39 @@ struct TileGather {
             double v = 0;
             have[m] = EvaluateFilter(ctx.gather, buffer, plans[m].q, keep[m], ctx.params, &v, &stats[m]);
             V[m] = v;
+            if (stats[m].inside < ctx.params.minSamples) Widen(m);
         }
     }
+
+    // A filter with fewer than FilterParams::minSamples samples (a wide
+    // wedge makes it narrower than the sample spacing: a few samples, each
+    // all or nothing) is recomputed at half, a quarter, an eighth of the
+    // light bandlimit, until it holds enough: more blur, far less noise.
+    void Widen(uint32_t m) {
+        PixelPlan &p = plans[m];
+        FilterParams wide = ctx.params;
+        for (double factor : {2.0, 4.0, 8.0}) {
+            wide.bandlimit = ctx.params.bandlimit / factor;
+            FilterQuery q = p.q;
+            q.shape = ComputeFilterShape(q.d1, p.footprint, p.d2min, q.d2max, ctx.db.Header().light, wide);
+            const VisitRanges r = ComputeVisitRanges(ctx.db, q);
+            const double k = KeepFraction(VisitRecordCount(ctx.db, r), ctx.params.maxCandidates);
+            CollectCandidates(ctx.gather, r, nullptr, &wideBuffer);
+            read += wideBuffer.read;
+            GatherStats st;
+            double v = 0;
+            const bool ok = EvaluateFilter(ctx.gather, wideBuffer, q, k, wide, &v, &st);
+            stats[m].visited += st.visited;
+            if (!ok || st.inside <= stats[m].inside) continue;
+            stats[m].inside = st.inside;
+            have[m] = true;
+            V[m] = v;
+            p.r.primalScale = float(std::min(q.shape.primalScale[0], q.shape.primalScale[1]));
+            p.r.widened = float(factor);
+            if (st.inside >= ctx.params.minSamples) break;
+        }
+    }
+    CandidateBuffer wideBuffer;
 };
 
 }  // namespace
@@ -367,6 +403,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     for (auto *c : {&out.V, &out.R, &out.G, &out.B, &out.A, &out.samples, &out.visited, &out.primalScale, &out.d2min,
                     &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
         c->assign(n, 0.0f);
+    out.widened.assign(n, 1.0f);
     std::vector<double> ownV(n, -1.0);
     std::vector<uint8_t> filtered(n, 0);
     const PixelContext ctx(db, rc, params);
@@ -425,6 +462,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     out.d2max[i] = r.d2max;
                     out.blend[i] = r.blend;
                     out.own[i] = r.own;
+                    out.widened[i] = r.widened;
                     ownV[i] = r.ownV;
                     filtered[i] = r.kind == PixelKind::Filtered;
                     if (r.kind == PixelKind::Unlit) continue;

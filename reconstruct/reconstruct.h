@@ -39,6 +39,9 @@ struct ReconstructOutput {
     // Failure detection: 1 where the pixel is suspect, and where its own
     // Monte Carlo estimate replaced the filter.
     std::vector<float> suspect, routed;
+    // The factor each pixel's light bandlimit was divided by to reach
+    // FilterParams::minSamples (1: not widened).
+    std::vector<float> widened;
 };
 
 // Fails if the database and the receivers do not describe the same image

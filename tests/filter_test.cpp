@@ -303,6 +303,35 @@ TEST(FilterTiles, CappedRecordsStayAccurate) {
     EXPECT_LT(half.ours.rmse, 0.035);
 }
 
+// Occluders spread over a wide depth band make the wedge wide and the
+// filter narrow: a few samples each, each all or nothing. Widening those
+// filters (a lower bandlimit where the samples cannot support it) trades
+// that noise for blur.
+TEST(FilterTiles, FewSampleFiltersAreWidened) {
+    Flatland f(LightShape::Rectangle, LightProfile::Gaussian);
+    AddRandomSegments(f, 60, 0.4, 3.6, 5);
+    FilterParams narrow, widened;
+    narrow.localBounds = widened.localBounds = false;
+    narrow.minSamples = 0;
+    widened.minSamples = 32;
+    Result a = RunFlatland(f, 0.25, narrow);
+    Result b = RunFlatland(f, 0.25, widened);
+    auto db = MakeDatabase(f.Sparse(0.25, 7));
+    Receivers rc = f.MakeReceivers();
+    ReconstructOutput out = Reconstruct(*db, rc, widened, DetectParams(), nullptr);
+    size_t wide = 0;
+    for (size_t i = 0; i < out.widened.size(); ++i) {
+        if (out.widened[i] > 1) ++wide;
+        EXPECT_TRUE(out.widened[i] == 1 || out.widened[i] == 2 || out.widened[i] == 4 || out.widened[i] == 8);
+    }
+    printf("wide wedge: rmse %.4f (%.1f samples per filter) -> %.4f (%.1f) with %zu of %zu filters widened\n",
+           a.ours.rmse, double(a.stats.inside) / a.stats.filtered, b.ours.rmse,
+           double(b.stats.inside) / b.stats.filtered, wide, out.widened.size());
+    EXPECT_GT(wide, 0u);
+    EXPECT_GT(b.stats.inside, a.stats.inside);
+    EXPECT_LT(b.ours.rmse, a.ours.rmse);
+}
+
 TEST(FilterFlatland, DISABLED_BandlimitScan) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian})
         for (bool local : {false, true})
