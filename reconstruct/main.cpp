@@ -20,9 +20,9 @@ int main(int argc, char **argv) {
         "and the occluder depth range [d2min, d2max], gathers the ray database samples\n"
         "inside it and writes the visible light fraction V, the shaded diffuse image\n"
         "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
-        "(samples in the filter, records visited, primalScale, d2min, d2max, blend\n"
+        "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
         "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
-        "the failure detection) as OpenEXR.",
+        "the failure detection, bandlimit widening) as OpenEXR.",
         "reconstruct"};
     std::string dbPath, rcPath, outPath;
     FilterParams params;
@@ -42,12 +42,13 @@ int main(int argc, char **argv) {
     app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
         ->capture_default_str();
     app.add_option("--max-candidates", params.maxCandidates,
-                   "Cap on the database samples a tile of filters evaluates; wider filters use a uniform "
-                   "random subset of this size (0 = all; cost per pixel grows with the filter's area)")
+                   "Cap on the database records one filter draws from: a filter whose cells hold more\n"
+                   "uses a uniform random subset of this size (0 = all; the cost per pixel then grows\n"
+                   "with the filter's area, i.e. with the square of the resolution)")
         ->capture_default_str();
     app.add_option("--min-samples", params.minSamples,
-                   "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4, 1/8 of "
-                   "the bandlimit until it has them (diag.widened: the factor; 0 = never)")
+                   "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4,\n"
+                   "1/8 of the bandlimit until it has them (diag.widened: the factor; 0 = never)")
         ->capture_default_str();
     app.add_option("--tile", params.tileSize, "Pixels per side of the tiles that gather their samples together")
         ->capture_default_str()
