@@ -180,15 +180,25 @@ uint64_t VisitCellCount(const VisitRanges &r, const RayDbHeader &h) {
     return span[0] * span[1];
 }
 
-uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r) {
+namespace {
+// Calls visit(begin, end) for each contiguous run of records the ranges
+// cover: per light cell and v2 cell, the v1 cells lo..hi (v1 is fastest in
+// the database's cell order).
+template <typename Visit>
+void ForEachRun(const RayDatabase &db, const VisitRanges &r, Visit &&visit) {
     const RayDbHeader &h = db.Header();
-    uint64_t total = 0;
     for (uint32_t l2 = 0; l2 < h.lightN2; ++l2)
         for (uint32_t l1 = 0; l1 < h.lightN1; ++l1) {
             if (!r.any[0][l1] || !r.any[1][l2]) continue;
             for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
-                total += db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)) - db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2));
+                visit(db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2)), db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)));
         }
+}
+}  // namespace
+
+uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r) {
+    uint64_t total = 0;
+    ForEachRun(db, r, [&](uint64_t b, uint64_t e) { total += e - b; });
     return total;
 }
 
@@ -234,27 +244,29 @@ void MergeTileBounds(TileBounds *into, const TileBounds &b) {
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
                        CandidateBuffer *out) {
     const RayDatabase &db = ctx.db;
-    const RayDbHeader &h = db.Header();
-    const uint32_t m[2] = {h.lightN1, h.lightN2};
-    auto runs = [&](auto &&visit) {
-        for (uint32_t l2 = 0; l2 < m[1]; ++l2)
-            for (uint32_t l1 = 0; l1 < m[0]; ++l1) {
-                if (!r.any[0][l1] || !r.any[1][l2]) continue;
-                for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
-                    visit(db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2)), db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)));
-            }
-    };
     const uint64_t total = VisitRecordCount(db, r);
     out->read = total;
-    // Pass 1: the records that pass, unsorted, into scratch (8 arrays).
-    constexpr int kArrays = 8;
+    // Only a tile where some filter keeps a subset needs its candidates in
+    // rank order (and a caller without tile bounds, whose keep is unknown
+    // here); otherwise pass 1 writes the buffer itself and every filter
+    // reads all of it.
+    const bool sortByRank = !bounds || bounds->keep < 1;
     const size_t capacity = size_t(total);
-    if (out->scratch.size() < capacity * kArrays) out->scratch.resize(capacity * kArrays);
-    if (out->bucket.size() < capacity) out->bucket.resize(capacity);
-    float *t = out->scratch.data();
-    float *tv1 = t, *tv2 = t + capacity, *ty1 = t + 2 * capacity, *ty2 = t + 3 * capacity, *td1 = t + 4 * capacity,
-          *td2 = t + 5 * capacity, *tw = t + 6 * capacity, *trank = t + 7 * capacity;
-    uint8_t *bucket = out->bucket.data();
+    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
+        if (a->size() < capacity) a->resize(capacity);
+    // Pass 1: the records that pass, in database order, into the buffer or
+    // (to be sorted) into scratch.
+    constexpr int kArrays = 8;
+    float *tv1 = out->v1.data(), *tv2 = out->v2.data(), *ty1 = out->y1.data(), *ty2 = out->y2.data(),
+          *td1 = out->d1.data(), *td2 = out->d2.data(), *tw = out->w.data(), *trank = out->rank.data();
+    if (sortByRank) {
+        if (out->scratch.size() < capacity * kArrays) out->scratch.resize(capacity * kArrays);
+        if (out->bucket.size() < capacity) out->bucket.resize(capacity);
+        float *t = out->scratch.data();
+        tv1 = t, tv2 = t + capacity, ty1 = t + 2 * capacity, ty2 = t + 3 * capacity, td1 = t + 4 * capacity;
+        td2 = t + 5 * capacity, tw = t + 6 * capacity, trank = t + 7 * capacity;
+    }
+    uint8_t *bucket = sortByRank ? out->bucket.data() : nullptr;
     const RayRecord *rec = db.Records();
     const float *weight = ctx.sampleWeight.data();
     // The tile's box, in float like the filters' own test (a little wider:
@@ -267,7 +279,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
     const float maxRank = bounds ? float(tb.keep) : 1.0f;
     size_t n = 0;
     uint32_t histogram[kRankBuckets] = {0};
-    runs([&](uint64_t b, uint64_t e) {
+    ForEachRun(db, r, [&](uint64_t b, uint64_t e) {
         for (uint64_t i = b; i < e; ++i) {
             const RayRecord &x = rec[i];
             // Written unconditionally, kept by advancing n: about a third
@@ -282,7 +294,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             tw[n] = weight[i];
             trank[n] = rank;
             const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
-            bucket[n] = bk;
+            if (sortByRank) bucket[n] = bk;
             bool pass = rank < maxRank;
             if (bounds) {
                 // dx = y + v d1 - x0 over the tile's d1 and x0: within the
@@ -296,11 +308,12 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             n += pass;
         }
     });
-    // Pass 2: counting sort by rank bucket into the buffer.
+    out->size = n;
+    out->sorted = sortByRank;
     out->bucketStart[0] = 0;
     for (int k = 0; k < kRankBuckets; ++k) out->bucketStart[k + 1] = out->bucketStart[k] + histogram[k];
-    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
-        if (a->size() < n) a->resize(n);
+    if (!sortByRank) return;
+    // Pass 2: counting sort by rank bucket into the buffer.
     uint32_t fill[kRankBuckets];
     std::copy(out->bucketStart, out->bucketStart + kRankBuckets, fill);
     float *v1 = out->v1.data(), *v2 = out->v2.data(), *y1 = out->y1.data(), *y2 = out->y2.data(),
@@ -316,7 +329,6 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
         w[o] = tw[j];
         rk[o] = trank[j];
     }
-    out->size = n;
 }
 
 namespace {
@@ -449,17 +461,12 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
         }
         for (size_t j = 0; j < len; ++j) {
             if (!(wBlock[j] > 0)) continue;
-            double w = wBlock[j], wv = wvBlock[j];
-            {
-                const size_t i = base + j;
-                const float dx0 = y1[i] + v1[i] * d1f - x00, dx1 = y2[i] + v2[i] * d1f - x01;
-                const double cov = LightCoverage(L, y1[i] + sh0 * dx0, y2[i] + sh1 * dx1, sh0 * hw0, sh1 * hw1);
-                if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
-                w /= cov;
-                wv /= cov;
-            }
-            sw[cellBlock[j]] += w;
-            swv[cellBlock[j]] += wv;
+            const size_t i = base + j;
+            const float dx0 = y1[i] + v1[i] * d1f - x00, dx1 = y2[i] + v2[i] * d1f - x01;
+            const double cov = LightCoverage(L, y1[i] + sh0 * dx0, y2[i] + sh1 * dx1, sh0 * hw0, sh1 * hw1);
+            if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
+            sw[cellBlock[j]] += wBlock[j] / cov;
+            swv[cellBlock[j]] += wvBlock[j] / cov;
             ++inside;
         }
     }

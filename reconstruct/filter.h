@@ -149,9 +149,12 @@ struct CandidateBuffer {
     size_t size = 0;
     uint64_t read = 0;  // records in the visited cells
     size_t Size() const { return size; }
-    // Candidates of rank below keep are among the first Prefix(keep).
+    bool sorted = false;  // in rank order (bucketStart holds)
+    // Candidates of rank below keep are among the first Prefix(keep) (all
+    // of them if unsorted; the filter's rank test still applies).
     size_t Prefix(double keep) const {
-        return keep >= 1 ? size : bucketStart[std::min<int>(kRankBuckets, int(std::ceil(keep * kRankBuckets)))];
+        return keep >= 1 || !sorted ? size
+                                    : bucketStart[std::min<int>(kRankBuckets, int(std::ceil(keep * kRankBuckets)))];
     }
     // Scratch for the sort.
     std::vector<float> scratch;
