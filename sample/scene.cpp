@@ -370,21 +370,61 @@ class SceneParser {
         FailAt(*n, StringPrintf("'%s' = \"%s\"; expected one of %s", key, s->c_str(), list.c_str()));
     }
 
-    // toml++ 3.3 reaches __builtin_unreachable (undefined behaviour) on some
-    // non-ASCII characters outside comments and strings, e.g. U+0323 (found by
-    // fuzzing; kept in tests/data/fuzz/regressions/scene/). Nothing in a scene needs
-    // them there, so refuse them before toml++ sees the text.
+    // toml++ 3.3 reaches __builtin_unreachable (undefined behaviour) when it asks
+    // whether U+00A1-U+0499, U+2C5E-U+3057 (but U+3000) or U+FB26-U+FEFE is
+    // whitespace (tomlplusplus issue #295, fixed upstream after 3.4). It asks
+    // outside comments, and inside strings too: when a bare value's look-ahead
+    // runs on through a quote, and after a line-ending backslash in a """
+    // string (found by fuzzing; kept in tests/data/fuzz/regressions/scene/).
+    // Comments are only ever skipped. So before toml++ sees the text: no
+    // non-ASCII outside comments and strings (a scene needs none there), and
+    // none of those code points in strings.
+    static bool TomlCannotClassify(uint32_t c) {
+        return (c >= 0xA1 && c <= 0x499) || (c >= 0x2C5E && c <= 0x3057 && c != 0x3000) ||
+               (c >= 0xFB26 && c <= 0xFEFE);
+    }
+
+    // The code point of the UTF-8 sequence at text[i], or 0 when it is not a
+    // well-formed one (toml++ reports those itself).
+    static uint32_t DecodeUtf8(const std::string &text, size_t i) {
+        const auto byte = [&](size_t k) { return k < text.size() ? static_cast<unsigned char>(text[k]) : 0u; };
+        const unsigned b0 = byte(i);
+        const int length = b0 >= 0xF0 ? 4 : b0 >= 0xE0 ? 3 : b0 >= 0xC0 ? 2 : 0;
+        if (length == 0) return 0;
+        uint32_t c = b0 & (0x7Fu >> length);
+        for (int k = 1; k < length; ++k) {
+            const unsigned b = byte(i + k);
+            if ((b & 0xC0) != 0x80) return 0;
+            c = (c << 6) | (b & 0x3F);
+        }
+        return c;
+    }
+
     void CheckNonAsciiOnlyInCommentsAndStrings(const std::string &text) const {
         enum { kNormal, kComment, kBasic, kLiteral, kMultiBasic, kMultiLiteral } state = kNormal;
         unsigned line = 1, column = 1;
         for (size_t i = 0; i < text.size(); ++i, ++column) {
             const char c = text[i];
             auto next = [&](const char *s) { return text.compare(i, std::strlen(s), s) == 0; };
+            // A backslash skips the next character only when that is ASCII and
+            // not a newline (\" and \\ are what matter): a non-ASCII one stays
+            // checked, a line-ending one stays counted.
+            auto escapesAsciiOnTheLine = [&](size_t k) {
+                return k + 1 < text.size() && text[k + 1] != '\n' && static_cast<unsigned char>(text[k + 1]) < 0x80;
+            };
             if (c == '\n') {
                 ++line;
                 column = 0;
                 if (state == kComment || state == kBasic || state == kLiteral) state = kNormal;
                 continue;
+            }
+            if (static_cast<unsigned char>(c) >= 0x80 && state != kNormal && state != kComment) {
+                const uint32_t code = DecodeUtf8(text, i);
+                if (TomlCannotClassify(code))
+                    Fail("%s:%u:%u: character U+%04X in a string: the TOML library (toml++ 3.3) cannot parse "
+                         "U+00A1-U+0499, U+2C5E-U+3057 or U+FB26-U+FEFE in strings safely (tomlplusplus issue "
+                         "#295); write it as \\u%04X inside a \"...\" string",
+                         path_.c_str(), line, column, unsigned(code), unsigned(code));
             }
             switch (state) {
                 case kNormal:
@@ -398,14 +438,14 @@ class SceneParser {
                     break;
                 case kComment: break;
                 case kBasic:
-                    if (c == '\\') ++i, ++column;
+                    if (c == '\\' && escapesAsciiOnTheLine(i)) ++i, ++column;
                     else if (c == '"') state = kNormal;
                     break;
                 case kLiteral:
                     if (c == '\'') state = kNormal;
                     break;
                 case kMultiBasic:
-                    if (c == '\\') ++i, ++column;
+                    if (c == '\\' && escapesAsciiOnTheLine(i)) ++i, ++column;
                     else if (next("\"\"\"")) state = kNormal, i += 2, column += 2;
                     break;
                 case kMultiLiteral:

@@ -57,10 +57,36 @@ TEST(Scene, NonAsciiOnlyInCommentsAndStrings) {
     EXPECT_NE(ErrorOf("seed = 1\na\xcc\xa3 = 1\n").find("test.toml:2:2: non-ASCII"), std::string::npos);
     EXPECT_EQ(ErrorOf(std::string("# 30\xc2\xb0, \xc3\x97 \xcc\xa3\n") + kMinimal), "");
     EXPECT_EQ(ErrorOf(std::string(kMinimal) + "[[object]]\ntype = \"plane\"  # \xcc\xa3\nsize = [1.0, 1.0]\n"), "");
-    // Inside strings toml++ handles them; the value is then checked as usual.
-    EXPECT_NE(ErrorOf(std::string(kMinimal) + "[[object]]\ntype = \"pl\xcc\xa3ne\"\n").find("expected one of"),
+    // Other non-ASCII characters inside strings toml++ handles; the value is
+    // then checked as usual.
+    EXPECT_NE(ErrorOf(std::string(kMinimal) + "[[object]]\ntype = \"pl\xe4\xb8\xadne\"\n").find("expected one of"),
               std::string::npos);
-    EXPECT_NE(ErrorOf("a = \"\"\"x\n\xcc\xa3\"\"\"\nb \xcc\xa3").find("test.toml:3:3: non-ASCII"), std::string::npos);
+    EXPECT_NE(ErrorOf("a = \"\"\"x\n\xe4\xb8\xad\"\"\"\nb \xcc\xa3").find("test.toml:3:3: non-ASCII"),
+              std::string::npos);
+}
+
+// Found by fuzzing (CI, 2026-12-15): a bare value's look-ahead ran on through a
+// quote into U+021A, which the check above took to be inside a string; and a
+// line-ending backslash in a """ string makes toml++ classify the next line's
+// first character (tomlplusplus issue #190). The code points toml++ 3.3 cannot
+// classify are refused in every kind of string, naming their code point.
+TEST(Scene, CodePointsTomlCannotClassifyAreRefusedInStrings) {
+    const std::string bare_value_into_quote = "a = [-5\x01'\x07>5\xc8\x9as = 3\n";
+    EXPECT_NE(ErrorOf(bare_value_into_quote).find("test.toml:1:13: character U+021A in a string"), std::string::npos)
+        << ErrorOf(bare_value_into_quote);
+    EXPECT_NE(ErrorOf("s = \"\"\"\\\n\xc2\xa7\"\"\"\n").find("test.toml:2:1: character U+00A7"), std::string::npos);
+    EXPECT_NE(ErrorOf("s = '\xe3\x80\x81'\n").find("U+3001"), std::string::npos);
+    // A backslash does not hide the character after it (fuzzing, 2026-12-16).
+    EXPECT_NE(ErrorOf("\"\"\"a\\\xef\xbb\xb7 b\"\n").find("1:6: character U+FEF7"), std::string::npos);
+    EXPECT_NE(ErrorOf("s = \"\\\xc2\xa7\"\n").find("1:7: character U+00A7"), std::string::npos);
+    EXPECT_NE(ErrorOf("s = '''\xef\xbb\xbe'''\n").find("U+FEFE"), std::string::npos);
+    EXPECT_NE(ErrorOf("s = \"\xc2\xa1\"\n").find("write it as \\u00A1"), std::string::npos);
+    // Just outside the ranges, and U+3000, toml++ classifies correctly.
+    for (const char *ok : {"\xc2\xa0", "\xd2\x9a", "\xe3\x80\x80", "\xe3\x81\x98", "\xef\xbb\xbf", "\xe2\xb1\x9d"})
+        EXPECT_NE(ErrorOf(std::string("s = \"") + ok + "\"\n").find("1:1: unknown key 's'"), std::string::npos) << ok;
+    // The escape the message suggests works, and the characters stay welcome in comments.
+    EXPECT_NE(ErrorOf("s = \"\\u00A7\"  # \xc2\xa7 \xc8\x9a\n").find("1:1: unknown key 's'"), std::string::npos);
+    EXPECT_EQ(ErrorOf(std::string("# \xc2\xa7 \xc8\x9a\n") + kMinimal), "");
 }
 
 TEST(Scene, UnknownKeysAndBadValuesNameLineAndColumn) {
