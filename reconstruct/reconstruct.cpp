@@ -254,35 +254,62 @@ struct TileGather {
     const PixelContext &ctx;
     std::vector<PixelPlan> &plans;
     const std::vector<uint32_t> &px, &py;  // tile pixel coordinates of each plan
+    // Per plan: the filter being gathered (the plan's own, or a widened
+    // trial), its ranges, their cell count and the fraction of records kept.
+    std::vector<FilterQuery> query;
     std::vector<VisitRanges> ranges;
     std::vector<uint64_t> cost;
     std::vector<double> keep;
-    std::vector<double> V;
-    std::vector<uint8_t> have;
-    std::vector<GatherStats> stats;
+    // Per plan: the gather's result (final), and a trial's.
+    struct Results {
+        std::vector<double> V;
+        std::vector<uint8_t> have;
+        std::vector<GatherStats> stats;
+        void Reset(size_t n) {
+            V.assign(n, 0);
+            have.assign(n, 0);
+            stats.assign(n, GatherStats{});
+        }
+    };
+    Results result, trial;
     CandidateBuffer buffer;
     uint64_t read = 0;
+    std::vector<uint32_t> shortOf;  // members with fewer than minSamples samples
 
-    void Run(std::vector<uint32_t> &members) {
-        const RayDbHeader &h = ctx.db.Header();
-        for (uint32_t m : members) {
-            ranges[m] = ComputeVisitRanges(ctx.db, plans[m].q);
-            cost[m] = VisitCellCount(ranges[m], h);
-            keep[m] = ctx.params.maxCandidates > 0
-                          ? KeepFraction(VisitRecordCount(ctx.db, ranges[m]), ctx.params.maxCandidates)
-                          : 1.0;
-        }
-        Gather(members.data(), members.size());
+    void Reset(size_t count) {
+        query.resize(count);
+        ranges.resize(count);
+        cost.assign(count, 0);
+        keep.assign(count, 1.0);
+        result.Reset(count);
     }
 
-    void Gather(uint32_t *members, size_t count) {
+    void Run(std::vector<uint32_t> &members) {
+        for (uint32_t m : members) Prepare(m, plans[m].q);
+        Gather(members.data(), members.size(), &result);
+        shortOf.clear();
+        for (uint32_t m : members)
+            if (result.stats[m].inside < ctx.params.minSamples) shortOf.push_back(m);
+        if (!shortOf.empty()) Widen();
+    }
+
+    void Prepare(uint32_t m, const FilterQuery &q) {
+        query[m] = q;
+        ranges[m] = ComputeVisitRanges(ctx.db, q);
+        cost[m] = VisitCellCount(ranges[m], ctx.db.Header());
+        keep[m] = ctx.params.maxCandidates > 0
+                      ? KeepFraction(VisitRecordCount(ctx.db, ranges[m]), ctx.params.maxCandidates)
+                      : 1.0;
+    }
+
+    void Gather(uint32_t *members, size_t count, Results *out) {
         const RayDbHeader &h = ctx.db.Header();
         VisitRanges merged = ranges[members[0]];
-        TileBounds bounds = BoundsOf(plans[members[0]].q, keep[members[0]]);
+        TileBounds bounds = BoundsOf(query[members[0]], keep[members[0]]);
         uint64_t largest = cost[members[0]];
         for (size_t k = 1; k < count; ++k) {
             MergeVisitRanges(&merged, ranges[members[k]], h);
-            MergeTileBounds(&bounds, BoundsOf(plans[members[k]].q, keep[members[k]]));
+            MergeTileBounds(&bounds, BoundsOf(query[members[k]], keep[members[k]]));
             largest = std::max(largest, cost[members[k]]);
         }
         if (count > 1 && VisitCellCount(merged, h) > 2 * largest + 16) {
@@ -299,8 +326,8 @@ struct TileGather {
             });
             const size_t left = size_t(split - members);
             if (left > 0 && left < count) {
-                Gather(members, left);
-                Gather(split, count - left);
+                Gather(members, left, out);
+                Gather(split, count - left, out);
                 return;
             }
         }
@@ -309,9 +336,8 @@ struct TileGather {
         for (size_t k = 0; k < count; ++k) {
             const uint32_t m = members[k];
             double v = 0;
-            have[m] = EvaluateFilter(ctx.gather, buffer, plans[m].q, keep[m], ctx.params, &v, &stats[m]);
-            V[m] = v;
-            if (stats[m].inside < ctx.params.minSamples) Widen(m);
+            out->have[m] = EvaluateFilter(ctx.gather, buffer, query[m], keep[m], ctx.params, &v, &out->stats[m]);
+            out->V[m] = v;
         }
     }
 
@@ -319,31 +345,36 @@ struct TileGather {
     // wedge makes it narrower than the sample spacing: a few samples, each
     // all or nothing) is recomputed at half, a quarter, an eighth of the
     // light bandlimit, until it holds enough: more blur, far less noise.
-    void Widen(uint32_t m) {
-        PixelPlan &p = plans[m];
+    // The tile's short filters gather each trial together.
+    void Widen() {
+        const Light &L = ctx.db.Header().light;
         FilterParams wide = ctx.params;
         for (double factor : {2.0, 4.0, 8.0}) {
+            if (shortOf.empty()) break;
             wide.bandlimit = ctx.params.bandlimit / factor;
-            FilterQuery q = p.q;
-            q.shape = ComputeFilterShape(q.d1, p.footprint, p.d2min, q.d2max, ctx.db.Header().light, wide);
-            const VisitRanges r = ComputeVisitRanges(ctx.db, q);
-            const double k = KeepFraction(VisitRecordCount(ctx.db, r), ctx.params.maxCandidates);
-            CollectCandidates(ctx.gather, r, nullptr, &wideBuffer);
-            read += wideBuffer.read;
-            GatherStats st;
-            double v = 0;
-            const bool ok = EvaluateFilter(ctx.gather, wideBuffer, q, k, wide, &v, &st);
-            stats[m].visited += st.visited;
-            if (!ok || st.inside <= stats[m].inside) continue;
-            stats[m].inside = st.inside;
-            have[m] = true;
-            V[m] = v;
-            p.r.primalScale = float(std::min(q.shape.primalScale[0], q.shape.primalScale[1]));
-            p.r.widened = float(factor);
-            if (st.inside >= ctx.params.minSamples) break;
+            trial.Reset(plans.size());
+            for (uint32_t m : shortOf) {
+                FilterQuery q = plans[m].q;
+                q.shape = ComputeFilterShape(q.d1, plans[m].footprint, plans[m].d2min, q.d2max, L, wide);
+                Prepare(m, q);
+            }
+            Gather(shortOf.data(), shortOf.size(), &trial);
+            size_t still = 0;
+            for (uint32_t m : shortOf) {
+                const GatherStats &st = trial.stats[m];
+                result.stats[m].visited += st.visited;
+                if (trial.have[m] && st.inside > result.stats[m].inside) {
+                    result.stats[m].inside = st.inside;
+                    result.have[m] = true;
+                    result.V[m] = trial.V[m];
+                    plans[m].r.primalScale = float(std::min(query[m].shape.primalScale[0], query[m].shape.primalScale[1]));
+                    plans[m].r.widened = float(factor);
+                }
+                if (result.stats[m].inside < ctx.params.minSamples) shortOf[still++] = m;
+            }
+            shortOf.resize(still);
         }
     }
-    CandidateBuffer wideBuffer;
 };
 
 }  // namespace
@@ -418,7 +449,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         GatherStats gs;
         std::vector<PixelPlan> plans;
         std::vector<uint32_t> px, py, members;
-        TileGather tile{ctx, plans, px, py, {}, {}, {}, {}, {}, {}, {}, 0};
+        TileGather tile{ctx, plans, px, py};
         for (uint32_t ty = tileRows.begin(); ty < tileRows.end(); ++ty) {
             for (uint32_t tx = 0; tx < tilesX; ++tx) {
                 plans.clear();
@@ -435,19 +466,15 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                             members.push_back(uint32_t(plans.size() - 1));
                     }
                 const size_t count = plans.size();
-                tile.ranges.resize(count);
-                tile.cost.assign(count, 0);
-                tile.keep.assign(count, 1.0);
-                tile.V.assign(count, 0);
-                tile.have.assign(count, 0);
-                tile.stats.assign(count, GatherStats{});
+                tile.Reset(count);
                 if (!members.empty()) tile.Run(members);
                 for (size_t k = 0; k < count; ++k) {
                     const uint32_t x = px[k], y = py[k];
                     const size_t i = size_t(y) * W + x;
-                    const PixelResult r = FinishPixel(ctx, detect, x, y, plans[k], tile.have[k], tile.V[k], tile.stats[k]);
-                    gs.visited += tile.stats[k].visited;
-                    gs.inside += tile.stats[k].inside;
+                    const GatherStats &st = tile.result.stats[k];
+                    const PixelResult r = FinishPixel(ctx, detect, x, y, plans[k], tile.result.have[k], tile.result.V[k], st);
+                    gs.visited += st.visited;
+                    gs.inside += st.inside;
                     ++local[0];
                     local[1] += r.kind == PixelKind::Filtered;
                     local[2] += r.kind == PixelKind::NearField;
