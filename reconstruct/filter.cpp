@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstring>
 
+#include "error.h"
+
 namespace slf {
 
 FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
@@ -113,17 +115,61 @@ LightStrata ComputeLightStrata(const Light &L) {
     return bw;
 }
 
+int RankLayersBelow(double keep) {
+    int layers = 1;  // layer j >= 1 starts at 2^(j-1) / 64
+    while (layers < kRankLayers && double(1u << (layers - 1)) / 64 < keep) ++layers;
+    return layers;
+}
+
+namespace {
+int RankLayer(float rank) {
+    int j = 0;
+    while (j + 1 < kRankLayers && rank >= float(1u << j) / 64) ++j;
+    return j;
+}
+}  // namespace
+
 GatherContext::GatherContext(const RayDatabase &database)
     : db(database), strata(ComputeLightStrata(database.Header().light)) {
     const RayDbHeader &h = db.Header();
-    sampleWeight.assign(h.count, 1.0f);
+    if (h.indexedCount >= UINT32_MAX)
+        Fail("ray database: %llu records in the grid; reconstruct handles at most %u",
+             (unsigned long long)h.indexedCount, UINT32_MAX - 1);
+    std::vector<float> sampleWeight(h.indexedCount, 1.0f);
     const uint64_t pixels = uint64_t(h.width) * h.height;
     for (uint64_t p = 0; p < pixels; ++p) {
         uint64_t n = 0;  // the pixel's rays in the grid
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < h.indexedCount;
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
-            sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
+            if (*it < h.indexedCount) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
     }
+    // Counting sort of the grid's records by (layer, cell), stable.
+    const uint64_t cells = h.CellCount(), stride = cells + 1;
+    cellStart.assign(kRankLayers * stride, 0);
+    std::vector<uint8_t> layerOf(h.indexedCount);
+    for (uint64_t c = 0; c < cells; ++c)
+        for (uint64_t i = db.CellBegin(c); i < db.CellEnd(c); ++i) {
+            layerOf[i] = uint8_t(RankLayer(RecordRank(i)));
+            ++cellStart[layerOf[i] * stride + c + 1];
+        }
+    uint32_t total = 0;
+    for (int j = 0; j < kRankLayers; ++j)
+        for (uint64_t c = 0; c < stride; ++c) {
+            const uint32_t n = cellStart[j * stride + c];
+            cellStart[j * stride + c] = total;
+            total += n;
+        }
+    // cellStart[j * stride + c + 1] now is where layer j's cell c starts;
+    // filling advances it to where the cell ends, which is where cell c + 1
+    // starts.
+    records.resize(h.indexedCount);
+    const RayRecord *rec = db.Records();
+    for (uint64_t c = 0; c < cells; ++c)
+        for (uint64_t i = db.CellBegin(c); i < db.CellEnd(c); ++i) {
+            const RayRecord &x = rec[i];
+            records[cellStart[layerOf[i] * stride + c + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2, sampleWeight[i],
+                                                                 RecordRank(i)};
+        }
 }
 
 VisitRanges ComputeVisitRanges(const RayDatabase &db, const FilterQuery &q) {
@@ -194,6 +240,22 @@ void ForEachRun(const RayDatabase &db, const VisitRanges &r, Visit &&visit) {
                 visit(db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2)), db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)));
         }
 }
+
+// The same runs in the first `layers` rank layers of the context's copy.
+template <typename Visit>
+void ForEachLayerRun(const GatherContext &ctx, const VisitRanges &r, int layers, Visit &&visit) {
+    const RayDbHeader &h = ctx.db.Header();
+    const uint64_t stride = h.CellCount() + 1;
+    for (int j = 0; j < layers; ++j) {
+        const uint32_t *start = ctx.cellStart.data() + j * stride;
+        for (uint32_t l2 = 0; l2 < h.lightN2; ++l2)
+            for (uint32_t l1 = 0; l1 < h.lightN1; ++l1) {
+                if (!r.any[0][l1] || !r.any[1][l2]) continue;
+                for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
+                    visit(start[h.Cell(r.lo[0][l1], c2, l1, l2)], start[h.Cell(r.hi[0][l1], c2, l1, l2) + 1]);
+            }
+    }
+}
 }  // namespace
 
 uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r) {
@@ -243,8 +305,17 @@ void MergeTileBounds(TileBounds *into, const TileBounds &b) {
 
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
                        CandidateBuffer *out) {
-    const RayDatabase &db = ctx.db;
-    const uint64_t total = VisitRecordCount(db, r);
+    // Only the rank layers some filter keeps anything of.
+    const int layers = bounds ? RankLayersBelow(bounds->keep) : kRankLayers;
+    // The runs first, then their records: the cell lookups of one run do not
+    // wait for the records of the last, and the next runs' records are
+    // prefetched (short runs at scattered places: latency-bound otherwise).
+    uint64_t total = 0;
+    out->runs.clear();
+    ForEachLayerRun(ctx, r, layers, [&](uint32_t b, uint32_t e) {
+        if (e > b) out->runs.push_back({b, e});
+        total += e - b;
+    });
     out->read = total;
     // Only a tile where some filter keeps a subset needs its candidates in
     // rank order (and a caller without tile bounds, whose keep is unknown
@@ -267,8 +338,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
         td2 = t + 5 * capacity, tw = t + 6 * capacity, trank = t + 7 * capacity;
     }
     uint8_t *bucket = sortByRank ? out->bucket.data() : nullptr;
-    const RayRecord *rec = db.Records();
-    const float *weight = ctx.sampleWeight.data();
+    const GatherContext::Record *rec = ctx.records.data();
     // The tile's box, in float like the filters' own test (a little wider:
     // a record inside a filter must never fail it).
     TileBounds tb{};
@@ -279,19 +349,28 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
     const float maxRank = bounds ? float(tb.keep) : 1.0f;
     size_t n = 0;
     uint32_t histogram[kRankBuckets] = {0};
-    ForEachRun(db, r, [&](uint64_t b, uint64_t e) {
-        for (uint64_t i = b; i < e; ++i) {
-            const RayRecord &x = rec[i];
+    const size_t runCount = out->runs.size();
+    const std::array<uint32_t, 2> *runs = out->runs.data();
+    constexpr size_t kAhead = 8;
+    for (size_t k = 0; k < std::min(kAhead, runCount); ++k) __builtin_prefetch(rec + runs[k][0]);
+    for (size_t k = 0; k < runCount; ++k) {
+        if (k + kAhead < runCount) {
+            const GatherContext::Record *p = rec + runs[k + kAhead][0];
+            __builtin_prefetch(p);
+            __builtin_prefetch(p + 2);
+        }
+        for (uint32_t i = runs[k][0]; i < runs[k][1]; ++i) {
             // Written unconditionally, kept by advancing n: about a third
             // pass, too many mispredicted branches otherwise.
-            const float rank = RecordRank(i);
-            tv1[n] = x.v1;
-            tv2[n] = x.v2;
-            ty1[n] = x.y1;
-            ty2[n] = x.y2;
-            td1[n] = x.d1;
+            const GatherContext::Record &x = rec[i];
+            const float rank = x.rank, v1 = x.v1, v2 = x.v2, y1 = x.y1, y2 = x.y2, d1 = x.d1;
+            tv1[n] = v1;
+            tv2[n] = v2;
+            ty1[n] = y1;
+            ty2[n] = y2;
+            td1[n] = d1;
             td2[n] = x.d2;
-            tw[n] = weight[i];
+            tw[n] = x.w;
             trank[n] = rank;
             const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
             if (sortByRank) bucket[n] = bk;
@@ -299,15 +378,14 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             if (bounds) {
                 // dx = y + v d1 - x0 over the tile's d1 and x0: within the
                 // largest half-width somewhere?
-                const float a0 = x.v1 * d1lo, b0 = x.v1 * d1hi, a1 = x.v2 * d1lo, b1 = x.v2 * d1hi;
-                pass &= (x.d1 >= valid) & (x.y1 + std::max(a0, b0) - lo0 >= -hw0) &
-                        (x.y1 + std::min(a0, b0) - hi0 <= hw0) & (x.y2 + std::max(a1, b1) - lo1 >= -hw1) &
-                        (x.y2 + std::min(a1, b1) - hi1 <= hw1);
+                const float a0 = v1 * d1lo, b0 = v1 * d1hi, a1 = v2 * d1lo, b1 = v2 * d1hi;
+                pass &= (d1 >= valid) & (y1 + std::max(a0, b0) - lo0 >= -hw0) & (y1 + std::min(a0, b0) - hi0 <= hw0) &
+                        (y2 + std::max(a1, b1) - lo1 >= -hw1) & (y2 + std::min(a1, b1) - hi1 <= hw1);
             }
             histogram[bk] += pass;
             n += pass;
         }
-    });
+    }
     out->size = n;
     out->sorted = sortByRank;
     out->bucketStart[0] = 0;

@@ -2,6 +2,7 @@
 // one receiver, and the weighted gather of database samples inside it.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <vector>
 
@@ -88,16 +89,34 @@ struct LightStrata {
 };
 LightStrata ComputeLightStrata(const Light &light);
 
+// The grid's records sorted into layers by rank (RecordRank): layer 0
+// holds ranks in [0, 1/64), layer j >= 1 ranks in [2^(j-1)/64, 2^j/64), up to
+// [1/2, 1). A filter keeping fraction k of its records reads only the
+// layers that start below k: at most about 2k of them, not all.
+constexpr int kRankLayers = 7;
+// The number of layers holding every rank below keep.
+int RankLayersBelow(double keep);
+
 // What every gather over one database shares, computed once.
 struct GatherContext {
     explicit GatherContext(const RayDatabase &db);
     const RayDatabase &db;
     LightStrata strata;
-    // Per record (in database order): 1 / (rays its pixel has in the grid).
-    // A pixel with more rays in the grid than its neighbours would otherwise
-    // weigh more inside every filter that reaches it, biasing the estimate
-    // toward that receiver; this weighs every pixel's rays as one.
-    std::vector<float> sampleWeight;
+    // The grid's records by rank layer and, within a layer, in the
+    // database's cell order: one 32-byte record each, as a gather reads
+    // many short runs of them (a cell holds a few records).
+    struct Record {
+        float v1, v2, y1, y2, d1, d2;
+        // 1 / (rays the record's pixel has in the grid): a pixel with more
+        // rays in the grid than its neighbours would otherwise weigh more
+        // inside every filter that reaches it, biasing the estimate toward
+        // that receiver; this weighs every pixel's rays as one.
+        float w;
+        float rank;  // RecordRank of its index in the database
+    };
+    std::vector<Record> records;
+    // Layer j's records in cell c start at cellStart[j * (CellCount() + 1) + c].
+    std::vector<uint32_t> cellStart;
 };
 
 // One receiver's filter: what a gather needs to know about it.
@@ -144,10 +163,10 @@ constexpr int kRankBuckets = 64;
 struct CandidateBuffer {
     // The first size entries of each array are the candidates (the arrays
     // only grow, so a buffer reused tile after tile stops allocating).
-    std::vector<float> v1, v2, y1, y2, d1, d2, w, rank;  // w: GatherContext::sampleWeight
+    std::vector<float> v1, v2, y1, y2, d1, d2, w, rank;  // as in GatherContext
     uint32_t bucketStart[kRankBuckets + 1] = {0};
     size_t size = 0;
-    uint64_t read = 0;  // records in the visited cells
+    uint64_t read = 0;  // records read: in the visited cells and rank layers
     size_t Size() const { return size; }
     bool sorted = false;  // in rank order (bucketStart holds)
     // Candidates of rank below keep are among the first Prefix(keep) (all
@@ -156,9 +175,10 @@ struct CandidateBuffer {
         return keep >= 1 || !sorted ? size
                                     : bucketStart[std::min<int>(kRankBuckets, int(std::ceil(keep * kRankBuckets)))];
     }
-    // Scratch for the sort.
+    // Scratch for the sort, and the runs of records to read.
     std::vector<float> scratch;
     std::vector<uint8_t> bucket;
+    std::vector<std::array<uint32_t, 2>> runs;
 };
 
 // What all filters of a tile have in common: a box every record inside any
@@ -175,7 +195,8 @@ TileBounds BoundsOf(const FilterQuery &q, double keep);
 void MergeTileBounds(TileBounds *into, const TileBounds &b);
 
 // Copies the records in the ranges' cells that pass the tile's bounds
-// (null: all), sorted by rank bucket.
+// (null: all), sorted by rank bucket; reads only the rank layers below the
+// bounds' keep.
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, const TileBounds *bounds,
                        CandidateBuffer *out);
 
