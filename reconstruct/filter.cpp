@@ -129,82 +129,169 @@ int RankLayer(float rank) {
 }
 }  // namespace
 
-GatherContext::GatherContext(const RayDatabase &database)
+GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax[2], uint64_t records,
+                            const Light &light, const std::vector<GatherHint> &hints, uint32_t lightCells) {
+    GatherGrid g;
+    g.dRef = dRef;
+    double span[2];
+    for (int k = 0; k < 2; ++k) {
+        g.pMin[k] = pMin[k];
+        g.pMax[k] = pMax[k];
+        span[k] = std::max(pMax[k] - pMin[k], 1e-9 * (std::fabs(pMin[k]) + std::fabs(pMax[k]) + 1));
+    }
+    const double n = double(std::max<uint64_t>(records, 1)), area = span[0] * span[1];
+    // Square p cells holding perCell records on average in each of L x L
+    // light cells, never more cells than records.
+    auto make = [&](uint32_t L, double perCell) {
+        GatherGrid c = g;
+        c.lightN[0] = c.lightN[1] = L;
+        const double side = std::sqrt(area * L * L * perCell / n);
+        for (int k = 0; k < 2; ++k) c.pN[k] = uint32_t(std::clamp(std::ceil(span[k] / side), 1.0, 65536.0));
+        while (c.CellCount() > std::max<uint64_t>(records, 1) && (c.pN[0] > 1 || c.pN[1] > 1))
+            for (int k = 0; k < 2; ++k) c.pN[k] = std::max(1u, c.pN[k] / 2);
+        return c;
+    };
+    if (hints.empty()) return make(lightCells ? lightCells : 8, 2);
+    // Modelled cost of one gather (measured on this machine, 2026-12: about
+    // 50 ns a run of contiguous cells, 2 ns a record read).
+    constexpr double kRunNs = 50, kRecordNs = 2;
+    double best = INFINITY;
+    GatherGrid chosen = make(lightCells ? lightCells : 8, 2);
+    for (uint32_t L : {1u, 2u, 4u, 8u}) {
+        if (lightCells && L != lightCells) continue;
+        for (double perCell : {1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0}) {
+            const GatherGrid c = make(L, perCell);
+            const double cell[2] = {span[0] / c.pN[0], span[1] / c.pN[1]};
+            const double density = n / (area * L * L);  // records per unit of p area, per light cell
+            double cost = 0;
+            for (const GatherHint &h : hints) {
+                if (!(h.d1 > 0)) continue;
+                double width[2];
+                for (int k = 0; k < 2; ++k) {
+                    const double lightCell = 2 * light.halfExtent[k] / L;
+                    width[k] = std::min(span[k], 2 * h.halfWidth[k] * dRef / h.d1 +
+                                                     lightCell * std::fabs(dRef - h.d1) / h.d1);
+                }
+                const double rows = std::min(double(c.pN[1]), width[1] / cell[1] + 1);
+                const double read = density * (width[0] + cell[0]) * (width[1] + cell[1]);
+                cost += double(L) * L * (rows * kRunNs + read * kRecordNs);
+            }
+            if (cost < best) best = cost, chosen = c;
+        }
+    }
+    return chosen;
+}
+
+GatherContext::GatherContext(const RayDatabase &database, const std::vector<GatherHint> &hints,
+                             uint32_t lightCells)
     : db(database), strata(ComputeLightStrata(database.Header().light)) {
     const RayDbHeader &h = db.Header();
-    if (h.indexedCount >= UINT32_MAX)
-        Fail("ray database: %llu records in the grid; reconstruct handles at most %u",
-             (unsigned long long)h.indexedCount, UINT32_MAX - 1);
-    std::vector<float> sampleWeight(h.indexedCount, 1.0f);
+    const Light &L = h.light;
+    const uint64_t N = h.indexedCount;
+    if (N >= UINT32_MAX)
+        Fail("ray database: %llu records in the grid; reconstruct handles at most %u", (unsigned long long)N,
+             UINT32_MAX - 1);
+    std::vector<float> sampleWeight(N, 1.0f);
     const uint64_t pixels = uint64_t(h.width) * h.height;
     for (uint64_t p = 0; p < pixels; ++p) {
         uint64_t n = 0;  // the pixel's rays in the grid
-        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < h.indexedCount;
+        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < N;
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
-            if (*it < h.indexedCount) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
+            if (*it < N) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
     }
-    // Counting sort of the grid's records by (layer, cell), stable.
-    const uint64_t cells = h.CellCount(), stride = cells + 1;
-    cellStart.assign(kRankLayers * stride, 0);
-    std::vector<uint8_t> layerOf(h.indexedCount);
-    for (uint64_t c = 0; c < cells; ++c)
-        for (uint64_t i = db.CellBegin(c); i < db.CellEnd(c); ++i) {
-            layerOf[i] = uint8_t(RankLayer(RecordRank(i)));
-            ++cellStart[layerOf[i] * stride + c + 1];
+    const RayRecord *rec = db.Records();
+    // The reference depth: the median receiver depth of the records.
+    double dRef = 1;
+    if (N > 0) {
+        std::vector<float> depths(N);
+        for (uint64_t i = 0; i < N; ++i) depths[i] = rec[i].d1;
+        std::nth_element(depths.begin(), depths.begin() + N / 2, depths.end());
+        if (depths[N / 2] > 0) dRef = depths[N / 2];
+    }
+    auto lateral = [&](const RayRecord &x, int k) {
+        return k == 0 ? double(x.y1) + double(x.v1) * dRef : double(x.y2) + double(x.v2) * dRef;
+    };
+    double pMin[2] = {0, 0}, pMax[2] = {1, 1};
+    if (N > 0)
+        for (int k = 0; k < 2; ++k) {
+            pMin[k] = INFINITY, pMax[k] = -INFINITY;
+            for (uint64_t i = 0; i < N; ++i) {
+                const double p = lateral(rec[i], k);
+                pMin[k] = std::min(pMin[k], p), pMax[k] = std::max(pMax[k], p);
+            }
         }
+    grid = ChooseGatherGrid(dRef, pMin, pMax, N, L, hints, lightCells);
+    std::vector<uint32_t> cellOf(N);
+    for (uint64_t i = 0; i < N; ++i)
+        cellOf[i] = uint32_t(grid.Cell(GridCell(lateral(rec[i], 0), grid.pMin[0], grid.pMax[0], grid.pN[0]),
+                                       GridCell(lateral(rec[i], 1), grid.pMin[1], grid.pMax[1], grid.pN[1]),
+                                       GridCell(rec[i].y1, -L.halfExtent[0], L.halfExtent[0], grid.lightN[0]),
+                                       GridCell(rec[i].y2, -L.halfExtent[1], L.halfExtent[1], grid.lightN[1])));
+    // Counting sort of the grid's records by (layer, cell), stable.
+    const uint64_t cells = grid.CellCount(), stride = cells + 1;
+    cellStart.assign(kRankLayers * stride, 0);
+    allStart.assign(stride, 0);
+    std::vector<uint8_t> layerOf(N);
+    for (uint64_t i = 0; i < N; ++i) {
+        layerOf[i] = uint8_t(RankLayer(RecordRank(i)));
+        ++cellStart[layerOf[i] * stride + cellOf[i] + 1];
+        ++allStart[cellOf[i] + 1];
+    }
+    for (uint64_t c = 0; c < cells; ++c) allStart[c + 1] += allStart[c];
     uint32_t total = 0;
     for (int j = 0; j < kRankLayers; ++j)
         for (uint64_t c = 0; c < stride; ++c) {
-            const uint32_t n = cellStart[j * stride + c];
+            const uint32_t count = cellStart[j * stride + c];
             cellStart[j * stride + c] = total;
-            total += n;
+            total += count;
         }
     // cellStart[j * stride + c + 1] now is where layer j's cell c starts;
     // filling advances it to where the cell ends, which is where cell c + 1
     // starts.
-    records.resize(h.indexedCount);
-    const RayRecord *rec = db.Records();
-    for (uint64_t c = 0; c < cells; ++c)
-        for (uint64_t i = db.CellBegin(c); i < db.CellEnd(c); ++i) {
-            const RayRecord &x = rec[i];
-            records[cellStart[layerOf[i] * stride + c + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2, sampleWeight[i],
-                                                                 RecordRank(i)};
-        }
+    records.resize(N);
+    for (uint64_t i = 0; i < N; ++i) {
+        const RayRecord &x = rec[i];
+        records[cellStart[layerOf[i] * stride + cellOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2,
+                                                                     sampleWeight[i], RecordRank(i)};
+    }
 }
 
-VisitRanges ComputeVisitRanges(const RayDatabase &db, const FilterQuery &q) {
-    const RayDbHeader &h = db.Header();
-    const Light &L = h.light;
+VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q) {
+    const GatherGrid &g = ctx.grid;
+    const Light &L = ctx.db.Header().light;
     const FilterShape &f = q.shape;
-    const double vmin[2] = {h.v1min, h.v2min}, vmax[2] = {h.v1max, h.v2max};
-    const uint32_t n[2] = {h.gridN1, h.gridN2}, m[2] = {h.lightN1, h.lightN2};
     VisitRanges r;
+    // A record's dx at depth d1 is p d1 / dRef + y t - x0 with t = 1 - d1 / dRef.
+    const double t = 1 - q.d1 / g.dRef, scale = g.dRef / q.d1;
     for (int k = 0; k < 2; ++k) {
-        const double cell = 2 * L.halfExtent[k] / m[k];
-        for (uint32_t l = 0; l < m[k]; ++l) {
+        const double a = L.halfExtent[k], cell = 2 * a / g.lightN[k], span = g.pMax[k] - g.pMin[k];
+        // Float rounding of the filters' own test and of p.
+        const double pad = 1e-5 * (std::fabs(g.pMin[k]) + std::fabs(g.pMax[k]) + span +
+                                   (std::fabs(q.x0[k]) + a + f.halfWidth[k]) * scale);
+        for (uint32_t l = 0; l < g.lightN[k]; ++l) {
             r.any[k][l] = false;
             // Slack for records at the light's edge (stored within 1e-5).
-            const double ylo = -L.halfExtent[k] * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * L.halfExtent[k];
+            const double ylo = -a * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * a;
             double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
             if (f.shear[k] > 0) {
-                dxLo = std::max(dxLo, (-L.halfExtent[k] - yhi) / f.shear[k]);
-                dxHi = std::min(dxHi, (L.halfExtent[k] - ylo) / f.shear[k]);
+                dxLo = std::max(dxLo, (-a - yhi) / f.shear[k]);
+                dxHi = std::min(dxHi, (a - ylo) / f.shear[k]);
                 if (dxLo > dxHi) continue;
             }
-            const double vlo = (q.x0[k] + dxLo - yhi) / q.d1, vhi = (q.x0[k] + dxHi - ylo) / q.d1;
-            if (vhi < vmin[k] || vlo > vmax[k]) continue;
+            const double ytLo = std::min(ylo * t, yhi * t), ytHi = std::max(ylo * t, yhi * t);
+            const double plo = (q.x0[k] + dxLo - ytHi) * scale - pad, phi = (q.x0[k] + dxHi - ytLo) * scale + pad;
+            if (phi < g.pMin[k] || plo > g.pMax[k]) continue;
             r.any[k][l] = true;
-            r.lo[k][l] = GridCell(vlo, vmin[k], vmax[k], n[k]);
-            r.hi[k][l] = GridCell(vhi, vmin[k], vmax[k], n[k]);
+            r.lo[k][l] = GridCell(plo, g.pMin[k], g.pMax[k], g.pN[k]);
+            r.hi[k][l] = GridCell(phi, g.pMin[k], g.pMax[k], g.pN[k]);
         }
     }
     return r;
 }
 
-void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const RayDbHeader &h) {
-    const uint32_t m[2] = {h.lightN1, h.lightN2};
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const GatherGrid &g) {
     for (int k = 0; k < 2; ++k)
-        for (uint32_t l = 0; l < m[k]; ++l) {
+        for (uint32_t l = 0; l < g.lightN[k]; ++l) {
             if (!r.any[k][l]) continue;
             if (!into->any[k][l]) {
                 into->any[k][l] = true;
@@ -217,50 +304,39 @@ void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const RayDbHeader
         }
 }
 
-uint64_t VisitCellCount(const VisitRanges &r, const RayDbHeader &h) {
-    const uint32_t m[2] = {h.lightN1, h.lightN2};
+uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g) {
     uint64_t span[2] = {0, 0};
     for (int k = 0; k < 2; ++k)
-        for (uint32_t l = 0; l < m[k]; ++l)
+        for (uint32_t l = 0; l < g.lightN[k]; ++l)
             if (r.any[k][l]) span[k] += r.hi[k][l] - r.lo[k][l] + 1;
     return span[0] * span[1];
 }
 
 namespace {
-// Calls visit(begin, end) for each contiguous run of records the ranges
-// cover: per light cell and v2 cell, the v1 cells lo..hi (v1 is fastest in
-// the database's cell order).
+// Calls visit(begin, end) for each contiguous run of cells the ranges
+// cover (per light cell and p2 cell, the p1 cells lo..hi; p1 is fastest in
+// the cell order), with begin and end taken from start (cells + 1 offsets).
 template <typename Visit>
-void ForEachRun(const RayDatabase &db, const VisitRanges &r, Visit &&visit) {
-    const RayDbHeader &h = db.Header();
-    for (uint32_t l2 = 0; l2 < h.lightN2; ++l2)
-        for (uint32_t l1 = 0; l1 < h.lightN1; ++l1) {
+void ForEachRunIn(const GatherGrid &g, const uint32_t *start, const VisitRanges &r, Visit &&visit) {
+    for (uint32_t l2 = 0; l2 < g.lightN[1]; ++l2)
+        for (uint32_t l1 = 0; l1 < g.lightN[0]; ++l1) {
             if (!r.any[0][l1] || !r.any[1][l2]) continue;
             for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
-                visit(db.CellBegin(h.Cell(r.lo[0][l1], c2, l1, l2)), db.CellEnd(h.Cell(r.hi[0][l1], c2, l1, l2)));
+                visit(start[g.Cell(r.lo[0][l1], c2, l1, l2)], start[g.Cell(r.hi[0][l1], c2, l1, l2) + 1]);
         }
 }
 
-// The same runs in the first `layers` rank layers of the context's copy.
+// The same runs in each of the first `layers` rank layers.
 template <typename Visit>
 void ForEachLayerRun(const GatherContext &ctx, const VisitRanges &r, int layers, Visit &&visit) {
-    const RayDbHeader &h = ctx.db.Header();
-    const uint64_t stride = h.CellCount() + 1;
-    for (int j = 0; j < layers; ++j) {
-        const uint32_t *start = ctx.cellStart.data() + j * stride;
-        for (uint32_t l2 = 0; l2 < h.lightN2; ++l2)
-            for (uint32_t l1 = 0; l1 < h.lightN1; ++l1) {
-                if (!r.any[0][l1] || !r.any[1][l2]) continue;
-                for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
-                    visit(start[h.Cell(r.lo[0][l1], c2, l1, l2)], start[h.Cell(r.hi[0][l1], c2, l1, l2) + 1]);
-            }
-    }
+    const uint64_t stride = ctx.grid.CellCount() + 1;
+    for (int j = 0; j < layers; ++j) ForEachRunIn(ctx.grid, ctx.cellStart.data() + j * stride, r, visit);
 }
 }  // namespace
 
-uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r) {
+uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
     uint64_t total = 0;
-    ForEachRun(db, r, [&](uint64_t b, uint64_t e) { total += e - b; });
+    ForEachRunIn(ctx.grid, ctx.allStart.data(), r, [&](uint32_t b, uint32_t e) { total += e - b; });
     return total;
 }
 
@@ -588,7 +664,7 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
     q.d2max = d2max;
     q.shape = shape;
     CandidateBuffer c;
-    CollectCandidates(ctx, ComputeVisitRanges(ctx.db, q), nullptr, &c);
+    CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &c);
     return EvaluateFilter(ctx, c, q, 1.0, params, V, stats);
 }
 

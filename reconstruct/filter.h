@@ -97,11 +97,47 @@ constexpr int kRankLayers = 7;
 // The number of layers holding every rank below keep.
 int RankLayersBelow(double keep);
 
+// The gather's own index over the grid's records (GatherContext): per cell
+// of the light (y1, y2), cells over the ray's lateral position at a
+// reference depth dRef, p = y + v dRef. Per light cell a filter at depth d1
+// needs the p of its box widened by the light cell's width times
+// |dRef - d1| / d1: nothing where d1 = dRef, where the database's own grid
+// over (y, v) widens it by the whole light cell at every depth. So flat
+// receivers take few light cells and long runs of records.
+struct GatherGrid {
+    double dRef = 1;
+    uint32_t lightN[2] = {1, 1}, pN[2] = {1, 1};
+    double pMin[2] = {0, 0}, pMax[2] = {1, 1};
+    uint64_t CellCount() const { return uint64_t(pN[0]) * pN[1] * lightN[0] * lightN[1]; }
+    // p1 fastest: a run of p1 cells is contiguous.
+    uint64_t Cell(uint32_t q1, uint32_t q2, uint32_t l1, uint32_t l2) const {
+        return ((uint64_t(l2) * lightN[0] + l1) * pN[1] + q2) * pN[0] + q1;
+    }
+};
+
+// What a gather index is sized for: a filter's depth and the half-widths of
+// the box its tile gathers (the filter's own, widened by the tile).
+struct GatherHint {
+    double d1 = 1;
+    double halfWidth[2] = {0, 0};
+};
+
+// Light cells per axis (1, 2, 4 or 8) and p cells per axis for records
+// spread over [pMin, pMax]: the grid with the least modelled cost (a cost
+// per run of contiguous cells and one per record read) over the hinted
+// filters. Without hints: 8 x 8 light cells and about 2 records per cell,
+// as the database's own grid. lightCells (tests): only that many.
+GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax[2], uint64_t records,
+                            const Light &light, const std::vector<GatherHint> &hints, uint32_t lightCells = 0);
+
 // What every gather over one database shares, computed once.
 struct GatherContext {
-    explicit GatherContext(const RayDatabase &db);
+    // hints: the filters the gathers will serve, to size the index.
+    explicit GatherContext(const RayDatabase &db, const std::vector<GatherHint> &hints = {},
+                           uint32_t lightCells = 0);
     const RayDatabase &db;
     LightStrata strata;
+    GatherGrid grid;
     // The grid's records by rank layer and, within a layer, in the
     // database's cell order: one 32-byte record each, as a gather reads
     // many short runs of them (a cell holds a few records).
@@ -115,8 +151,10 @@ struct GatherContext {
         float rank;  // RecordRank of its index in the database
     };
     std::vector<Record> records;
-    // Layer j's records in cell c start at cellStart[j * (CellCount() + 1) + c].
-    std::vector<uint32_t> cellStart;
+    // Layer j's records in cell c of the grid start at
+    // cellStart[j * (grid.CellCount() + 1) + c]; allStart[c] counts those of
+    // every layer in the cells before c.
+    std::vector<uint32_t> cellStart, allStart;
 };
 
 // One receiver's filter: what a gather needs to know about it.
@@ -128,21 +166,22 @@ struct FilterQuery {
     FilterShape shape;
 };
 
-// Per light cell and light axis, the range of v cells whose records can lie
-// inside a filter: rays that cross depth d1 inside the box,
+// Per light cell and light axis, the range of p cells (GatherGrid) whose
+// records can lie inside a filter: rays that cross depth d1 inside the box,
 // dx = y + v d1 - x0 in [-h, h], with a sheared light coordinate y + s dx
 // that can still lie on the light. Several filters' ranges merge into one
 // that covers them all (a tile of pixels gathers once).
+constexpr uint32_t kGatherMaxLightCells = 8;
 struct VisitRanges {
-    uint32_t lo[2][kRayDbMaxLightCells], hi[2][kRayDbMaxLightCells];
-    bool any[2][kRayDbMaxLightCells];
+    uint32_t lo[2][kGatherMaxLightCells], hi[2][kGatherMaxLightCells];
+    bool any[2][kGatherMaxLightCells];
 };
-VisitRanges ComputeVisitRanges(const RayDatabase &db, const FilterQuery &q);
-void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const RayDbHeader &h);
+VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q);
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const GatherGrid &g);
 // Grid cells the ranges cover: the cost of collecting them.
-uint64_t VisitCellCount(const VisitRanges &r, const RayDbHeader &h);
+uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g);
 // Records in the ranges' cells.
-uint64_t VisitRecordCount(const RayDatabase &db, const VisitRanges &r);
+uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r);
 
 // Every record has a rank in [0, 1), a hash of its index in the database:
 // the records of rank below k are a uniform random subset of fraction k of

@@ -150,6 +150,11 @@ int main(int argc, char **argv) {
                     st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
                     double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
                     tLoad, st.seconds, tWrite);
+            fprintf(stderr,
+                    "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
+                    "(sized for %llu filters)\n",
+                    st.grid.lightN[0], st.grid.lightN[1], st.grid.pN[0], st.grid.pN[1], st.grid.dRef,
+                    (unsigned long long)st.gridHints);
             if (st.probes > 0)
                 fprintf(stderr,
                         "reconstruct: failure detection: %llu probes, %llu disagree with the filter; %llu suspect "

@@ -47,7 +47,10 @@ struct PixelContext {
     const RayDatabase &db;
     const Receivers &rc;
     const FilterParams &params;
-    const GatherContext gather;
+    // Built once the filters it serves are known (BuildGather).
+    std::unique_ptr<GatherContext> gatherIndex;
+    const GatherContext &gather() const { return *gatherIndex; }
+    uint64_t gatherHints = 0;
     const IrradianceQuadrature irradiance;
     std::unique_ptr<DepthBoundsMap> boundsMap;  // null: global bounds
     bool anyOccluder;
@@ -56,7 +59,7 @@ struct PixelContext {
     std::vector<float> smoothLo, smoothHi;
 
     PixelContext(const RayDatabase &database, const Receivers &receivers, const FilterParams &p)
-        : db(database), rc(receivers), params(p), gather(database), irradiance(database.Header().light),
+        : db(database), rc(receivers), params(p), irradiance(database.Header().light),
           anyOccluder(database.Header().d2max >= 0) {
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
@@ -205,6 +208,28 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     return plan;
 }
 
+// The gather index, sized for the filters of about 4096 pixels spread over
+// the image, each widened by its tile (GatherHint).
+void BuildGather(PixelContext *ctx) {
+    const uint32_t W = ctx->rc.width, H = ctx->rc.height;
+    const uint32_t step = std::max<uint32_t>(1, uint32_t(std::sqrt(double(W) * H / 4096.0)));
+    const double tile = 0.5 * (std::max<uint32_t>(1, ctx->params.tileSize) - 1);
+    std::vector<GatherHint> hints;
+    for (uint32_t y = step / 2; y < H; y += step)
+        for (uint32_t x = step / 2; x < W; x += step) {
+            const size_t i = size_t(y) * W + x;
+            if (!ctx->rc.Hit(i)) continue;
+            const PixelPlan plan = PlanPixel(*ctx, x, y);
+            if (plan.done || !plan.q.shape.useFilter) continue;
+            GatherHint h;
+            h.d1 = plan.q.d1;
+            for (int k = 0; k < 2; ++k) h.halfWidth[k] = plan.q.shape.halfWidth[k] + tile * plan.footprint[k];
+            hints.push_back(h);
+        }
+    ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
+    ctx->gatherHints = hints.size();
+}
+
 // Steps 3 (with the gather's result) and 4: the near field's Monte Carlo
 // estimate blended in, and the probe's own estimate for failure detection.
 PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
@@ -295,24 +320,23 @@ struct TileGather {
 
     void Prepare(uint32_t m, const FilterQuery &q) {
         query[m] = q;
-        ranges[m] = ComputeVisitRanges(ctx.db, q);
-        cost[m] = VisitCellCount(ranges[m], ctx.db.Header());
+        ranges[m] = ComputeVisitRanges(ctx.gather(), q);
+        cost[m] = VisitCellCount(ranges[m], ctx.gather().grid);
         keep[m] = ctx.params.maxCandidates > 0
-                      ? KeepFraction(VisitRecordCount(ctx.db, ranges[m]), ctx.params.maxCandidates)
+                      ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[m]), ctx.params.maxCandidates)
                       : 1.0;
     }
 
     void Gather(uint32_t *members, size_t count, Results *out) {
-        const RayDbHeader &h = ctx.db.Header();
         VisitRanges merged = ranges[members[0]];
         TileBounds bounds = BoundsOf(query[members[0]], keep[members[0]]);
         uint64_t largest = cost[members[0]];
         for (size_t k = 1; k < count; ++k) {
-            MergeVisitRanges(&merged, ranges[members[k]], h);
+            MergeVisitRanges(&merged, ranges[members[k]], ctx.gather().grid);
             MergeTileBounds(&bounds, BoundsOf(query[members[k]], keep[members[k]]));
             largest = std::max(largest, cost[members[k]]);
         }
-        if (count > 1 && VisitCellCount(merged, h) > 2 * largest + 16) {
+        if (count > 1 && VisitCellCount(merged, ctx.gather().grid) > 2 * largest + 16) {
             // Split along the longer side of the members' bounding box.
             uint32_t x0 = UINT32_MAX, x1 = 0, y0 = UINT32_MAX, y1 = 0;
             for (size_t k = 0; k < count; ++k) {
@@ -331,12 +355,12 @@ struct TileGather {
                 return;
             }
         }
-        CollectCandidates(ctx.gather, merged, &bounds, &buffer);
+        CollectCandidates(ctx.gather(), merged, &bounds, &buffer);
         read += buffer.read;
         for (size_t k = 0; k < count; ++k) {
             const uint32_t m = members[k];
             double v = 0;
-            out->have[m] = EvaluateFilter(ctx.gather, buffer, query[m], keep[m], ctx.params, &v, &out->stats[m]);
+            out->have[m] = EvaluateFilter(ctx.gather(), buffer, query[m], keep[m], ctx.params, &v, &out->stats[m]);
             out->V[m] = v;
         }
     }
@@ -437,7 +461,9 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     out.widened.assign(n, 1.0f);
     std::vector<double> ownV(n, -1.0);
     std::vector<uint8_t> filtered(n, 0);
-    const PixelContext ctx(db, rc, params);
+    PixelContext context(db, rc, params);
+    BuildGather(&context);
+    const PixelContext &ctx = context;
     std::atomic<uint64_t> counts[5] = {};  // pixels, filtered, near field, fallbacks, unlit
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
     const uint32_t T = std::max<uint32_t>(1, params.tileSize);
@@ -516,6 +542,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->visited = visitedAll;
         stats->inside = insideAll;
         stats->read = readAll;
+        stats->grid = ctx.gather().grid;
+        stats->gridHints = ctx.gatherHints;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }
     return out;

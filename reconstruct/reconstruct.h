@@ -28,6 +28,8 @@ struct ReconstructStats {
     // visited: candidates the filters evaluated; inside: those with weight;
     // read: records the tiles copied out of the database.
     uint64_t visited = 0, inside = 0, read = 0;
+    GatherGrid grid;          // the gather index (GatherContext)
+    uint64_t gridHints = 0;   // filters it was sized for
     double seconds = 0;
 };
 

@@ -248,6 +248,105 @@ TEST(FilterTiles, SharedGatherEqualsPerPixel) {
     EXPECT_LT(ss.read, sa.read);
 }
 
+// The gather index (GatherGrid over lateral position at a reference depth,
+// per light cell) must hand every filter each record that can lie inside
+// it, whatever grid the hints choose and wherever the filter's depth is
+// against the reference: each filter's estimate and sample count equal
+// those over every record of the database.
+TEST(FilterTiles, GatherIndexMissesNoRecord) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    SampleFile sf;
+    sf.header.width = 32;
+    sf.header.height = 32;
+    sf.header.light = f.light;
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (uint32_t p = 0; p < 32 * 32; ++p)
+        for (int k = 0; k < 3; ++k) {
+            SampleRecord r;
+            r.pixel = p;
+            r.x1 = float(-2 + 4 * u(rng));
+            r.x2 = float(-2 + 4 * u(rng));
+            r.d1 = float(1 + 5 * u(rng));  // receivers at depths 1 to 6
+            const double rho = 0.5 * std::sqrt(u(rng)), phi = 2 * M_PI * u(rng);
+            r.y1 = float(rho * std::cos(phi));
+            r.y2 = float(rho * std::sin(phi));
+            r.d2 = u(rng) < 0.5 ? float(0.9 * r.d1 * u(rng)) : -1.0f;
+            sf.records.push_back(r);
+        }
+    sf.header.count = sf.records.size();
+    auto db = MakeDatabase(sf);
+    const RayDbHeader &h = db->Header();
+    // Hints that choose coarse and fine light cells and cells.
+    std::vector<std::vector<GatherHint>> hintSets(3);
+    for (double d1 : {3.0, 3.1}) hintSets[0].push_back({d1, {0.01, 0.01}});
+    for (double d1 : {1.0, 6.0}) hintSets[1].push_back({d1, {0.5, 0.2}});
+    for (double d1 : {1.2, 2.0, 5.5}) hintSets[2].push_back({d1, {0.05, 0.3}});
+    std::vector<uint64_t> cellsSeen;
+    for (uint32_t lightCells : {1u, 2u, 4u, 8u})
+    for (const auto &hints : hintSets) {
+        const GatherContext ctx(*db, hints, lightCells);
+        ASSERT_EQ(ctx.grid.lightN[0], lightCells);
+        cellsSeen.push_back(ctx.grid.CellCount() / lightCells / lightCells);
+        VisitRanges all;
+        for (int k = 0; k < 2; ++k)
+            for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
+                all.any[k][l] = l < ctx.grid.lightN[k];
+                all.lo[k][l] = 0;
+                all.hi[k][l] = ctx.grid.pN[k] - 1;
+            }
+        CandidateBuffer everything;
+        CollectCandidates(ctx, all, nullptr, &everything);
+        ASSERT_EQ(everything.Size(), h.indexedCount);
+        FilterParams params;
+        params.localBounds = false;
+        for (int trial = 0; trial < 200; ++trial) {
+            FilterQuery q;
+            q.x0[0] = -1.5 + 3 * u(rng);
+            q.x0[1] = -1.5 + 3 * u(rng);
+            q.d1 = 1 + 5 * u(rng);
+            q.ownTolerance = 1e-4;
+            q.d2max = 0.9 * q.d1 * u(rng);
+            const double fp[2] = {0.01 + 0.2 * u(rng), 0.01 + 0.2 * u(rng)};
+            q.shape = ComputeFilterShape(q.d1, fp, 0.5 * q.d2max, q.d2max, h.light, params);
+            if (!q.shape.useFilter) continue;
+            CandidateBuffer indexed;
+            CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &indexed);
+            double vIndexed = -1, vAll = -1;
+            GatherStats sIndexed, sAll;
+            const bool hIndexed = EvaluateFilter(ctx, indexed, q, 1.0, params, &vIndexed, &sIndexed);
+            const bool hAll = EvaluateFilter(ctx, everything, q, 1.0, params, &vAll, &sAll);
+            ASSERT_EQ(hIndexed, hAll) << "trial " << trial;
+            ASSERT_EQ(sIndexed.inside, sAll.inside) << "trial " << trial << " d1 " << q.d1;
+            if (hAll) {
+                EXPECT_NEAR(vIndexed, vAll, 1e-12) << "trial " << trial;
+            }
+            EXPECT_LE(indexed.Size(), everything.Size());
+        }
+    }
+    // The hints did choose cells of different sizes.
+    EXPECT_NE(*std::min_element(cellsSeen.begin(), cellsSeen.end()),
+              *std::max_element(cellsSeen.begin(), cellsSeen.end()));
+}
+
+// The grid the cost model chooses: one light cell for receivers at the
+// reference depth (no widening there), more the farther the filters' depths
+// are from it; never more cells than records.
+TEST(FilterTiles, GatherGridChoice) {
+    Flatland f(LightShape::Disc, LightProfile::Uniform);
+    const double pMin[2] = {-2, -2}, pMax[2] = {2, 2};
+    const GatherGrid flat = ChooseGatherGrid(4, pMin, pMax, 1000000, f.light, {{4, {0.02, 0.02}}});
+    EXPECT_EQ(flat.lightN[0], 1u);
+    std::vector<GatherHint> spread;
+    for (double d1 : {1.0, 1.5, 8.0, 12.0}) spread.push_back({d1, {0.02, 0.02}});
+    const GatherGrid deep = ChooseGatherGrid(4, pMin, pMax, 1000000, f.light, spread);
+    EXPECT_GT(deep.lightN[0], 1u);
+    const GatherGrid fallback = ChooseGatherGrid(4, pMin, pMax, 1000000, f.light, {});
+    EXPECT_EQ(fallback.lightN[0], 8u);
+    for (const GatherGrid &g : {flat, deep, fallback}) EXPECT_LE(g.CellCount(), 1000000u);
+    EXPECT_EQ(ChooseGatherGrid(4, pMin, pMax, 3, f.light, spread).CellCount() <= 3, true);
+}
+
 // Record ranks: uniform over [0, 1) and fixed per record, so the records
 // below k are a uniform subset of fraction k, nested in k.
 TEST(FilterTiles, RecordRanksAreUniform) {
