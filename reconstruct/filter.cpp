@@ -587,7 +587,8 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     // many as the count supports.
     constexpr int kFine = kFineStrata;
     const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
-    double sw[kFine * kFine] = {0}, swv[kFine * kFine] = {0};
+    typedef double Double2 __attribute__((vector_size(16)));
+    Double2 acc[kFine * kFine] = {};  // per fine cell: sum of w, sum of wv
     uint64_t inside = 0;
     const size_t n = c.Prefix(keep);
     const float *v1 = c.v1.data(), *v2 = c.v2.data(), *y1 = c.y1.data(), *y2 = c.y2.data(), *d1 = c.d1.data(),
@@ -605,12 +606,12 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
                        sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
         if (!correct) {
             // Branch-free: adding the zeros costs less than mispredicting
-            // which candidates are inside.
-            for (size_t j = 0; j < len; ++j) {
-                sw[cellBlock[j]] += wBlock[j];
-                swv[cellBlock[j]] += wvBlock[j];
-                inside += wBlock[j] > 0;
-            }
+            // which candidates are inside. Both sums of a cell in one
+            // 16-byte vector: one load, add and store per candidate.
+            for (size_t j = 0; j < len; ++j) acc[cellBlock[j]] += Double2{wBlock[j], wvBlock[j]};
+            uint32_t count = 0;  // vectorized apart
+            for (size_t j = 0; j < len; ++j) count += wBlock[j] > 0;
+            inside += count;
             continue;
         }
         for (size_t j = 0; j < len; ++j) {
@@ -619,8 +620,7 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
             const float dx0 = y1[i] + v1[i] * d1f - x00, dx1 = y2[i] + v2[i] * d1f - x01;
             const double cov = LightCoverage(L, y1[i] + sh0 * dx0, y2[i] + sh1 * dx1, sh0 * hw0, sh1 * hw1);
             if (cov <= 1e-3) continue;  // almost unobservable: skip rather than amplify
-            sw[cellBlock[j]] += wBlock[j] / cov;
-            swv[cellBlock[j]] += wvBlock[j] / cov;
+            acc[cellBlock[j]] += Double2{wBlock[j] / cov, wvBlock[j] / cov};
             ++inside;
         }
     }
@@ -641,8 +641,9 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
             double w = 0, wv = 0;
             for (int j = 0; j < per; ++j)
                 for (int i = 0; i < per; ++i) {
-                    w += sw[(c1 * per + j) * kFine + c0 * per + i];
-                    wv += swv[(c1 * per + j) * kFine + c0 * per + i];
+                    const Double2 cell = acc[(c1 * per + j) * kFine + c0 * per + i];
+                    w += cell[0];
+                    wv += cell[1];
                 }
             if (!(w > 0)) continue;
             const double lightWeight = ctx.strata.w[B - 1][c1 * B + c0];
