@@ -40,13 +40,29 @@ def cache_key(scene_files, resolution, spp, seed, receivers_arrays, tool_bytes):
     return h.hexdigest()[:16]
 
 
+def pareto_front(xs, ys):
+    """The points (x, y) no other point beats in both x and y, by x: the best
+    error reachable within each time. Timing noise can make a run with more
+    rays take less time than one with fewer (a fixed cost, such as building
+    the scene, dominates at low counts); the slower, worse run is then no
+    point of the curve."""
+    front = []
+    for x, y in sorted(zip(xs, ys)):
+        if not front or y < front[-1][1]:
+            front.append((x, y))
+    return front
+
+
 def interpolate_loglog(xs, ys, y):
     """x at which the piecewise log-log linear curve through (xs, ys) reaches
     y. The curve is taken in the order of xs; ys should fall as xs grow
-    (error against time). Returns (x, how) with how 'interpolated',
-    'extrapolated' (beyond the last two points, along their slope) or None
-    when y is above the whole curve (reached before its first point)."""
-    pts = sorted(zip(xs, ys))
+    (error against time): the curve is their pareto_front. Returns (x, how)
+    with how 'interpolated', 'extrapolated' (beyond the last two points,
+    along their slope) or None when y is above the whole curve (reached
+    before its first point)."""
+    pts = pareto_front(xs, ys)
+    if len(pts) == 1:
+        return (pts[0][0], None) if y >= pts[0][1] else (math.inf, "extrapolated")
     lx = [math.log(p[0]) for p in pts]
     ly = [math.log(p[1]) for p in pts]
     t = math.log(y)
@@ -66,8 +82,9 @@ def interpolate_loglog(xs, ys, y):
 
 
 def value_at_loglog(xs, ys, x):
-    """y of the piecewise log-log linear curve at x (clamped to its ends)."""
-    pts = sorted(zip(xs, ys))
+    """y of the piecewise log-log linear curve through the pareto_front of
+    (xs, ys) at x (clamped to its ends)."""
+    pts = pareto_front(xs, ys)
     if x <= pts[0][0]:
         return pts[0][1]
     if x >= pts[-1][0]:

@@ -13,7 +13,7 @@ import pytest
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, HERE)
-from metrics import cache_key, error_metrics, interpolate_loglog, value_at_loglog  # noqa: E402
+from metrics import cache_key, error_metrics, interpolate_loglog, pareto_front, value_at_loglog  # noqa: E402
 
 
 def test_error_metrics_by_hand():
@@ -58,6 +58,22 @@ def test_interpolation_on_a_power_law():
     assert how is None and t == 1.0
     assert value_at_loglog(ts, es, 10.0) == pytest.approx(0.1 / math.sqrt(10.0))
     assert value_at_loglog(ts, es, 0.5) == es[0] and value_at_loglog(ts, es, 1e3) == es[-1]
+
+
+def test_interpolation_ignores_slower_worse_runs():
+    # Foliage at 256x256, 2026-12-16: building the scene dominates at low
+    # counts, so 16 spp took less time than 4 spp. The dominated runs are
+    # no part of the curve: at 2.63 s Monte Carlo reaches between its 16
+    # and 64 spp errors, not an error worse than its 4 spp run.
+    ts = [2.566, 2.709, 2.445, 3.215, 5.722, 15.42]
+    es = [0.2295, 0.1272, 0.06465, 0.03245, 0.01657, 0.009098]
+    assert pareto_front(ts, es) == [(2.445, 0.06465), (3.215, 0.03245), (5.722, 0.01657), (15.42, 0.009098)]
+    e = value_at_loglog(ts, es, 2.63)
+    assert 0.03245 < e < 0.06465
+    t, how = interpolate_loglog(ts, es, 0.0145)
+    assert how == "interpolated" and 5.722 < t < 15.42
+    t, how = interpolate_loglog(ts, es, 0.1)  # the 4 spp error: reached by the cheapest undominated run
+    assert how is None and t == 2.445
 
 
 def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
