@@ -141,7 +141,8 @@ GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax
     }
     const double n = double(std::max<uint64_t>(records, 1)), area = span[0] * span[1];
     // Square p cells holding perCell records on average in each of L x L
-    // light cells, never more cells than records.
+    // light cells, no more cells than records (unless the light cells alone
+    // outnumber them).
     auto make = [&](uint32_t L, double perCell) {
         GatherGrid c = g;
         c.lightN[0] = c.lightN[1] = L;

@@ -331,7 +331,7 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
 
 // The grid the cost model chooses: one light cell for receivers at the
 // reference depth (no widening there), more the farther the filters' depths
-// are from it; never more cells than records.
+// are from it; no more cells than records.
 TEST(FilterTiles, GatherGridChoice) {
     Flatland f(LightShape::Disc, LightProfile::Uniform);
     const double pMin[2] = {-2, -2}, pMax[2] = {2, 2};
