@@ -54,9 +54,9 @@ def pareto_front(xs, ys):
 
 
 def interpolate_loglog(xs, ys, y):
-    """x at which the piecewise log-log linear curve through (xs, ys) reaches
-    y. The curve is taken in the order of xs; ys should fall as xs grow
-    (error against time): the curve is their pareto_front. Returns (x, how)
+    """x at which the piecewise log-log linear curve through the
+    pareto_front of (xs, ys) (error against time, falling as time grows)
+    reaches y. Returns (x, how)
     with how 'interpolated', 'extrapolated' (beyond the last two points,
     along their slope) or None when y is above the whole curve (reached
     before its first point)."""
