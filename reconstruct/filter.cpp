@@ -43,6 +43,17 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
     return f;
 }
 
+double AutoBandlimit(double raysPerPixel, const double footprint[2], const Light &light) {
+    const double n = raysPerPixel * light.Diameter(0) * light.Diameter(1) / (footprint[0] * footprint[1]);
+    // Bounded so that no footprint (a grazing view, a tiny light) gives a
+    // filter far wider than the old fixed default or far below the pixel.
+    return std::clamp(kAutoBandlimitScale * std::cbrt(std::max(n, 0.0)), 1.0, 64.0);
+}
+
+uint64_t AutoMaxCandidates(double raysPerPixel) {
+    return uint64_t(4096 * std::cbrt(std::max(raysPerPixel, 1.0)));
+}
+
 namespace {
 // Area of {(x, y) in disc(R) : x <= X, y <= Y}.
 double DiscCornerArea(double R, double X, double Y) {
@@ -505,6 +516,7 @@ inline __attribute__((always_inline)) float ExpNonPositive(float x) {
 // What the branch-free pass needs of one filter.
 struct BlockConstants {
     float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
+    float depthLo, depthHi;  // blocked before depthLo: left out; after depthHi: visible
 };
 constexpr int kFineStrata = 12;  // light cells per axis of the fine partition
 
@@ -531,13 +543,16 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
             kDisc ? float(rr <= c.r2max) : float(std::fabs(yp0) <= c.a0) * float(std::fabs(yp1) <= c.a1);
         // d1 >= validDepth: only rays that observed every occluder depth.
         // rank < keep: the filter's uniform subset (RecordRank).
+        // Blocked before the receiver's occluder range: not observed in it.
         const float in = float(std::fabs(dx0) <= c.hw0) * float(std::fabs(dx1) <= c.hw1) *
-                         float(d1[j] >= c.validDepth) * float(rank[j] < c.keep);
+                         float(d1[j] >= c.validDepth) * float(rank[j] < c.keep) *
+                         float((d2[j] < 0.0f) | (d2[j] >= c.depthLo));
         const float profile = kGaussian ? ExpNonPositive(rr * c.negInv2s2) : 1.0f;
         const float weight = sampleWeight[j] * profile * in * onLight;
         w[j] = weight;
-        // Unblocked, or blocked only by the receiver's own surface.
-        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] >= c.blockedBefore));
+        // Unblocked, blocked past the receiver's occluder range (by nothing
+        // its own rays meet), or only by the receiver's own surface.
+        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] > c.depthHi) | (d2[j] >= c.blockedBefore));
         const int32_t b0 = std::min(std::max(int32_t((yp0 + c.a0) * c.toCell0), 0), kFineStrata - 1);
         const int32_t b1 = std::min(std::max(int32_t((yp1 + c.a1) * c.toCell1), 0), kFineStrata - 1);
         cell[j] = b1 * kFineStrata + b0;
@@ -600,7 +615,10 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     float wBlock[kBlock], wvBlock[kBlock];
     int32_t cellBlock[kBlock];
     const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
-                           toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0))};
+                           toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
+                           // float bounds are the hits' own float depths: a
+                           // relative 1e-6 keeps the bounding hits inside.
+                           float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f)};
     for (size_t base = 0; base < n; base += kBlock) {
         const size_t len = std::min(kBlock, n - base);
         WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
@@ -652,17 +670,21 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
             den += lightWeight;
         }
     if (!(den > 0)) return false;
-    *V = std::clamp(num / den, 0.0, 1.0);
+    // Each stratum's ratio lies in [0, 1] and the light weights are
+    // positive, so V does too: no clamp (tests check the range).
+    *V = num / den;
     return true;
 }
 
-bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2min,
+                    double d2max,
                     const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats) {
     FilterQuery q;
     q.x0[0] = x0[0];
     q.x0[1] = x0[1];
     q.d1 = d1;
     q.ownTolerance = ownTolerance;
+    q.d2min = d2min;
     q.d2max = d2max;
     q.shape = shape;
     CandidateBuffer c;

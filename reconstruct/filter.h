@@ -12,9 +12,12 @@
 
 namespace slf {
 
+constexpr uint64_t kAutoMaxCandidates = UINT64_MAX;
+
 struct FilterParams {
     // Light bandlimit Omega in wavelengths per light diameter: Wy_max = Omega / D.
-    double bandlimit = 1.5;
+    // 0: chosen per pixel from the sample density (AutoBandlimit).
+    double bandlimit = 0;
     // Near field: Monte Carlo at d1 <= d2max, blended linearly to the filter
     // at d1 = blend * d2max.
     double blend = 1.1;
@@ -24,7 +27,9 @@ struct FilterParams {
     // Cap on the records one filter draws its samples from (0: none):
     // beyond it a uniform random subset (RecordRank). Keeps the cost per
     // pixel bounded as filters widen with the image's resolution.
-    uint64_t maxCandidates = 4096;
+    // 0 = no cap; kAutoMaxCandidates: 4096 times the cube root of the
+    // grid's rays per pixel (AutoMaxCandidates).
+    uint64_t maxCandidates = kAutoMaxCandidates;
     // Fewest samples a filter may hold: below, it is widened (the bandlimit
     // halved, up to three times). 0: never.
     uint64_t minSamples = 32;
@@ -49,6 +54,22 @@ struct FilterParams {
     double frustumMargin = 2;
     bool smoothBounds = false;
 };
+
+// The default light bandlimit of a receiver (FilterParams::bandlimit = 0).
+// Its filter holds about spp (sigma1 / fp1) (sigma2 / fp2) samples, with
+// sigma_k = D_k / (Omega ds) (METHOD.md section 8): a higher Omega keeps
+// more of the light's frequencies (less blur, the bias) and fewer samples
+// (more noise). With bias falling as Omega^-1/2 and the variance growing as
+// Omega^2 over the density, the error is least at Omega proportional to the
+// cube root of the density of samples over the receiver, measured in light
+// areas: n = spp D1 D2 / (fp1 fp2), Omega = kAutoBandlimitScale n^(1/3).
+// The scale is fitted on the grid scene (512x512 at 1, 4 and 16 spp, where
+// the best fixed bandlimits were 2, 2.5-3 and 4; README, "Measurements").
+constexpr double kAutoBandlimitScale = 0.1;
+double AutoBandlimit(double raysPerPixel, const double footprint[2], const Light &light);
+// The default cap on records per filter: grows as the cube root of the rays
+// per pixel, as the records inside an automatically sized filter do.
+uint64_t AutoMaxCandidates(double raysPerPixel);
 
 struct FilterShape {
     bool useFilter = false;    // false: receiver in the near field (d1 <= d2max)
@@ -162,7 +183,13 @@ struct FilterQuery {
     double x0[2] = {0, 0};     // receiver's lateral position in the light frame
     double d1 = 0;             // its depth
     double ownTolerance = 0;   // OwnSurfaceTolerance of the receiver
-    double d2max = 0;          // occluder depth bound: only samples with d1 >= d2max are valid
+    // The receiver's occluder depth bounds. Only samples whose own receiver
+    // lies at d1 >= d2max are valid (they observed every occluder depth).
+    // A sample blocked at a depth outside [d2min, d2max] was blocked by an
+    // occluder no ray of this receiver meets (METHOD.md section 9): past
+    // d2max it was free through the whole range, so it counts as visible;
+    // before d2min its ray was not observed in the range, so it is left out.
+    double d2min = 0, d2max = 0;
     FilterShape shape;
 };
 
@@ -250,7 +277,8 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates,
 
 // One filter on its own, every record: ComputeVisitRanges, CollectCandidates
 // and EvaluateFilter.
-bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2max,
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2min,
+                    double d2max,
                     const FilterShape &shape, const FilterParams &params, double *V, GatherStats *stats);
 
 }  // namespace slf

@@ -4,7 +4,9 @@
 #include <tbb/global_control.h>
 #include <tbb/info.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cstdlib>
 #include <cmath>
 #include <memory>
 
@@ -32,8 +34,12 @@ int main(int argc, char **argv) {
     app.add_option("database", dbPath, "Ray database from builddb, '-' for stdin")->required();
     app.add_option("--receivers", rcPath, "Receivers G-buffer from sample (OpenEXR)")->required();
     app.add_option("-o,--output", outPath, "Output OpenEXR, '-' for stdout")->required();
-    app.add_option("--bandlimit", params.bandlimit,
-                   "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier)")
+    std::string bandlimit = "auto", maxCandidates = "auto";
+    app.add_option("--bandlimit", bandlimit,
+                   "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
+                   "auto: per pixel, 0.125 n^(1/3) within [1, 64], with n = rays per pixel times\n"
+                   "the light's area over the pixel footprint's (samples per light area on the\n"
+                   "receiver), so that more rays or pixels give a sharper image (diag.bandlimit)")
         ->capture_default_str();
     app.add_option("--blend", params.blend,
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
@@ -41,10 +47,11 @@ int main(int argc, char **argv) {
         ->capture_default_str();
     app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
         ->capture_default_str();
-    app.add_option("--max-candidates", params.maxCandidates,
+    app.add_option("--max-candidates", maxCandidates,
                    "Cap on the database records one filter draws from: a filter whose cells hold more\n"
                    "uses a uniform random subset of this size (0 = all; the cost per pixel then grows\n"
-                   "with the filter's area, i.e. with the square of the resolution)")
+                   "with the filter's area, i.e. with the square of the resolution), or auto: 4096\n"
+                   "times the cube root of the rays per pixel")
         ->capture_default_str();
     app.add_option("--min-samples", params.minSamples,
                    "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4,\n"
@@ -89,7 +96,19 @@ int main(int argc, char **argv) {
     params.localBounds = bounds == "local";
     if (!(params.frustumMargin >= 0 && params.frustumMargin <= 64)) return usage("--frustum-margin must be within [0, 64]");
     if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
-    if (!(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4)) return usage("--bandlimit must be within [0.001, 10000]");
+    if (bandlimit != "auto") {
+        char *end = nullptr;
+        params.bandlimit = std::strtod(bandlimit.c_str(), &end);
+        if (end == bandlimit.c_str() || *end || !(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4))
+            return usage("--bandlimit must be auto or a number within [0.001, 10000]");
+    }
+    if (maxCandidates != "auto") {
+        char *end = nullptr;
+        const unsigned long long m = std::strtoull(maxCandidates.c_str(), &end, 10);
+        if (end == maxCandidates.c_str() || *end || maxCandidates[0] == '-' || m > (1ull << 40))
+            return usage("--max-candidates must be auto or an integer within [0, 2^40]");
+        params.maxCandidates = m;
+    }
     if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
     if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
         return usage("--max-radius must be within [0.5, 4096]");
@@ -113,12 +132,24 @@ int main(int argc, char **argv) {
         FloatImage img;
         img.width = rc.width;
         img.height = rc.height;
-        img.stringAttributes["slf.method"] =
-            StringPrintf("sheared filter, bandlimit %g, blend %g, max radius %g px, %s bounds, light strata %d, "
-                         "max candidates %llu, tile %u%s",
-                         params.bandlimit, params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
-                         (unsigned long long)params.maxCandidates, params.tileSize,
-                         params.coverageCorrection ? ", coverage correction" : "");
+        std::vector<float> chosen;
+        for (float b : r.bandlimit)
+            if (b > 0) chosen.push_back(b);
+        std::sort(chosen.begin(), chosen.end());
+        const double bMin = chosen.empty() ? 0 : chosen.front(), bMax = chosen.empty() ? 0 : chosen.back();
+        const double bMedian = chosen.empty() ? 0 : chosen[chosen.size() / 2];
+        const std::string bandlimitText =
+            params.bandlimit > 0 ? StringPrintf("%g", params.bandlimit)
+                                 : StringPrintf("auto (%.3g to %.3g, median %.3g)", bMin, bMax, bMedian);
+        // Every parameter that changes the image.
+        img.stringAttributes["slf.method"] = StringPrintf(
+            "sheared filter, bandlimit %s, blend %g, max radius %g px, %s bounds, light strata %d, "
+            "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, detect radius %u threshold %g%s%s%s",
+            bandlimitText.c_str(), params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
+            (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
+            (unsigned long long)params.minSamples, params.tileSize, params.frustumMargin, detect.radius,
+            detect.threshold, params.coverageCorrection ? ", coverage correction" : "",
+            params.frustumFromSupport ? ", frustum from support" : "", params.smoothBounds ? ", smoothed bounds" : "");
         img.channels["V"] = std::move(r.V);
         img.channels["R"] = std::move(r.R);
         img.channels["G"] = std::move(r.G);
@@ -134,6 +165,7 @@ int main(int argc, char **argv) {
         img.channels["diag.suspect"] = std::move(r.suspect);
         img.channels["diag.routed"] = std::move(r.routed);
         img.channels["diag.widened"] = std::move(r.widened);
+        img.channels["diag.bandlimit"] = std::move(r.bandlimit);
         WriteExr(outPath, img, &db->Header().light);
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
         if (!quiet) {
@@ -150,6 +182,8 @@ int main(int argc, char **argv) {
                     st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
                     double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
                     tLoad, st.seconds, tWrite);
+            fprintf(stderr, "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; max candidates %llu\n",
+                    st.raysPerPixel, bandlimitText.c_str(), (unsigned long long)st.maxCandidates);
             fprintf(stderr,
                     "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
                     "(sized for %llu filters)\n",

@@ -46,7 +46,11 @@ namespace {
 struct PixelContext {
     const RayDatabase &db;
     const Receivers &rc;
-    const FilterParams &params;
+    // The caller's parameters with the automatic ones resolved (the cap).
+    FilterParams params;
+    // Rays per receiver in the grid: the density the automatic bandlimit
+    // and cap follow.
+    double raysPerPixel = 1;
     // Built once the filters it serves are known (BuildGather).
     std::unique_ptr<GatherContext> gatherIndex;
     const GatherContext &gather() const { return *gatherIndex; }
@@ -61,6 +65,10 @@ struct PixelContext {
     PixelContext(const RayDatabase &database, const Receivers &receivers, const FilterParams &p)
         : db(database), rc(receivers), params(p), irradiance(database.Header().light),
           anyOccluder(database.Header().d2max >= 0) {
+        uint64_t hits = 0;
+        for (size_t i = 0; i < size_t(rc.width) * rc.height; ++i) hits += rc.Hit(i);
+        raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
+        if (params.maxCandidates == kAutoMaxCandidates) params.maxCandidates = AutoMaxCandidates(raysPerPixel);
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
         if (boundsMap && params.smoothBounds) SmoothBounds();
@@ -114,6 +122,7 @@ struct PixelResult {
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
     float widened = 1;  // factor the bandlimit was divided by (MinSamples)
+    float bandlimit = 0;  // the pixel's light bandlimit before any widening
     double ownV = -1;  // filtered pixels with enough rays of their own: their Monte Carlo estimate
 };
 
@@ -145,6 +154,7 @@ struct PixelPlan {
     bool done = false;  // r is final: unlit, or no occluder in the frustum
     FilterQuery q;
     double footprint[2] = {0, 0}, d2min = 0;  // to recompute the filter (MinSamples)
+    FilterParams params;  // the context's, at this pixel's bandlimit
 };
 
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
@@ -186,8 +196,11 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         return plan;
     }
 
-    // 2. The sheared filter.
-    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+    // 2. The sheared filter, at the pixel's bandlimit.
+    plan.params = params;
+    if (!(params.bandlimit > 0)) plan.params.bandlimit = AutoBandlimit(ctx.raysPerPixel, fp, L);
+    r.bandlimit = float(plan.params.bandlimit);
+    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, plan.params);
     if (ctx.boundsMap && shape.useFilter && params.frustumFromSupport) {
         // The filter gathers rays that reach anywhere in its support: widen
         // the frustum to it and recompute (the range can only grow, so the
@@ -195,11 +208,12 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         const double margin[2] = {std::max(params.frustumMargin * fp[0], shape.halfWidth[0]),
                                   std::max(params.frustumMargin * fp[1], shape.halfWidth[1])};
         ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
-        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
+        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, plan.params);
     }
     r.d2min = float(d2lo);
     r.d2max = float(d2hi);
     r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
+    q.d2min = d2lo;
     q.d2max = d2hi;
     plan.footprint[0] = fp[0];
     plan.footprint[1] = fp[1];
@@ -230,6 +244,18 @@ void BuildGather(PixelContext *ctx) {
     ctx->gatherHints = hints.size();
 }
 
+// Whether a pixel cast rays beyond its share of the grid (builddb's
+// --indexed-per-pixel): a probe (sample --probe-spacing) or a refined pixel
+// (sample --refine). Only such a pixel tests the filter or replaces it: at
+// 16 rays per pixel every pixel has 16 rays of its own, all in the grid,
+// and none of them was cast to check the filter.
+bool HasExtraRays(const RayDatabase &db, uint32_t pixel) {
+    const uint64_t indexed = db.Header().indexedCount;
+    for (const uint32_t *it = db.OwnBegin(pixel); it != db.OwnEnd(pixel); ++it)
+        if (*it >= indexed) return true;
+    return false;
+}
+
 // Steps 3 (with the gather's result) and 4: the near field's Monte Carlo
 // estimate blended in, and the probe's own estimate for failure detection.
 PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
@@ -256,10 +282,10 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
         }
     }
     r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;
-    r.V = std::clamp(t * Vf + (1 - t) * Vmc, 0.0, 1.0);
+    r.V = t * Vf + (1 - t) * Vmc;  // a convex blend: in [0, 1] unclamped
     r.blend = float(t);
     const uint32_t pixel = y * ctx.rc.width + x;
-    if (r.kind == PixelKind::Filtered && detect.radius > 0 &&
+    if (r.kind == PixelKind::Filtered && detect.radius > 0 && HasExtraRays(ctx.db, pixel) &&
         uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays) {
         double weighted = 0, total = 0;
         uint32_t count = 0;
@@ -372,12 +398,12 @@ struct TileGather {
     // The tile's short filters gather each trial together.
     void Widen() {
         const Light &L = ctx.db.Header().light;
-        FilterParams wide = ctx.params;
         for (double factor : {2.0, 4.0, 8.0}) {
             if (shortOf.empty()) break;
-            wide.bandlimit = ctx.params.bandlimit / factor;
             trial.Reset(plans.size());
             for (uint32_t m : shortOf) {
+                FilterParams wide = plans[m].params;
+                wide.bandlimit /= factor;
                 FilterQuery q = plans[m].q;
                 q.shape = ComputeFilterShape(q.d1, plans[m].footprint, plans[m].d2min, q.d2max, L, wide);
                 Prepare(m, q);
@@ -412,6 +438,11 @@ void DetectFailures(const Receivers &rc, const DetectParams &detect, const std::
     const uint32_t W = rc.width, H = rc.height;
     const int64_t R = detect.radius;
     uint64_t probes = 0, flagged = 0, suspect = 0, routed = 0;
+    for (size_t i = 0; i < ownV.size(); ++i) probes += filtered[i] && ownV[i] >= 0 && out->own[i] >= detect.minRays;
+    // False alarms across many probes: the largest of N standard normal
+    // deviations is about sqrt(2 ln N), so the z threshold grows to it.
+    const double z = std::max(detect.zScore, std::sqrt(2 * std::log(std::max<double>(1, double(probes)))));
+    probes = 0;
     for (uint32_t y = 0; y < H; ++y)
         for (uint32_t x = 0; x < W; ++x) {
             const size_t i = size_t(y) * W + x;
@@ -421,7 +452,7 @@ void DetectFailures(const Receivers &rc, const DetectParams &detect, const std::
             // Binomial standard error of the probe's estimate, never below
             // that of one ray in n (so V = 0 or 1 on both sides is no proof).
             const double se = std::sqrt(std::max({f * (1 - f), m * (1 - m), 1.0 / n}) / n);
-            if (std::fabs(m - f) <= std::max(detect.threshold, detect.zScore * se)) continue;
+            if (std::fabs(m - f) <= std::max(detect.threshold, z * se)) continue;
             ++flagged;
             for (int64_t yy = std::max<int64_t>(0, y - R); yy <= std::min<int64_t>(H - 1, y + R); ++yy)
                 for (int64_t xx = std::max<int64_t>(0, x - R); xx <= std::min<int64_t>(W - 1, x + R); ++xx)
@@ -459,6 +490,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
         c->assign(n, 0.0f);
     out.widened.assign(n, 1.0f);
+    out.bandlimit.assign(n, 0.0f);
     std::vector<double> ownV(n, -1.0);
     std::vector<uint8_t> filtered(n, 0);
     PixelContext context(db, rc, params);
@@ -516,6 +548,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     out.blend[i] = r.blend;
                     out.own[i] = r.own;
                     out.widened[i] = r.widened;
+                    if (r.kind == PixelKind::Filtered || r.kind == PixelKind::NearField) out.bandlimit[i] = r.bandlimit;
                     ownV[i] = r.ownV;
                     filtered[i] = r.kind == PixelKind::Filtered;
                     if (r.kind == PixelKind::Unlit) continue;
@@ -543,6 +576,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->inside = insideAll;
         stats->read = readAll;
         stats->grid = ctx.gather().grid;
+        stats->raysPerPixel = ctx.raysPerPixel;
+        stats->maxCandidates = ctx.params.maxCandidates;
         stats->gridHints = ctx.gatherHints;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }

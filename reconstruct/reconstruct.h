@@ -28,6 +28,8 @@ struct ReconstructStats {
     // visited: candidates the filters evaluated; inside: those with weight;
     // read: records the tiles copied out of the database.
     uint64_t visited = 0, inside = 0, read = 0;
+    double raysPerPixel = 0;     // rays per receiver in the grid
+    uint64_t maxCandidates = 0;  // the cap used (FilterParams::maxCandidates resolved)
     GatherGrid grid;          // the gather index (GatherContext)
     uint64_t gridHints = 0;   // filters it was sized for
     double seconds = 0;
@@ -44,6 +46,9 @@ struct ReconstructOutput {
     // The factor each pixel's light bandlimit was divided by to reach
     // FilterParams::minSamples (1: not widened).
     std::vector<float> widened;
+    // Each filtered pixel's light bandlimit (FilterParams::bandlimit, or
+    // AutoBandlimit's choice), before any widening; 0 elsewhere.
+    std::vector<float> bandlimit;
 };
 
 // Fails if the database and the receivers do not describe the same image

@@ -299,6 +299,7 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
         CollectCandidates(ctx, all, nullptr, &everything);
         ASSERT_EQ(everything.Size(), h.indexedCount);
         FilterParams params;
+        params.bandlimit = 1.5;
         params.localBounds = false;
         for (int trial = 0; trial < 200; ++trial) {
             FilterQuery q;
@@ -411,6 +412,7 @@ TEST(FilterTiles, FewSampleFiltersAreWidened) {
     AddRandomSegments(f, 60, 0.4, 3.6, 5);
     FilterParams narrow, widened;
     narrow.localBounds = widened.localBounds = false;
+    narrow.bandlimit = widened.bandlimit = 1.5;  // above what 0.25 spp supports here
     narrow.minSamples = 0;
     widened.minSamples = 32;
     Result a = RunFlatland(f, 0.25, narrow);
@@ -456,6 +458,7 @@ TEST(FilterFlatland, ShearSignMatters) {
     auto db = MakeDatabase(f.Sparse(1, 7));
     Receivers rc = f.MakeReceivers();
     FilterParams params;
+    params.bandlimit = 1.5;
     params.localBounds = false;
     const GatherContext ctx(*db);
     auto errorWith = [&](double shearScale) {
@@ -470,7 +473,7 @@ TEST(FilterFlatland, ShearSignMatters) {
             shape.shear[0] *= shearScale;
             shape.shear[1] *= shearScale;
             double V = 0;
-            if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2max, shape, params, &V, nullptr)) V = 1;
+            if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2min, h.d2max, shape, params, &V, nullptr)) V = 1;
             const double d = V - f.ExactV(x0[0]);
             sum += d * d;
             ++n;
@@ -527,6 +530,7 @@ TEST(FilterShape, DegenerateCases) {
     Light L;
     L.halfExtent[0] = L.halfExtent[1] = 0.5;
     FilterParams params;
+    params.bandlimit = 1.5;
     const double fp[2] = {0.01, 0.02};
     // All occluders at one depth: unbounded width, clamped.
     FilterShape same = ComputeFilterShape(4, fp, 2, 2, L, params);
@@ -649,3 +653,58 @@ TEST(Sequence, AlignedBlocksAreStratified) {
 }
 
 }  // namespace
+
+namespace {
+// A flatland receiver that the light reaches unblocked, though occluders lie
+// just outside its light cone: one at depth 2 inside the frustum's margin
+// (so its depth bounds are [2, 2] and the filter runs, at its widest), and
+// one at depth 3.4 beside it, outside the frustum, that blocks many of the
+// rays the wide filter gathers (issue 9, item 2).
+struct LitBesideShadows {
+    Flatland f{LightShape::Disc, LightProfile::Gaussian};
+    uint32_t i0 = 120;  // the lit receiver's column
+    LitBesideShadows() {
+        const double x0 = f.PixelX(i0);
+        // Light cone at depth z: x0 z / d1 +- a (1 - z / d1); the frustum adds
+        // PixelFrustumMargin (2 footprints) times z / d1.
+        const double a = f.light.halfExtent[0];
+        auto edge = [&](double z) { return x0 * z / f.d1 + a * (1 - z / f.d1); };
+        const double margin = 2 * f.Footprint();
+        f.segments.push_back({2.0, edge(2.0) + 0.3 * margin * 2.0 / f.d1, 0.6});
+        f.segments.push_back({3.4, edge(3.4) + 0.3, 0.7});
+    }
+};
+}  // namespace
+
+// The lit receiver above comes out lit through the filter: a sample blocked
+// at a depth outside the receiver's bounds tells nothing about what blocks
+// it (METHOD.md section 9), so it counts as unblocked.
+TEST(FilterFlatland, LitReceiverBesideShadowsThroughTheFilter) {
+    LitBesideShadows s;
+    ASSERT_EQ(s.f.ExactV(s.f.PixelX(s.i0)), 1.0);  // the set-up: nothing blocks it
+    ASSERT_LT(s.f.ExactV(s.f.PixelX(s.i0 + 25)), 0.9);  // and a neighbour is in shadow
+    auto db = MakeDatabase(s.f.Sparse(4, 7));
+    ReconstructOutput out = Reconstruct(*db, s.f.MakeReceivers(), FilterParams(), DetectParams(), nullptr);
+    for (uint32_t j = 0; j < s.f.height; ++j) {
+        const size_t p = size_t(j) * s.f.width + s.i0;
+        EXPECT_EQ(out.blend[p], 1.0f) << "row " << j << ": filtered, not Monte Carlo";
+        EXPECT_GT(out.d2max[p], 0) << "row " << j << ": an occluder lies in its frustum, so the filter ran";
+        EXPECT_GT(out.samples[p], 500) << "row " << j;
+        EXPECT_GE(out.V[p], 0.999f) << "row " << j;
+    }
+}
+
+// More rays, lower error, with default options only (issue 9): random
+// occluder segments in a depth band at 1, 4 and 16 rays per pixel.
+TEST(FilterFlatland, ErrorFallsWithRaysAtDefaults) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    double previous = 1;
+    for (double spp : {1.0, 4.0, 16.0}) {
+        Result r = RunFlatland(f, spp, FilterParams());
+        printf("flatland defaults, %g spp: rmse %.4f max %.4f (MC16 %.4f)\n", spp, r.ours.rmse, r.ours.maxAbs,
+               r.mc16.rmse);
+        EXPECT_LT(r.ours.rmse, 0.8 * previous) << spp << " spp";
+        previous = r.ours.rmse;
+    }
+}

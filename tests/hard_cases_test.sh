@@ -13,8 +13,20 @@ trap 'rm -rf "$tmp"' EXIT
 fail=0
 
 less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
-report() {  # name rmse bound
-    if less_than "$2" "$3"; then echo "PASS $1: rmse $2 < $3"; else echo "FAIL $1: rmse $2 >= $3"; fail=1; fi
+is_number() { [[ $1 =~ ^-?[0-9]+(\.[0-9]*)?([eE][-+]?[0-9]+)?$ ]]; }
+# report NAME FIGURE BOUND: FIGURE must be a number below BOUND. An empty or
+# non-numeric figure (a stage that failed) is a failure, never a pass.
+report() {
+    if ! is_number "$2"; then echo "FAIL $1: no figure ('$2'): a stage failed"; fail=1
+    elif less_than "$2" "$3"; then echo "PASS $1: rmse $2 < $3"
+    else echo "FAIL $1: rmse $2 >= $3"; fail=1; fi
+}
+# stage NAME COMMAND...: runs one stage; on a non-zero exit says which and
+# returns 1 (the caller then reports no figure).
+stage() {
+    local name=$1
+    shift
+    if ! "$@"; then echo "FAIL $name: $(basename "$1") exited non-zero" >&2; fail=1; return 1; fi
 }
 
 # scene NAME [key=value...]: writes $tmp/NAME.toml. Keys: s (scale), tx ty tz
@@ -91,63 +103,95 @@ scene() {
 }
 
 # run NAME [reconstruct options]: ours (4 spp) and Monte Carlo (256 spp);
-# prints the RMSE of ours against it; fails the run on NaN or V outside [0, 1].
+# sets RMSE to the RMSE of ours against it, or to "" if any stage failed.
+# Called directly, never in $(...), so that a failure reaches $fail. Fails
+# the run on NaN or V outside [0, 1] (reconstruct does not clamp V).
+RMSE=
 run() {
     local name=$1
     shift
-    "$BIN/sample" "$tmp/$name.toml" --resolution $RES --mc 256 --receivers "$tmp/$name-r.exr" -o "$tmp/$name-ref.exr" -q
-    "$BIN/sample" "$tmp/$name.toml" --resolution $RES --spp 4 --receivers "$tmp/$name-r.exr" --samples - -q |
-        "$BIN/builddb" - -o "$tmp/$name.raydb" -q
-    "$BIN/reconstruct" "$tmp/$name.raydb" --receivers "$tmp/$name-r.exr" -o "$tmp/$name.exr" -q "$@"
+    RMSE=
+    rm -f "$tmp/$name.raydb" "$tmp/$name.exr"
+    stage "$name: reference" "$BIN/sample" "$tmp/$name.toml" --resolution $RES --mc 256 \
+        --receivers "$tmp/$name-r.exr" -o "$tmp/$name-ref.exr" -q || return 0
+    stage "$name: sample" "$BIN/sample" "$tmp/$name.toml" --resolution $RES --spp 4 \
+        --receivers "$tmp/$name-r.exr" --samples "$tmp/$name.slfs" -q || return 0
+    stage "$name: builddb" "$BIN/builddb" "$tmp/$name.slfs" -o "$tmp/$name.raydb" -q || return 0
+    stage "$name: reconstruct" "$BIN/reconstruct" "$tmp/$name.raydb" --receivers "$tmp/$name-r.exr" \
+        -o "$tmp/$name.exr" -q "$@" || return 0
     if ! "$BIN/slf-compare" "$tmp/$name-ref.exr" "$tmp/$name.exr" --check >/dev/null; then
         echo "FAIL $name: non-finite output or V outside [0, 1]" >&2
         fail=1
     fi
-    "$BIN/slf-compare" "$tmp/$name-ref.exr" "$tmp/$name.exr" --csv | cut -d, -f2
+    RMSE=$("$BIN/slf-compare" "$tmp/$name-ref.exr" "$tmp/$name.exr" --csv | cut -d, -f2) || RMSE=
 }
+# compare A B: RMSE of V between two images, "" if the comparison fails.
+compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true; }
+
+# Bounds are the figures measured at 96x96 (given beside each) plus about
+# 30%: loose enough for another machine's float rounding, tight enough that
+# a broken stage or option fails (tests/mutants.sh shows which do).
 
 # Baseline and scale and translation invariance: V must match the unscaled
-# scene's to within noise (the samples are the same, so far less than it).
+# scene's to within noise (the samples are the same, so far less than it),
+# and the Monte Carlo references must match exactly where the tracer is
+# exact (scaling by a power of ten is not exact in binary; translation is
+# traced relative to the scene's centre).
 scene base
-base=$(run base)
-report "base scene (two grids)" "$base" 0.05
-for variant in "scale 1e-3:s=1e-3" "scale 1e4:s=1e4" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3"; do
+run base
+report "base scene (two grids)" "$RMSE" @BASE@
+cp "$tmp/base-ref.exr" "$tmp/base-ref0.exr"
+cp "$tmp/base.exr" "$tmp/base0.exr" 2>/dev/null || true
+for variant in "scale 1e-3:s=1e-3:@S3@" "scale 1e4:s=1e4:@S4@" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:@TR@"; do
     label=${variant%%:*}
-    scene v ${variant#*:}
-    run v >/dev/null
-    drift=$("$BIN/slf-compare" "$tmp/base.exr" "$tmp/v.exr" --csv | cut -d, -f2)
-    report "$label: V against the unscaled scene's" "$drift" 0.01
+    rest=${variant#*:}
+    bound=${rest##*:}
+    scene v ${rest%:*}
+    run v
+    [[ -n $RMSE ]] && RMSE=$(compare "$tmp/base0.exr" "$tmp/v.exr")
+    report "$label: V against the unscaled scene's" "$RMSE" "$bound"
 done
+report "translated by 1e4: Monte Carlo reference against the untranslated one" \
+    "$(compare "$tmp/base-ref0.exr" "$tmp/v-ref.exr")" @TRREF@
 
 # The light: tilted 60 degrees, at grazing incidence, tiny, huge.
 scene tilted light_centre="-3.2, 0.3, 2.6" light_normal="0.866, 0.0, -0.5"
-report "light tilted 60 degrees" "$(run tilted)" 0.06
+run tilted
+report "light tilted 60 degrees" "$RMSE" @TILT@
 scene grazing light_centre="-7.0, 0.0, 1.6" light_normal="0.985, 0.0, -0.17"
-report "light at grazing incidence" "$(run grazing)" 0.06
+run grazing
+report "light at grazing incidence" "$RMSE" @GRAZE@
 scene tiny radius=0.002
-report "tiny light (hard shadows)" "$(run tiny)" 0.08
+run tiny
+report "tiny light (hard shadows)" "$RMSE" @TINY@
 scene huge radius=4.0
-report "huge light" "$(run huge)" 0.05
+run huge
+report "huge light" "$RMSE" @HUGE@
 
 # Receivers rising into and through the occluder layers (d1 -> d2max, d1
 # inside [d2min, d2max]).
 scene slope objects=slope
-report "receiver rising through the occluders" "$(run slope)" 0.06
+run slope
+report "receiver rising through the occluders" "$RMSE" @SLOPE@
 
 # Exact answers: nothing blocks (V = 1), everything blocks (V = 0).
 scene lit objects=none
-report "no occluder: V = 1 exactly" "$(run lit)" 1e-9
+run lit
+report "no occluder: V = 1 exactly" "$RMSE" 1e-9
 scene dark objects=lid camera_pos="0.0, -3.0, 1.5" camera_at="0.0, 0.0, 0.0"
-report "fully occluded: V = 0 exactly" "$(run dark)" 1e-9
+run dark
+report "fully occluded: V = 0 exactly" "$RMSE" 1e-9
 
 # Extreme footprints: the ground seen at grazing angles up to the horizon.
 scene horizon camera_pos="0.0, -9.0, 0.4" camera_at="0.0, 5.0, 0.2"
-report "ground seen edge-on to the horizon" "$(run horizon)" 0.08
+run horizon
+report "ground seen edge-on to the horizon" "$RMSE" @HORIZON@
 
-# Extreme bandlimits: valid images, bounded error.
-run base --bandlimit 0.01 >/dev/null
-report "bandlimit 0.01" "$("$BIN/slf-compare" "$tmp/base-ref.exr" "$tmp/base.exr" --csv | cut -d, -f2)" 0.3
-run base --bandlimit 1000 >/dev/null
-report "bandlimit 1000" "$("$BIN/slf-compare" "$tmp/base-ref.exr" "$tmp/base.exr" --csv | cut -d, -f2)" 0.3
+# Extreme bandlimits: valid images (checked in run), and errors at their
+# measured values: a blur that is far too wide, and filters at the pixel.
+run base --bandlimit 0.01
+report "bandlimit 0.01" "$RMSE" @BL001@
+run base --bandlimit 1000
+report "bandlimit 1000" "$RMSE" @BL1000@
 
 exit $fail

@@ -6,9 +6,9 @@
 #
 #   bash tests/install_python_deps.sh VENV     # run by `make test`
 #
-# Mitsuba is optional: where pip cannot install it (no network, no wheel for
-# this platform), VENV/.no-mitsuba says why and the interop test is skipped
-# with that message. Everything else is required. Exit 0 when the
+# Where pip cannot install Mitsuba (no network, no wheel for this platform),
+# VENV/.no-mitsuba says why and the interop test fails with that message
+# (or skips with it, under SLF_SKIP_INTEROP=1). Everything else is required. Exit 0 when the
 # environment is ready.
 set -euo pipefail
 VENV=${1:?usage: install_python_deps.sh VENV}

@@ -6,7 +6,8 @@
 # writes the same OBJ meshes, camera and light as Mitsuba XML and as our
 # TOML). The references are Monte Carlo at the same receivers: Mitsuba's own
 # rays for the Mitsuba run, bin/sample --mc for ours; they must agree with
-# each other too. Skipped, saying why, only where Mitsuba cannot be installed.
+# each other too. Fails where Mitsuba cannot be installed (SLF_SKIP_INTEROP=1:
+# skipped instead, saying why).
 #
 #   PYTHON=build/pyenv/bin/python bash tests/interop_test.sh
 set -euo pipefail
@@ -19,15 +20,23 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 fail=0
 
+# Without Mitsuba this test fails: it is the only reference that is not our
+# own tracer. SLF_SKIP_INTEROP=1 turns that into a skip, for machines where
+# pip cannot reach Mitsuba's wheels; CI never sets it.
+no_mitsuba() {
+    if [[ ${SLF_SKIP_INTEROP:-0} == 1 ]]; then
+        echo "SKIP interop (SLF_SKIP_INTEROP=1): $1"
+        exit 0
+    fi
+    echo "FAIL interop: $1 (set SLF_SKIP_INTEROP=1 to skip on a machine without Mitsuba)"
+    exit 1
+}
 venv=$(dirname "$(dirname "$PY")")
 if [[ -f $venv/.no-mitsuba ]]; then
-    echo "SKIP interop: Mitsuba 3 could not be installed here:"
-    sed 's/^/    /' "$venv/.no-mitsuba"
-    exit 0
+    no_mitsuba "Mitsuba 3 could not be installed here: $(tr '\n' ' ' <"$venv/.no-mitsuba")"
 fi
 if ! why=$("$PY" -c 'import mitsuba' 2>&1); then
-    echo "SKIP interop: cannot import mitsuba with $PY: $(tail -1 <<<"$why")"
-    exit 0
+    no_mitsuba "cannot import mitsuba with $PY: $(tail -1 <<<"$why")"
 fi
 
 metric() { "$BIN/slf-compare" "$1" "$2" --csv | cut -d, -f"$3"; }  # 2 rmse, 3 max, 5 frac>0.05

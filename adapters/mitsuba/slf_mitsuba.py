@@ -57,8 +57,9 @@ def parse_args(argv):
     p.add_argument("--receivers", required=True, help="output: receivers G-buffer (OpenEXR)")
     p.add_argument("--spp", type=float, help="sparse shadow rays per pixel; fractions allowed (0.25 = one pixel in four)")
     p.add_argument("--samples", help="output with --spp: sample file, '-' for stdout")
-    p.add_argument("--near-spp", type=int, default=32,
-                   help="rays per pixel, in all, for near-field pixels (as bin/sample; default 32)")
+    p.add_argument("--near-spp", type=int, default=None,
+                   help="rays per pixel, in all, for near-field pixels (as bin/sample; default "
+                        "32 sqrt(spp), at least 32)")
     p.add_argument("--near-factor", type=float, default=1.1,
                    help="near field: receiver depth below this times the deepest occluder hit in its frustum "
                         "(default 1.1)")
@@ -79,6 +80,8 @@ def parse_args(argv):
             p.error("--spp needs --samples FILE")
         if a.output:
             p.error("-o/--output goes with --mc; with --spp the output is --samples")
+        if a.near_spp is None:  # bin/sample's default: llround(32 sqrt(spp)), at least 32
+            a.near_spp = max(32, int(math.floor(32 * math.sqrt(a.spp) + 0.5)))
         if not (0 <= a.near_spp <= 65536):
             p.error("--near-spp %d: must be in [0, 65536]" % a.near_spp)
         if not (math.isfinite(a.near_factor) and a.near_factor > 0):
