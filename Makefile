@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo report bench-depthbounds test test-sanitize test-python test-interop python-env fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo report bench-depthbounds test test-sanitize test-python test-interop test-analytic test-mutants python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -117,7 +117,20 @@ test: check-deps
 	bash tests/e2e_test.sh
 	bash tests/hard_cases_test.sh
 	bash tests/failure_cases_test.sh
-	@$(MAKE) --no-print-directory test-python test-interop
+	bash tests/invariance_test.sh
+	@$(MAKE) --no-print-directory test-python test-analytic test-interop
+
+# The parallel-plane scene against its exact convolution (a reference that
+# is not our tracer), for sample --mc and the filter.
+test-analytic: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	PYTHON=$(PYENV)/bin/python bash tests/analytic_test.sh
+
+# Mutation check of the accuracy tests: each deliberately broken stage or
+# option must make them fail (about 15 minutes; not part of `make test`).
+test-mutants: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	PYTHON=$(PYENV)/bin/python bash tests/mutants.sh
 
 # The Python formats package (formats/python) and the Mitsuba 3 adapter
 # (adapters/mitsuba), in a virtual environment of their own.

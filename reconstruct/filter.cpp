@@ -43,11 +43,8 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
     return f;
 }
 
-double AutoBandlimit(double raysPerPixel, const double footprint[2], const Light &light) {
-    const double n = raysPerPixel * light.Diameter(0) * light.Diameter(1) / (footprint[0] * footprint[1]);
-    // Bounded so that no footprint (a grazing view, a tiny light) gives a
-    // filter far wider than the old fixed default or far below the pixel.
-    return std::clamp(kAutoBandlimitScale * std::cbrt(std::max(n, 0.0)), 1.0, 64.0);
+double AutoBandlimit(double raysPerPixel) {
+    return std::clamp(kAutoBandlimitAtOneRay * std::cbrt(std::max(raysPerPixel, 0.0)), 1.0, 64.0);
 }
 
 uint64_t AutoMaxCandidates(double raysPerPixel) {

@@ -55,18 +55,18 @@ struct FilterParams {
     bool smoothBounds = false;
 };
 
-// The default light bandlimit of a receiver (FilterParams::bandlimit = 0).
-// Its filter holds about spp (sigma1 / fp1) (sigma2 / fp2) samples, with
-// sigma_k = D_k / (Omega ds) (METHOD.md section 8): a higher Omega keeps
-// more of the light's frequencies (less blur, the bias) and fewer samples
-// (more noise). With bias falling as Omega^-1/2 and the variance growing as
-// Omega^2 over the density, the error is least at Omega proportional to the
-// cube root of the density of samples over the receiver, measured in light
-// areas: n = spp D1 D2 / (fp1 fp2), Omega = kAutoBandlimitScale n^(1/3).
-// The scale is fitted on the grid scene (512x512 at 1, 4 and 16 spp, where
-// the best fixed bandlimits were 2, 2.5-3 and 4; README, "Measurements").
-constexpr double kAutoBandlimitScale = 0.1;
-double AutoBandlimit(double raysPerPixel, const double footprint[2], const Light &light);
+// The default light bandlimit (FilterParams::bandlimit = 0), from the rays
+// per pixel in the grid. A filter holds about spp (sigma1 / fp1)
+// (sigma2 / fp2) samples, sigma_k = D_k / (Omega ds) (METHOD.md section 8):
+// a higher Omega keeps more of the light's frequencies (less blur: the bias)
+// and fewer samples (more noise). With the squared bias falling as 1 / Omega
+// and the variance growing as Omega^2 / spp the error is least at Omega
+// proportional to spp^(1/3). Measured on the grid scene (README,
+// "Measurements"): best fixed bandlimits 2, 2.5-3 and 4 at 1, 4 and 16 spp
+// (512x512), and nearly the same at 1 spp over 128x128 to 512x512, so the
+// footprint is left out: Omega = 1.9 spp^(1/3), within [1, 64].
+constexpr double kAutoBandlimitAtOneRay = 1.9;
+double AutoBandlimit(double raysPerPixel);
 // The default cap on records per filter: grows as the cube root of the rays
 // per pixel, as the records inside an automatically sized filter do.
 uint64_t AutoMaxCandidates(double raysPerPixel);

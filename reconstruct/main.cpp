@@ -37,9 +37,8 @@ int main(int argc, char **argv) {
     std::string bandlimit = "auto", maxCandidates = "auto";
     app.add_option("--bandlimit", bandlimit,
                    "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
-                   "auto: per pixel, 0.125 n^(1/3) within [1, 64], with n = rays per pixel times\n"
-                   "the light's area over the pixel footprint's (samples per light area on the\n"
-                   "receiver), so that more rays or pixels give a sharper image (diag.bandlimit)")
+                   "auto: 1.9 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
+                   "more rays give a sharper image (diag.bandlimit)")
         ->capture_default_str();
     app.add_option("--blend", params.blend,
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"

@@ -198,7 +198,7 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
 
     // 2. The sheared filter, at the pixel's bandlimit.
     plan.params = params;
-    if (!(params.bandlimit > 0)) plan.params.bandlimit = AutoBandlimit(ctx.raysPerPixel, fp, L);
+    if (!(params.bandlimit > 0)) plan.params.bandlimit = AutoBandlimit(ctx.raysPerPixel);
     r.bandlimit = float(plan.params.bandlimit);
     FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, plan.params);
     if (ctx.boundsMap && shape.useFilter && params.frustumFromSupport) {
@@ -438,11 +438,13 @@ void DetectFailures(const Receivers &rc, const DetectParams &detect, const std::
     const uint32_t W = rc.width, H = rc.height;
     const int64_t R = detect.radius;
     uint64_t probes = 0, flagged = 0, suspect = 0, routed = 0;
-    for (size_t i = 0; i < ownV.size(); ++i) probes += filtered[i] && ownV[i] >= 0 && out->own[i] >= detect.minRays;
-    // False alarms across many probes: the largest of N standard normal
-    // deviations is about sqrt(2 ln N), so the z threshold grows to it.
-    const double z = std::max(detect.zScore, std::sqrt(2 * std::log(std::max<double>(1, double(probes)))));
-    probes = 0;
+    // Only pixels that cast rays beyond the grid's share are probes
+    // (HasExtraRays), so at any --spp without probes nothing is tested. A z
+    // threshold growing with the probe count (sqrt(2 ln N), the largest of N
+    // normal deviations) was tried: on slits the refined pass, where every
+    // refined pixel is a probe, then flagged too few (128x128: RMSE 0.078
+    // after refinement against 0.050 at z = 3), so z stays fixed.
+    const double z = detect.zScore;
     for (uint32_t y = 0; y < H; ++y)
         for (uint32_t x = 0; x < W; ++x) {
             const size_t i = size_t(y) * W + x;

@@ -48,8 +48,9 @@ e1=$(rmse "$tmp/exact.exr" "$tmp/v1.exr")
 e4=$(rmse "$tmp/exact.exr" "$tmp/v4.exr")
 e16=$(rmse "$tmp/exact.exr" "$tmp/v16.exr")
 echo "parallel plane, filter against the exact V: 1 spp $e1, 4 spp $e4, 16 spp $e16 (MC 16: $mc16)"
-check "parallel plane: filter at 1 spp against the exact V (measured x)" "$e1" 1
+check "parallel plane: filter at 1 spp against the exact V (measured 0.0233)" "$e1" 1
 check "parallel plane: filter at 1 spp beats Monte Carlo at 16" "$e1" "$mc16"
-check "parallel plane: error falls from 1 to 4 spp" "$e4" "$e1"
-check "parallel plane: error falls from 4 to 16 spp" "$e16" "$e4"
+# Measured: 0.0233, 0.0128, 0.0084 (ratios 0.55 and 0.65).
+check "parallel plane: error falls from 1 to 4 spp (to under 0.8 times)" "$e4" "$(awk -v e="$e1" 'BEGIN { print 0.8 * e }')"
+check "parallel plane: error falls from 4 to 16 spp (to under 0.8 times)" "$e16" "$(awk -v e="$e4" 'BEGIN { print 0.8 * e }')"
 exit $fail

@@ -30,7 +30,23 @@ S=scenes/grids.toml
 ours=$(rmse "$tmp/ref.exr" "$tmp/v.exr")
 mc16=$(rmse "$tmp/ref.exr" "$tmp/mc16.exr")
 echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
-check "grids: 1-spp reconstruction beats MC16 in RMSE" less_than "$ours" "$mc16"
+# Measured at 256x256: 0.0439 against 0.0707 (0.62 times); bounds with
+# about 20% of room.
+check "grids: 1-spp reconstruction under 0.75 times MC16's RMSE" \
+    less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.75 * e }')"
+check "grids: 1-spp RMSE under 0.053" less_than "$ours" 0.053
+# More rays, lower error, with default options only (issue 9).
+prev=$ours
+for spp in 4 16; do
+    "$BIN/sample" $S --resolution $RES --spp $spp --receivers "$tmp/r.exr" --samples - -q |
+        "$BIN/builddb" - -o "$tmp/db$spp.raydb" -q
+    "$BIN/reconstruct" "$tmp/db$spp.raydb" --receivers "$tmp/r.exr" -o "$tmp/v$spp.exr" -q
+    e=$(rmse "$tmp/ref.exr" "$tmp/v$spp.exr")
+    echo "grids $RES: ours ($spp spp) rmse $e"
+    check "grids: error falls to $spp spp (under 0.85 times the last)" \
+        less_than "$e" "$(awk -v e="$prev" 'BEGIN { print 0.85 * e }')"
+    prev=$e
+done
 check "grids: no NaN, V in [0, 1]" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v.exr" --check
 
 # Rerunning with another bandlimit works from the same database.
@@ -48,7 +64,7 @@ ours=$(rmse "$tmp/lref.exr" "$tmp/lv.exr")
 mc16=$(rmse "$tmp/lref.exr" "$tmp/lmc16.exr")
 echo "layers: ours (2 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
 check "layers: sloped receiver under two layers beats MC16" less_than "$ours" "$mc16"
-check "layers: rmse below 0.05" less_than "$ours" 0.05
+check "layers: rmse below 0.045 (measured 0.0350)" less_than "$ours" 0.045
 
 # An occluder read from an OBJ file (CGAL) casts its shadow.
 S=tests/scenes/mesh.toml
@@ -60,6 +76,6 @@ check "mesh: the OBJ occluder blocks rays" test "${occluded:-0}" -gt 100
 "$BIN/reconstruct" "$tmp/mdb.raydb" --receivers "$tmp/mr.exr" -o "$tmp/mv.exr" -q
 ours=$(rmse "$tmp/mref.exr" "$tmp/mv.exr")
 echo "mesh: ours (4 spp) rmse $ours against Monte Carlo 256"
-check "mesh: reconstruction matches its reference (rmse < 0.05)" less_than "$ours" 0.05
+check "mesh: reconstruction matches its reference (rmse < 0.025, measured 0.0196)" less_than "$ours" 0.025
 
 exit $fail

@@ -33,7 +33,12 @@ run() {
     "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --probe-spacing 8 --receivers "$d/r.exr" \
         --samples "$d/sp.slfs" -q
     "$BIN/builddb" "$d/sp.slfs" -o "$d/dbp.raydb" -q
-    "$BIN/reconstruct" "$d/dbp.raydb" --receivers "$d/r.exr" -o "$d/vp.exr" -q
+    "$BIN/reconstruct" "$d/dbp.raydb" --receivers "$d/r.exr" -o "$d/vp.exr" 2>"$d/vp.log"
+    # "failure detection: P probes, F disagree with the filter; S suspect pixels, ..."
+    probes=$(sed -n 's/.*failure detection: \([0-9]*\) probes.*/\1/p' "$d/vp.log")
+    suspect=$(sed -n 's/.*; \([0-9]*\) suspect pixels.*/\1/p' "$d/vp.log")
+    pixels=$(sed -n 's/^reconstruct: \([0-9]*\) receivers.*/\1/p' "$d/vp.log")
+    suspectFraction=$(awk -v s="${suspect:-0}" -v p="${pixels:-0}" 'BEGIN { if (p > 0) print s / p; else print "none" }')
     # Pass 2: the same rays again plus own rays for the suspect pixels, kept
     # out of the grid (--indexed-per-pixel 1: only the shared ray is shared).
     "$BIN/sample" "$scene" --resolution "$RES" --spp 1 --probe-spacing 8 --refine "$d/vp.exr" \
@@ -43,8 +48,8 @@ run() {
     before=$(rmse "$d/ref.exr" "$d/v.exr")
     after=$(rmse "$d/ref.exr" "$d/vq.exr")
     mc32=$(rmse "$d/ref.exr" "$d/mc32.exr")
-    suspect=$("$BIN/slf-compare" "$d/vp.exr" "$d/vp.exr" --channel diag.suspect --csv | cut -d, -f6)
-    echo "$name $RES: rmse 1 spp $before, after detection and refinement $after, Monte Carlo 32 spp $mc32"
+    echo "$name $RES: rmse 1 spp $before, after detection and refinement $after, Monte Carlo 32 spp $mc32;" \
+        "${probes:-no} probes, suspect fraction $suspectFraction"
 }
 
 run slits scenes/slits.toml
@@ -53,6 +58,23 @@ check "slits: refinement halves the error" less_than "$after" "$(awk -v a="$befo
 check "slits: refined error within 2x of Monte Carlo 32 spp" \
     less_than "$after" "$(awk -v a="$mc32" 'BEGIN { print a * 2 }')"
 
+check "slits: probes found (measured 192 at 128x128)" test "${probes:-0}" -gt 100
+check "slits: most pixels suspect (measured 0.80)" less_than 0.6 "$suspectFraction"
+
 run grids scenes/grids.toml
 check "grids: refinement does not make it worse" less_than "$after" "$(awk -v a="$before" 'BEGIN { print a * 1.02 }')"
+check "grids: probes found" test "${probes:-0}" -gt 100
+check "grids: at most 65% of pixels suspect (measured 0.50)" less_than "$suspectFraction" 0.65
+
+# Without probes, at 16 rays per pixel, every pixel has 16 rays of its own,
+# all in the grid: none is a probe, so detection flags and routes nothing
+# (issue 9: it used to turn every pixel into a probe and route squares of
+# pixels to their own 16-ray estimates).
+d="$tmp/grids16"
+mkdir -p "$d"
+"$BIN/sample" scenes/grids.toml --resolution "$RES" --spp 16 --receivers "$d/r.exr" --samples "$d/s.slfs" -q
+"$BIN/builddb" "$d/s.slfs" -o "$d/db.raydb" -q
+"$BIN/reconstruct" "$d/db.raydb" --receivers "$d/r.exr" -o "$d/v.exr" 2>"$d/v.log"
+# reconstruct prints its failure-detection line only when there are probes.
+check "grids 16 spp without probes: no probe, nothing flagged" test "$(grep -c 'failure detection' "$d/v.log")" -eq 0
 exit $fail

@@ -128,9 +128,12 @@ run() {
 # compare A B: RMSE of V between two images, "" if the comparison fails.
 compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true; }
 
-# Bounds are the figures measured at 96x96 (given beside each) plus about
-# 30%: loose enough for another machine's float rounding, tight enough that
-# a broken stage or option fails (tests/mutants.sh shows which do).
+# Bounds are the figures measured at 96x96 on 2026-12-16 plus about 30%
+# (base 0.0445, scale 1e-3 and 1e4 0.00012, translation 0.0050, tilted
+# 0.0276, grazing 0.0086, tiny 0.0436, huge 0.0241, slope 0.0428, horizon
+# 0.0755, bandlimit 0.01 0.0696, bandlimit 1000 0.160): loose enough for
+# another machine's float rounding, tight enough that a broken stage or
+# option fails (tests/mutants.sh shows which do).
 
 # Baseline and scale and translation invariance: V must match the unscaled
 # scene's to within noise (the samples are the same, so far less than it),
@@ -139,10 +142,10 @@ compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true
 # traced relative to the scene's centre).
 scene base
 run base
-report "base scene (two grids)" "$RMSE" @BASE@
+report "base scene (two grids)" "$RMSE" 0.058
 cp "$tmp/base-ref.exr" "$tmp/base-ref0.exr"
 cp "$tmp/base.exr" "$tmp/base0.exr" 2>/dev/null || true
-for variant in "scale 1e-3:s=1e-3:@S3@" "scale 1e4:s=1e4:@S4@" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:@TR@"; do
+for variant in "scale 1e-3:s=1e-3:0.0002" "scale 1e4:s=1e4:0.0002" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.0065"; do
     label=${variant%%:*}
     rest=${variant#*:}
     bound=${rest##*:}
@@ -152,27 +155,27 @@ for variant in "scale 1e-3:s=1e-3:@S3@" "scale 1e4:s=1e4:@S4@" "translated by 1e
     report "$label: V against the unscaled scene's" "$RMSE" "$bound"
 done
 report "translated by 1e4: Monte Carlo reference against the untranslated one" \
-    "$(compare "$tmp/base-ref0.exr" "$tmp/v-ref.exr")" @TRREF@
+    "$(compare "$tmp/base-ref0.exr" "$tmp/v-ref.exr")" 1e-9
 
 # The light: tilted 60 degrees, at grazing incidence, tiny, huge.
 scene tilted light_centre="-3.2, 0.3, 2.6" light_normal="0.866, 0.0, -0.5"
 run tilted
-report "light tilted 60 degrees" "$RMSE" @TILT@
+report "light tilted 60 degrees" "$RMSE" 0.036
 scene grazing light_centre="-7.0, 0.0, 1.6" light_normal="0.985, 0.0, -0.17"
 run grazing
-report "light at grazing incidence" "$RMSE" @GRAZE@
+report "light at grazing incidence" "$RMSE" 0.012
 scene tiny radius=0.002
 run tiny
-report "tiny light (hard shadows)" "$RMSE" @TINY@
+report "tiny light (hard shadows)" "$RMSE" 0.057
 scene huge radius=4.0
 run huge
-report "huge light" "$RMSE" @HUGE@
+report "huge light" "$RMSE" 0.032
 
 # Receivers rising into and through the occluder layers (d1 -> d2max, d1
 # inside [d2min, d2max]).
 scene slope objects=slope
 run slope
-report "receiver rising through the occluders" "$RMSE" @SLOPE@
+report "receiver rising through the occluders" "$RMSE" 0.056
 
 # Exact answers: nothing blocks (V = 1), everything blocks (V = 0).
 scene lit objects=none
@@ -185,13 +188,13 @@ report "fully occluded: V = 0 exactly" "$RMSE" 1e-9
 # Extreme footprints: the ground seen at grazing angles up to the horizon.
 scene horizon camera_pos="0.0, -9.0, 0.4" camera_at="0.0, 5.0, 0.2"
 run horizon
-report "ground seen edge-on to the horizon" "$RMSE" @HORIZON@
+report "ground seen edge-on to the horizon" "$RMSE" 0.098
 
 # Extreme bandlimits: valid images (checked in run), and errors at their
 # measured values: a blur that is far too wide, and filters at the pixel.
 run base --bandlimit 0.01
-report "bandlimit 0.01" "$RMSE" @BL001@
+report "bandlimit 0.01" "$RMSE" 0.09
 run base --bandlimit 1000
-report "bandlimit 1000" "$RMSE" @BL1000@
+report "bandlimit 1000" "$RMSE" 0.2
 
 exit $fail
