@@ -80,8 +80,8 @@ def parse_args(argv):
             p.error("--spp needs --samples FILE")
         if a.output:
             p.error("-o/--output goes with --mc; with --spp the output is --samples")
-        if a.near_spp is None:  # bin/sample's default: llround(32 sqrt(spp)), at least 32
-            a.near_spp = max(32, int(math.floor(32 * math.sqrt(a.spp) + 0.5)))
+        if a.near_spp is None:  # bin/sample's default
+            a.near_spp = stratify.default_near_spp(a.spp)
         if not (0 <= a.near_spp <= 65536):
             p.error("--near-spp %d: must be in [0, 65536]" % a.near_spp)
         if not (math.isfinite(a.near_factor) and a.near_factor > 0):

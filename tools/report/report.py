@@ -5,7 +5,7 @@ For each scene: a cached stratified Monte Carlo reference (--ref-spp rays
 per pixel, 2048 by default) at the scene's receivers; Monte Carlo at 1, 4,
 16, 64, 256 and 1024 rays per pixel; ours at 0.25, 0.5, 1, 2, 4 and 8 rays
 per pixel, each reconstructed at light bandlimits 1, 4 and 16 (and at the
-default, 1.5, for the headline). Every run's stage times (wall time of each
+default, auto, for the headline). Every run's stage times (wall time of each
 process) and its error against the reference (RMSE, maximum, 99th
 percentile, fraction off by more than 0.05, of V) go to report/results.csv;
 report/REPORT.md has the tables, report/*.png the pictures.
@@ -44,7 +44,7 @@ SCENES = {  # name: (scene file, what it shows)
 MC_SPP = [1, 4, 16, 64, 256, 1024]
 OUR_SPP = [0.25, 0.5, 1, 2, 4, 8]
 BANDLIMITS = [1, 4, 16]
-DEFAULT_BANDLIMIT = 1.5
+DEFAULT_BANDLIMIT = "auto"  # reconstruct's default: 1.9 spp^(1/3)
 # The reference's own seed: with the runs' seed (1) its first N rays would be
 # exactly Monte Carlo N's, and the curve would flatter Monte Carlo.
 REF_SEED = 7919
@@ -139,7 +139,7 @@ class SceneReport:
             tb, err_b = run([self.tool("builddb"), s_path, "-o", db_path], self.log)
             rays = parse_float(r"sample: (\d+) shadow rays", err_s)
             for bl in BANDLIMITS + [DEFAULT_BANDLIMIT]:
-                out = os.path.join(self.dir, "ours%g-b%g.exr" % (spp, bl))
+                out = os.path.join(self.dir, "ours%g-b%s.exr" % (spp, bl))
                 tr, err_r = run([self.tool("reconstruct"), db_path, "--receivers", rc_path, "--bandlimit", bl,
                                  "-o", out], self.log)
                 channels, _ = slf.read_exr_channels(out)
@@ -195,7 +195,7 @@ def plot_curves(sr, path):
     for bl, style in zip(BANDLIMITS + [DEFAULT_BANDLIMIT], ["s-", "^-", "v-", "D-"]):
         pts = sorted((r["t_total"], r["rmse"], r["spp"]) for r in sr.rows if r["method"] == "ours" and
                      r["bandlimit"] == bl)
-        ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, label="ours, bandlimit %g" % bl, ms=4)
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, label="ours, bandlimit %s" % bl, ms=4)
     ax.set_xlabel("total wall time (s)")
     ax.set_ylabel("RMSE of V")
     ax.set_title("%s (%s)" % (sr.name, sr.args.resolution))
@@ -278,7 +278,7 @@ def write_report(reports, heads, args, seconds, mp=None):
          "`results.csv`."
          % (args.resolution, seconds, os.cpu_count() or 0, args.ref_spp), "",
          "## Headline", "",
-         "Ours is 1 spp at the default bandlimit 1.5. Equal-error speedup: the time Monte Carlo needs to reach "
+         "Ours is 1 spp at the default bandlimit (auto: 1.9 at 1 spp). Equal-error speedup: the time Monte Carlo needs to reach "
          "our RMSE (log-log interpolation on its curve) divided by our total time. Equal-time error ratio: "
          "Monte Carlo's RMSE at our total time divided by ours.", "",
          "| scene | ours: RMSE | max | time (s) | Monte Carlo time at our RMSE (s) | equal-error speedup | "

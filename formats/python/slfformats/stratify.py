@@ -7,9 +7,17 @@ against bin/sample's own files). All arithmetic is modulo 2^32, done in
 uint64 and masked so numpy never warns about overflow.
 """
 
+import math
+
 import numpy as np
 
 _M32 = np.uint64(0xFFFFFFFF)
+
+
+def default_near_spp(spp):
+    """bin/sample's default --near-spp: llround(32 sqrt(spp)), at least 32, so
+    near-field pixels' error falls with --spp as the filtered pixels' does."""
+    return max(32, int(math.floor(32 * math.sqrt(spp) + 0.5)))
 
 
 def _u64(x):

@@ -62,19 +62,20 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     shared_mask = np.zeros(len(r), dtype=bool)
     start = np.searchsorted(r["pixel"], owner)
     shared_mask[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
-    cand = pixels[have[pixels] < 32]
+    near_spp = stratify.default_near_spp(spp)
+    cand = pixels[have[pixels] < near_spp]
     P = rc.P.reshape(-1, 3)[cand].astype(np.float64)
     near = depthbounds.near_field_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
                                          rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand, 1.1)
     assert near.sum() > 0, "the scene should have near-field receivers"
     # bin/sample computes the bounds from double positions, we from the file's
     # floats: allow a borderline pixel or two.
-    cpp_near = total[cand] == 32
+    cpp_near = total[cand] == near_spp
     assert (near != cpp_near).sum() <= max(2, cand.size // 1000)
     # The extra rays of a near-field pixel follow its own sequence.
     for p in cand[near & cpp_near][:50]:
         rows = r[r["pixel"] == p][have[p]:]
-        j = np.arange(have[p], 32, dtype=np.uint64)
+        j = np.arange(have[p], near_spp, dtype=np.uint64)
         u, v = stratify.sobol_point_2d(j, stratify.near_field_seed(p, 5))
         y1, y2 = slf.warp_to_light(rc.light, u, v)
         assert np.array_equal(rows["y1"], y1.astype(np.float32)) and np.array_equal(rows["y2"], y2.astype(np.float32))
