@@ -17,13 +17,7 @@ trap 'rm -rf "$tmp"' EXIT
 fail=0
 S=tests/scenes/parallel.toml
 
-less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
-is_number() { [[ $1 =~ ^-?[0-9]+(\.[0-9]*)?([eE][-+]?[0-9]+)?$ ]]; }
-check() {  # name figure bound
-    if ! is_number "$2"; then echo "FAIL $1: no figure ('$2')"; fail=1
-    elif less_than "$2" "$3"; then echo "PASS $1: $2 < $3"
-    else echo "FAIL $1: $2 >= $3"; fail=1; fi
-}
+source tests/lib.sh
 rmse() { "$BIN/slf-compare" "$1" "$2" --csv --check | cut -d, -f2; }
 
 "$BIN/sample" $S --mc 1024 --receivers "$tmp/r.exr" -o "$tmp/mc1024.exr" -q
@@ -34,8 +28,8 @@ rmse() { "$BIN/slf-compare" "$1" "$2" --csv --check | cut -d, -f2; }
 # (measured 0.0021), at 16 rays (measured 0.052) what 16 stratified rays give.
 mc1024=$(rmse "$tmp/exact.exr" "$tmp/mc1024.exr")
 mc16=$(rmse "$tmp/exact.exr" "$tmp/mc16.exr")
-check "parallel plane: sample --mc 1024 against the exact convolution" "$mc1024" 0.003
-check "parallel plane: sample --mc 16 against the exact convolution" "$mc16" 0.065
+check_below "parallel plane: sample --mc 1024 against the exact convolution" "$mc1024" 0.003
+check_below "parallel plane: sample --mc 16 against the exact convolution" "$mc16" 0.065
 
 # The filter: every width is exact here, so it must beat Monte Carlo at 16
 # rays from 1 ray per pixel, and fall with the rays.
@@ -48,9 +42,9 @@ e1=$(rmse "$tmp/exact.exr" "$tmp/v1.exr")
 e4=$(rmse "$tmp/exact.exr" "$tmp/v4.exr")
 e16=$(rmse "$tmp/exact.exr" "$tmp/v16.exr")
 echo "parallel plane, filter against the exact V: 1 spp $e1, 4 spp $e4, 16 spp $e16 (MC 16: $mc16)"
-check "parallel plane: filter at 1 spp against the exact V (measured 0.0233)" "$e1" 1
-check "parallel plane: filter at 1 spp beats Monte Carlo at 16" "$e1" "$mc16"
+check_below "parallel plane: filter at 1 spp against the exact V (measured 0.0233)" "$e1" 0.03
+check_below "parallel plane: filter at 1 spp beats Monte Carlo at 16" "$e1" "$mc16"
 # Measured: 0.0233, 0.0128, 0.0084 (ratios 0.55 and 0.65).
-check "parallel plane: error falls from 1 to 4 spp (to under 0.8 times)" "$e4" "$(awk -v e="$e1" 'BEGIN { print 0.8 * e }')"
-check "parallel plane: error falls from 4 to 16 spp (to under 0.8 times)" "$e16" "$(awk -v e="$e4" 'BEGIN { print 0.8 * e }')"
+check_below "parallel plane: error falls from 1 to 4 spp (to under 0.8 times)" "$e4" "$(awk -v e="$e1" 'BEGIN { print 0.8 * e }')"
+check_below "parallel plane: error falls from 4 to 16 spp (to under 0.8 times)" "$e16" "$(awk -v e="$e4" 'BEGIN { print 0.8 * e }')"
 exit $fail

@@ -13,13 +13,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 fail=0
 
-less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
-is_number() { [[ $1 =~ ^-?[0-9]+(\.[0-9]*)?([eE][-+]?[0-9]+)?$ ]]; }
-check() {  # name figure bound
-    if ! is_number "$2"; then echo "FAIL $1: no figure ('$2')"; fail=1
-    elif less_than "$2" "$3"; then echo "PASS $1: $2 < $3"
-    else echo "FAIL $1: $2 >= $3"; fail=1; fi
-}
+source tests/lib.sh
 metric() { "$BIN/slf-compare" "$1" "$2" --csv --check | cut -d, -f"$3"; }  # 2 rmse, 3 max
 
 S=scenes/grids.toml
@@ -29,16 +23,17 @@ S=scenes/grids.toml
 for t in 1 2; do
     "$BIN/reconstruct" "$tmp/db.raydb" --receivers "$tmp/r.exr" -o "$tmp/t$t.exr" --threads $t -q
 done
-check "1 and 2 threads: largest difference in V" "$(metric "$tmp/t1.exr" "$tmp/t2.exr" 3)" 1e-30
+check_below "1 and 2 threads: largest difference in V" "$(metric "$tmp/t1.exr" "$tmp/t2.exr" 3)" 1e-30
 for tile in 4 8 16; do
     "$BIN/reconstruct" "$tmp/db.raydb" --receivers "$tmp/r.exr" -o "$tmp/tile$tile.exr" --tile $tile -q
 done
 err8=$(metric "$tmp/ref.exr" "$tmp/tile8.exr" 2)
 for tile in 4 16; do
     # Within noise: the images differ far less than either differs from the
-    # reference (measured: identical, as the filters' samples do not depend
-    # on the tile).
-    check "tile $tile against tile 8: RMS difference in V" "$(metric "$tmp/tile8.exr" "$tmp/tile$tile.exr" 2)" \
+    # reference (measured at 128x128: tile 16 identical to tile 8, tile 4 an
+    # RMS 0.0004 apart, as the gather index is sized for the tile and the
+    # cap's subset follows the records its cells hold).
+    check_below "tile $tile against tile 8: RMS difference in V" "$(metric "$tmp/tile8.exr" "$tmp/tile$tile.exr" 2)" \
         "$(awk -v e="$err8" 'BEGIN { print 0.05 * e }')"
 done
 exit $fail
