@@ -16,7 +16,7 @@ constexpr uint64_t kAutoMaxCandidates = UINT64_MAX;
 
 struct FilterParams {
     // Light bandlimit Omega in wavelengths per light diameter: Wy_max = Omega / D.
-    // 0: chosen per pixel from the sample density (AutoBandlimit).
+    // 0: chosen from the database's rays per pixel (AutoBandlimit).
     double bandlimit = 0;
     // Near field: Monte Carlo at d1 <= d2max, blended linearly to the filter
     // at d1 = blend * d2max.

@@ -4,7 +4,6 @@
 #include <tbb/global_control.h>
 #include <tbb/info.h>
 
-#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <cmath>
@@ -38,7 +37,7 @@ int main(int argc, char **argv) {
     app.add_option("--bandlimit", bandlimit,
                    "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
                    "auto: 1.9 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
-                   "more rays give a sharper image (diag.bandlimit)")
+                   "more rays give a sharper image (reconstruct prints its choice)")
         ->capture_default_str();
     app.add_option("--blend", params.blend,
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
@@ -131,15 +130,8 @@ int main(int argc, char **argv) {
         FloatImage img;
         img.width = rc.width;
         img.height = rc.height;
-        std::vector<float> chosen;
-        for (float b : r.bandlimit)
-            if (b > 0) chosen.push_back(b);
-        std::sort(chosen.begin(), chosen.end());
-        const double bMin = chosen.empty() ? 0 : chosen.front(), bMax = chosen.empty() ? 0 : chosen.back();
-        const double bMedian = chosen.empty() ? 0 : chosen[chosen.size() / 2];
         const std::string bandlimitText =
-            params.bandlimit > 0 ? StringPrintf("%g", params.bandlimit)
-                                 : StringPrintf("auto (%.3g to %.3g, median %.3g)", bMin, bMax, bMedian);
+            StringPrintf("%.4g%s", st.bandlimit, params.bandlimit > 0 ? "" : " (auto)");
         // Every parameter that changes the image.
         img.stringAttributes["slf.method"] = StringPrintf(
             "sheared filter, bandlimit %s, blend %g, max radius %g px, %s bounds, light strata %d, "
@@ -164,7 +156,6 @@ int main(int argc, char **argv) {
         img.channels["diag.suspect"] = std::move(r.suspect);
         img.channels["diag.routed"] = std::move(r.routed);
         img.channels["diag.widened"] = std::move(r.widened);
-        img.channels["diag.bandlimit"] = std::move(r.bandlimit);
         WriteExr(outPath, img, &db->Header().light);
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
         if (!quiet) {

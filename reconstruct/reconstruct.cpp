@@ -46,7 +46,8 @@ namespace {
 struct PixelContext {
     const RayDatabase &db;
     const Receivers &rc;
-    // The caller's parameters with the automatic ones resolved (the cap).
+    // The caller's parameters with the automatic ones (bandlimit and cap)
+    // resolved from the database's rays per pixel.
     FilterParams params;
     // Rays per receiver in the grid: the density the automatic bandlimit
     // and cap follow.
@@ -69,6 +70,7 @@ struct PixelContext {
         for (size_t i = 0; i < size_t(rc.width) * rc.height; ++i) hits += rc.Hit(i);
         raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
         if (params.maxCandidates == kAutoMaxCandidates) params.maxCandidates = AutoMaxCandidates(raysPerPixel);
+        if (!(params.bandlimit > 0)) params.bandlimit = AutoBandlimit(raysPerPixel);
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
         if (boundsMap && params.smoothBounds) SmoothBounds();
@@ -122,7 +124,6 @@ struct PixelResult {
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
     float widened = 1;  // factor the bandlimit was divided by (MinSamples)
-    float bandlimit = 0;  // the pixel's light bandlimit before any widening
     double ownV = -1;  // filtered pixels with enough rays of their own: their Monte Carlo estimate
 };
 
@@ -154,7 +155,6 @@ struct PixelPlan {
     bool done = false;  // r is final: unlit, or no occluder in the frustum
     FilterQuery q;
     double footprint[2] = {0, 0}, d2min = 0;  // to recompute the filter (MinSamples)
-    FilterParams params;  // the context's, at this pixel's bandlimit
 };
 
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
@@ -196,11 +196,8 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         return plan;
     }
 
-    // 2. The sheared filter, at the pixel's bandlimit.
-    plan.params = params;
-    if (!(params.bandlimit > 0)) plan.params.bandlimit = AutoBandlimit(ctx.raysPerPixel);
-    r.bandlimit = float(plan.params.bandlimit);
-    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, plan.params);
+    // 2. The sheared filter.
+    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
     if (ctx.boundsMap && shape.useFilter && params.frustumFromSupport) {
         // The filter gathers rays that reach anywhere in its support: widen
         // the frustum to it and recompute (the range can only grow, so the
@@ -208,7 +205,7 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         const double margin[2] = {std::max(params.frustumMargin * fp[0], shape.halfWidth[0]),
                                   std::max(params.frustumMargin * fp[1], shape.halfWidth[1])};
         ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
-        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, plan.params);
+        shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params);
     }
     r.d2min = float(d2lo);
     r.d2max = float(d2hi);
@@ -285,8 +282,8 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
     r.V = t * Vf + (1 - t) * Vmc;  // a convex blend: in [0, 1] unclamped
     r.blend = float(t);
     const uint32_t pixel = y * ctx.rc.width + x;
-    if (r.kind == PixelKind::Filtered && detect.radius > 0 && HasExtraRays(ctx.db, pixel) &&
-        uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays) {
+    if (r.kind == PixelKind::Filtered && detect.radius > 0 &&
+        uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays && HasExtraRays(ctx.db, pixel)) {
         double weighted = 0, total = 0;
         uint32_t count = 0;
         OwnEstimate(ctx.db, L, pixel, &weighted, &total, &count);
@@ -398,12 +395,12 @@ struct TileGather {
     // The tile's short filters gather each trial together.
     void Widen() {
         const Light &L = ctx.db.Header().light;
+        FilterParams wide = ctx.params;
         for (double factor : {2.0, 4.0, 8.0}) {
             if (shortOf.empty()) break;
+            wide.bandlimit = ctx.params.bandlimit / factor;
             trial.Reset(plans.size());
             for (uint32_t m : shortOf) {
-                FilterParams wide = plans[m].params;
-                wide.bandlimit /= factor;
                 FilterQuery q = plans[m].q;
                 q.shape = ComputeFilterShape(q.d1, plans[m].footprint, plans[m].d2min, q.d2max, L, wide);
                 Prepare(m, q);
@@ -492,7 +489,6 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
         c->assign(n, 0.0f);
     out.widened.assign(n, 1.0f);
-    out.bandlimit.assign(n, 0.0f);
     std::vector<double> ownV(n, -1.0);
     std::vector<uint8_t> filtered(n, 0);
     PixelContext context(db, rc, params);
@@ -550,7 +546,6 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     out.blend[i] = r.blend;
                     out.own[i] = r.own;
                     out.widened[i] = r.widened;
-                    if (r.kind == PixelKind::Filtered || r.kind == PixelKind::NearField) out.bandlimit[i] = r.bandlimit;
                     ownV[i] = r.ownV;
                     filtered[i] = r.kind == PixelKind::Filtered;
                     if (r.kind == PixelKind::Unlit) continue;
@@ -580,6 +575,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->grid = ctx.gather().grid;
         stats->raysPerPixel = ctx.raysPerPixel;
         stats->maxCandidates = ctx.params.maxCandidates;
+        stats->bandlimit = ctx.params.bandlimit;
         stats->gridHints = ctx.gatherHints;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }

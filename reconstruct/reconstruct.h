@@ -30,6 +30,7 @@ struct ReconstructStats {
     uint64_t visited = 0, inside = 0, read = 0;
     double raysPerPixel = 0;     // rays per receiver in the grid
     uint64_t maxCandidates = 0;  // the cap used (FilterParams::maxCandidates resolved)
+    double bandlimit = 0;        // the light bandlimit used (FilterParams::bandlimit resolved)
     GatherGrid grid;          // the gather index (GatherContext)
     uint64_t gridHints = 0;   // filters it was sized for
     double seconds = 0;
@@ -46,9 +47,6 @@ struct ReconstructOutput {
     // The factor each pixel's light bandlimit was divided by to reach
     // FilterParams::minSamples (1: not widened).
     std::vector<float> widened;
-    // Each filtered pixel's light bandlimit (FilterParams::bandlimit, or
-    // AutoBandlimit's choice), before any widening; 0 elsewhere.
-    std::vector<float> bandlimit;
 };
 
 // Fails if the database and the receivers do not describe the same image

@@ -12,15 +12,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 fail=0
 
-less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
-is_number() { [[ $1 =~ ^-?[0-9]+(\.[0-9]*)?([eE][-+]?[0-9]+)?$ ]]; }
-# report NAME FIGURE BOUND: FIGURE must be a number below BOUND. An empty or
-# non-numeric figure (a stage that failed) is a failure, never a pass.
-report() {
-    if ! is_number "$2"; then echo "FAIL $1: no figure ('$2'): a stage failed"; fail=1
-    elif less_than "$2" "$3"; then echo "PASS $1: rmse $2 < $3"
-    else echo "FAIL $1: rmse $2 >= $3"; fail=1; fi
-}
+source tests/lib.sh
 # stage NAME COMMAND...: runs one stage; on a non-zero exit says which and
 # returns 1 (the caller then reports no figure).
 stage() {
@@ -142,7 +134,7 @@ compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true
 # traced relative to the scene's centre).
 scene base
 run base
-report "base scene (two grids)" "$RMSE" 0.058
+check_below "base scene (two grids)" "$RMSE" 0.058
 cp "$tmp/base-ref.exr" "$tmp/base-ref0.exr"
 cp "$tmp/base.exr" "$tmp/base0.exr" 2>/dev/null || true
 for variant in "scale 1e-3:s=1e-3:0.0002" "scale 1e4:s=1e4:0.0002" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.0065"; do
@@ -152,49 +144,49 @@ for variant in "scale 1e-3:s=1e-3:0.0002" "scale 1e4:s=1e4:0.0002" "translated b
     scene v ${rest%:*}
     run v
     [[ -n $RMSE ]] && RMSE=$(compare "$tmp/base0.exr" "$tmp/v.exr")
-    report "$label: V against the unscaled scene's" "$RMSE" "$bound"
+    check_below "$label: V against the unscaled scene's" "$RMSE" "$bound"
 done
-report "translated by 1e4: Monte Carlo reference against the untranslated one" \
+check_below "translated by 1e4: Monte Carlo reference against the untranslated one" \
     "$(compare "$tmp/base-ref0.exr" "$tmp/v-ref.exr")" 1e-9
 
 # The light: tilted 60 degrees, at grazing incidence, tiny, huge.
 scene tilted light_centre="-3.2, 0.3, 2.6" light_normal="0.866, 0.0, -0.5"
 run tilted
-report "light tilted 60 degrees" "$RMSE" 0.036
+check_below "light tilted 60 degrees" "$RMSE" 0.036
 scene grazing light_centre="-7.0, 0.0, 1.6" light_normal="0.985, 0.0, -0.17"
 run grazing
-report "light at grazing incidence" "$RMSE" 0.012
+check_below "light at grazing incidence" "$RMSE" 0.012
 scene tiny radius=0.002
 run tiny
-report "tiny light (hard shadows)" "$RMSE" 0.057
+check_below "tiny light (hard shadows)" "$RMSE" 0.057
 scene huge radius=4.0
 run huge
-report "huge light" "$RMSE" 0.032
+check_below "huge light" "$RMSE" 0.032
 
 # Receivers rising into and through the occluder layers (d1 -> d2max, d1
 # inside [d2min, d2max]).
 scene slope objects=slope
 run slope
-report "receiver rising through the occluders" "$RMSE" 0.056
+check_below "receiver rising through the occluders" "$RMSE" 0.056
 
 # Exact answers: nothing blocks (V = 1), everything blocks (V = 0).
 scene lit objects=none
 run lit
-report "no occluder: V = 1 exactly" "$RMSE" 1e-9
+check_below "no occluder: V = 1 exactly" "$RMSE" 1e-9
 scene dark objects=lid camera_pos="0.0, -3.0, 1.5" camera_at="0.0, 0.0, 0.0"
 run dark
-report "fully occluded: V = 0 exactly" "$RMSE" 1e-9
+check_below "fully occluded: V = 0 exactly" "$RMSE" 1e-9
 
 # Extreme footprints: the ground seen at grazing angles up to the horizon.
 scene horizon camera_pos="0.0, -9.0, 0.4" camera_at="0.0, 5.0, 0.2"
 run horizon
-report "ground seen edge-on to the horizon" "$RMSE" 0.098
+check_below "ground seen edge-on to the horizon" "$RMSE" 0.098
 
 # Extreme bandlimits: valid images (checked in run), and errors at their
 # measured values: a blur that is far too wide, and filters at the pixel.
 run base --bandlimit 0.01
-report "bandlimit 0.01" "$RMSE" 0.09
+check_below "bandlimit 0.01" "$RMSE" 0.09
 run base --bandlimit 1000
-report "bandlimit 1000" "$RMSE" 0.2
+check_below "bandlimit 1000" "$RMSE" 0.2
 
 exit $fail
