@@ -159,7 +159,7 @@ test-sanitize: check-deps
 		EXTRA_LDFLAGS="$(SANITIZE)" all bin-asan/unit_tests
 	UBSAN_OPTIONS=print_stacktrace=1 bin-asan/unit_tests
 	BIN=bin-asan bash tests/cli_test.sh
-	BIN=bin-asan bash tests/e2e_test.sh
+	BIN=bin-asan E2E_CONVERGENCE=0 bash tests/e2e_test.sh
 	BIN=bin-asan bash tests/hard_cases_test.sh
 
 # libFuzzer harnesses (clang) for the four readers of untrusted input, and a

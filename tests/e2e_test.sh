@@ -36,8 +36,11 @@ check "grids: 1-spp reconstruction under 0.75 times MC16's RMSE" \
     less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.75 * e }')"
 check "grids: 1-spp RMSE under 0.053" less_than "$ours" 0.053
 # More rays, lower error, with default options only (issue 9).
+# E2E_CONVERGENCE=0 leaves it out: the sanitizer run (make test-sanitize)
+# checks memory, not accuracy, and reconstruction from 16 spp takes two
+# minutes under AddressSanitizer.
 prev=$ours
-for spp in 4 16; do
+for spp in $( ((${E2E_CONVERGENCE:-1})) && echo 4 16); do
     "$BIN/sample" $S --resolution $RES --spp $spp --receivers "$tmp/r.exr" --samples - -q |
         "$BIN/builddb" - -o "$tmp/db$spp.raydb" -q
     "$BIN/reconstruct" "$tmp/db$spp.raydb" --receivers "$tmp/r.exr" -o "$tmp/v$spp.exr" -q
