@@ -5,7 +5,8 @@ For each scene: a cached stratified Monte Carlo reference (--ref-spp rays
 per pixel, 2048 by default) at the scene's receivers; Monte Carlo at 1, 4,
 16, 64, 256 and 1024 rays per pixel; ours at 0.25, 0.5, 1, 2, 4 and 8 rays
 per pixel, each reconstructed at light bandlimits 1, 4 and 16 (and at the
-default, auto, for the headline). Every run's stage times (wall time of each
+default, auto, for the headline), and at 16 and 64 at the default for the
+error against rays per pixel. Every run's stage times (wall time of each
 process) and its error against the reference (RMSE, maximum, 99th
 percentile, fraction off by more than 0.05, of V) go to report/results.csv;
 report/REPORT.md has the tables, report/*.png the pictures.
@@ -44,6 +45,9 @@ SCENES = {  # name: (scene file, what it shows)
 MC_SPP = [1, 4, 16, 64, 256, 1024]
 OUR_SPP = [0.25, 0.5, 1, 2, 4, 8]
 BANDLIMITS = [1, 4, 16]
+# Ours at the default bandlimit only, for the error against rays per pixel
+# (issue 9: more rays must give a lower error).
+CONVERGENCE_SPP = [1, 4, 16, 64]
 DEFAULT_BANDLIMIT = "auto"  # reconstruct's default: 1.9 spp^(1/3)
 # The reference's own seed: with the runs' seed (1) its first N rays would be
 # exactly Monte Carlo N's, and the curve would flatter Monte Carlo.
@@ -131,14 +135,14 @@ class SceneReport:
             self.images[("mc", n)] = V
             self.add("monte carlo", n, None, dt, 0, 0, V, {
                 "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err) * 1e6})
-        for spp in OUR_SPP:
+        for spp in OUR_SPP + [n for n in CONVERGENCE_SPP if n not in OUR_SPP]:
             s_path = os.path.join(self.dir, "s%g.slfs" % spp)
             db_path = os.path.join(self.dir, "db%g.raydb" % spp)
             ts, err_s = run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers",
                              os.path.join(self.dir, "our-receivers.exr"), "--spp", spp, "--samples", s_path], self.log)
             tb, err_b = run([self.tool("builddb"), s_path, "-o", db_path], self.log)
             rays = parse_float(r"sample: (\d+) shadow rays", err_s)
-            for bl in BANDLIMITS + [DEFAULT_BANDLIMIT]:
+            for bl in (BANDLIMITS if spp in OUR_SPP else []) + [DEFAULT_BANDLIMIT]:
                 out = os.path.join(self.dir, "ours%g-b%s.exr" % (spp, bl))
                 tr, err_r = run([self.tool("reconstruct"), db_path, "--receivers", rc_path, "--bandlimit", bl,
                                  "-o", out], self.log)
@@ -197,6 +201,40 @@ def plot_curves(sr, path):
                      r["bandlimit"] == bl)
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], style, label="ours, bandlimit %s" % bl, ms=4)
     ax.set_xlabel("total wall time (s)")
+    ax.set_ylabel("RMSE of V")
+    ax.set_title("%s (%s)" % (sr.name, sr.args.resolution))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def convergence_rows(sr):
+    """(spp, rays traced per pixel, our RMSE, Monte Carlo's RMSE at that spp)
+    at the default bandlimit, for CONVERGENCE_SPP."""
+    pixels = max(int(sr.mask.sum()), 1)
+    out = []
+    for n in CONVERGENCE_SPP:
+        ours = [r for r in sr.rows if r["method"] == "ours" and r["spp"] == n and r["bandlimit"] == DEFAULT_BANDLIMIT]
+        mc = [r for r in sr.rows if r["method"] == "monte carlo" and r["spp"] == n]
+        if ours:
+            out.append((n, ours[0]["rays"] / pixels, ours[0]["rmse"], mc[0]["rmse"] if mc else float("nan")))
+    return out
+
+
+def plot_convergence(sr, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    mc = sorted((r["spp"], r["rmse"]) for r in sr.rows if r["method"] == "monte carlo")
+    ax.loglog([m[0] for m in mc], [m[1] for m in mc], "o-k", label="Monte Carlo")
+    rows = convergence_rows(sr)
+    ax.loglog([r[1] for r in rows], [r[2] for r in rows], "D-", label="ours (default bandlimit)")
+    for n, rays, e, _ in rows:
+        ax.annotate("--spp %g" % n, (rays, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("shadow rays traced per pixel (all)")
     ax.set_ylabel("RMSE of V")
     ax.set_title("%s (%s)" % (sr.name, sr.args.resolution))
     ax.grid(True, which="both", alpha=0.3)
@@ -292,6 +330,20 @@ def write_report(reports, heads, args, seconds, mp=None):
             fmt(h["mc_time_equal_error"], 3), note, fmt(h["speedup"], 3), fmt(h["mc_rmse_equal_time"]),
             fmt(h["error_ratio"], 3)))
     L += ["", "A speedup below 1 or a ratio below 1 means Monte Carlo wins on that scene at this resolution.", ""]
+    L += ["## Error against rays per pixel", "",
+          "Ours at the default options (`--spp N` alone) against Monte Carlo with N rays per pixel. Ours traces "
+          "more rays than N (near-field pixels' own rays), so its rays per pixel in all are given beside it. "
+          "A result must get better with more rays: \"falls\" says whether ours has a lower RMSE than at the "
+          "step before.", "",
+          "| scene | --spp | ours: rays per pixel | ours: RMSE | falls | Monte Carlo at --spp: RMSE |",
+          "|---|---|---|---|---|---|"]
+    for sr in reports:
+        prev = None
+        for n, rays, e, m in convergence_rows(sr):
+            falls = "" if prev is None else ("yes" if e < prev else "**no**")
+            L.append("| %s | %g | %s | %s | %s | %s |" % (sr.name, n, fmt(rays, 3), fmt(e), falls, fmt(m)))
+            prev = e
+    L.append("")
     if mp:
         L += ["## Reconstruction time at %s" % mp["resolution"], "",
               "The grid scene, 1 spp (%s rays): `sample` %s s, `builddb` %s s. `reconstruct` with the default cap "
@@ -306,6 +358,7 @@ def write_report(reports, heads, args, seconds, mp=None):
         L += ["## %s" % sr.name, "", "%s (`%s`); reference %s (key %s)." % (
             SCENES[sr.name][1], SCENES[sr.name][0], sr.cache_state, sr.key), "",
             "![error against time](%s-curves.png)" % sr.name, "",
+            "![error against rays per pixel](%s-convergence.png)" % sr.name, "",
             "![ours, Monte Carlo at equal time, reference, errors, diagnostics](%s-strip.png)" % sr.name, "",
             "| method | spp | bandlimit | sample (s) | builddb (s) | reconstruct (s) | total (s) | RMSE | max | "
             "p99 | >0.05 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -385,6 +438,7 @@ def main(argv=None):
             sr.measure()
             h = sr.headline()
             plot_curves(sr, os.path.join(a.out, "%s-curves.png" % s))
+            plot_convergence(sr, os.path.join(a.out, "%s-convergence.png" % s))
             image_strip(sr, h, os.path.join(a.out, "%s-strip.png" % s))
             reports.append(sr)
             heads.append(h)

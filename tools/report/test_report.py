@@ -83,16 +83,21 @@ def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     for f in ("REPORT.md", "results.csv", "grids-curves.png", "grids-strip.png", "parallel-curves.png",
-              "parallel-strip.png"):
+              "parallel-strip.png", "grids-convergence.png", "parallel-convergence.png"):
         assert (out / f).stat().st_size > 0, f
     rows = list(csv.DictReader(open(out / "results.csv")))
-    assert len(rows) == 2 * (6 + 6 * 4)
+    # Monte Carlo 6 runs; ours 6 spp x 4 bandlimits, and 16 and 64 spp at the default.
+    assert len(rows) == 2 * (6 + 6 * 4 + 2)
     for r in rows:
         assert r["finite"] == "True"
         for k in ("t_total", "rmse", "max", "p99", "frac05"):
             assert math.isfinite(float(r[k])) and float(r[k]) >= 0, (k, r)
     text = (out / "REPORT.md").read_text()
     assert "| grids |" in text and "| parallel |" in text
+    # The error against rays per pixel: a row per --spp of CONVERGENCE_SPP and scene.
+    conv = text.split("## Error against rays per pixel")[1].split("\n## ")[0]
+    assert sum(line.startswith("| grids | ") for line in conv.splitlines()) == 4, conv
+    assert "nan" not in conv
     assert "## Reconstruction time at 32x32" in text and "nan" not in text.split("## Reconstruction time")[1][:600]
     # The second run finds the cached reference.
     p = subprocess.run([sys.executable, os.path.join(HERE, "report.py"), "--resolution", "16x16", "--scenes",
