@@ -47,6 +47,10 @@ double AutoBandlimit(double raysPerPixel) {
     return std::clamp(kAutoBandlimitAtOneRay * std::cbrt(std::max(raysPerPixel, 0.0)), 1.0, 64.0);
 }
 
+uint64_t AutoMinSamples(double raysPerPixel) {
+    return uint64_t(std::llround(32 * std::sqrt(std::max(raysPerPixel, 1.0))));
+}
+
 uint64_t AutoMaxCandidates(double raysPerPixel) {
     return uint64_t(4096 * std::cbrt(std::max(raysPerPixel, 1.0)));
 }

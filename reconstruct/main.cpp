@@ -36,7 +36,7 @@ int main(int argc, char **argv) {
     std::string bandlimit = "auto", maxCandidates = "auto";
     app.add_option("--bandlimit", bandlimit,
                    "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
-                   "auto: 1.9 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
+                   "auto: 1.6 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
                    "more rays give a sharper image (reconstruct prints its choice)")
         ->capture_default_str();
     app.add_option("--blend", params.blend,
@@ -51,9 +51,11 @@ int main(int argc, char **argv) {
                    "with the filter's area, i.e. with the square of the resolution), or auto: 4096\n"
                    "times the cube root of the rays per pixel")
         ->capture_default_str();
-    app.add_option("--min-samples", params.minSamples,
+    std::string minSamples = "auto";
+    app.add_option("--min-samples", minSamples,
                    "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4,\n"
-                   "1/8 of the bandlimit until it has them (diag.widened: the factor; 0 = never)")
+                   "1/8 of the bandlimit until it has them (diag.widened: the factor; 0 = never), or\n"
+                   "auto: 32 sqrt(n), at least 32, for n rays per pixel in the database")
         ->capture_default_str();
     app.add_option("--tile", params.tileSize, "Pixels per side of the tiles that gather their samples together")
         ->capture_default_str()
@@ -100,13 +102,19 @@ int main(int argc, char **argv) {
         if (end == bandlimit.c_str() || *end || !(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4))
             return usage("--bandlimit must be auto or a number within [0.001, 10000]");
     }
-    if (maxCandidates != "auto") {
+    // auto, or an integer within [0, 2^40].
+    auto autoCount = [](const std::string &text, uint64_t *value) {
+        if (text == "auto") return true;
         char *end = nullptr;
-        const unsigned long long m = std::strtoull(maxCandidates.c_str(), &end, 10);
-        if (end == maxCandidates.c_str() || *end || maxCandidates[0] == '-' || m > (1ull << 40))
-            return usage("--max-candidates must be auto or an integer within [0, 2^40]");
-        params.maxCandidates = m;
-    }
+        const unsigned long long m = std::strtoull(text.c_str(), &end, 10);
+        if (end == text.c_str() || *end || text[0] == '-' || m > (1ull << 40)) return false;
+        *value = m;
+        return true;
+    };
+    if (!autoCount(maxCandidates, &params.maxCandidates))
+        return usage("--max-candidates must be auto or an integer within [0, 2^40]");
+    if (!autoCount(minSamples, &params.minSamples))
+        return usage("--min-samples must be auto or an integer within [0, 2^40]");
     if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
     if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
         return usage("--max-radius must be within [0.5, 4096]");
@@ -138,7 +146,7 @@ int main(int argc, char **argv) {
             "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, detect radius %u threshold %g%s%s%s",
             bandlimitText.c_str(), params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
             (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
-            (unsigned long long)params.minSamples, params.tileSize, params.frustumMargin, detect.radius,
+            (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, detect.radius,
             detect.threshold, params.coverageCorrection ? ", coverage correction" : "",
             params.frustumFromSupport ? ", frustum from support" : "", params.smoothBounds ? ", smoothed bounds" : "");
         img.channels["V"] = std::move(r.V);
@@ -172,8 +180,11 @@ int main(int argc, char **argv) {
                     st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
                     double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
                     tLoad, st.seconds, tWrite);
-            fprintf(stderr, "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; max candidates %llu\n",
-                    st.raysPerPixel, bandlimitText.c_str(), (unsigned long long)st.maxCandidates);
+            fprintf(stderr,
+                    "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; min samples %llu; max candidates "
+                    "%llu\n",
+                    st.raysPerPixel, bandlimitText.c_str(), (unsigned long long)st.minSamples,
+                    (unsigned long long)st.maxCandidates);
             fprintf(stderr,
                     "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
                     "(sized for %llu filters)\n",

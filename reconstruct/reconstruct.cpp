@@ -46,7 +46,8 @@ namespace {
 struct PixelContext {
     const RayDatabase &db;
     const Receivers &rc;
-    // The caller's parameters with the automatic ones (bandlimit and cap)
+    // The caller's parameters with the automatic ones (bandlimit, fewest
+    // samples, cap)
     // resolved from the database's rays per pixel.
     FilterParams params;
     // Rays per receiver in the grid: the density the automatic bandlimit
@@ -71,6 +72,7 @@ struct PixelContext {
         raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
         if (params.maxCandidates == kAutoMaxCandidates) params.maxCandidates = AutoMaxCandidates(raysPerPixel);
         if (!(params.bandlimit > 0)) params.bandlimit = AutoBandlimit(raysPerPixel);
+        if (params.minSamples == kAutoMinSamples) params.minSamples = AutoMinSamples(raysPerPixel);
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
         if (boundsMap && params.smoothBounds) SmoothBounds();
@@ -576,6 +578,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->raysPerPixel = ctx.raysPerPixel;
         stats->maxCandidates = ctx.params.maxCandidates;
         stats->bandlimit = ctx.params.bandlimit;
+        stats->minSamples = ctx.params.minSamples;
         stats->gridHints = ctx.gatherHints;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }
