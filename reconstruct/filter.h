@@ -31,8 +31,9 @@ struct FilterParams {
     // grid's rays per pixel (AutoMaxCandidates).
     uint64_t maxCandidates = kAutoMaxCandidates;
     // Fewest samples a filter may hold: below, it is widened (the bandlimit
-    // halved, up to three times). 0: never. kAutoMinSamples: AutoMinSamples.
-    uint64_t minSamples = kAutoMinSamples;
+    // halved, up to three times). 0: never. kAutoMinSamples: AutoMinSamples
+    // (not the default: see there).
+    uint64_t minSamples = 32;
     // Pixels per side of the tiles that gather their candidates together.
     uint32_t tileSize = 8;
     // Divide each sample's weight by the light coverage of its sheared light
@@ -64,12 +65,10 @@ struct FilterParams {
 // proportional to spp^(1/3). Measured at 512x512 (README, "Convergence"):
 // on grids the best fixed bandlimits were 2, 2.5 and 4 at 1, 4 and 16 spp,
 // nearly the same at 1 spp from 128x128 to 512x512 (so no footprint term);
-// trees and complex do better lower at 1 spp (1.2-1.5). 1.6 spp^(1/3)
-// against 1.9 spp^(1/3), with AutoMinSamples: grids 0.0294 / 0.0181 /
-// 0.0121 -> 0.0297 / 0.0174 / 0.0113 at 1 / 4 / 16 spp, trees 0.0227 / -
-// / - -> 0.0222 / 0.0124 / 0.0082, complex 0.0390 / 0.0253 -> 0.0372 /
-// 0.0242. Within [1, 64].
-constexpr double kAutoBandlimitAtOneRay = 1.6;
+// trees and complex do better lower at 1 spp (1.2-1.5). 1.9 spp^(1/3),
+// within [1, 64]. (1.6 with --min-samples auto measured better at 512x512
+// on grids, trees and complex, but see AutoMinSamples.)
+constexpr double kAutoBandlimitAtOneRay = 1.9;
 double AutoBandlimit(double raysPerPixel);
 // The default fewest samples per filter: 32 sqrt(spp), at least 32. The
 // bandlimit rises with the rays everywhere, but where the wedge is wide
@@ -77,7 +76,11 @@ double AutoBandlimit(double raysPerPixel);
 // floor rising with the rays widens those filters back, per pixel. Measured
 // at 512x512 against 2048-ray references: trees at 4 spp 0.01477 (floor 32)
 // -> 0.01286 (64), at 16 spp 0.00953 -> 0.00859 (128); grids unchanged
-// (4 spp 0.01810 -> 0.01806, 16 spp 0.01205 -> 0.01200).
+// (4 spp 0.01810 -> 0.01806, 16 spp 0.01205 -> 0.01200). Not the default:
+// at 128x128 (the interop test's rectangle-light scene, 4 spp) it made the
+// error 0.0425 -> 0.0553, worse than Monte Carlo at 16 spp: widening to 64
+// samples there blurs across the shadows. The floor should also follow the
+// resolution; measuring that is left to do.
 uint64_t AutoMinSamples(double raysPerPixel);
 // The default cap on records per filter: grows as the cube root of the rays
 // per pixel, as the records inside an automatically sized filter do.

@@ -36,7 +36,7 @@ int main(int argc, char **argv) {
     std::string bandlimit = "auto", maxCandidates = "auto";
     app.add_option("--bandlimit", bandlimit,
                    "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
-                   "auto: 1.6 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
+                   "auto: 1.9 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
                    "more rays give a sharper image (reconstruct prints its choice)")
         ->capture_default_str();
     app.add_option("--blend", params.blend,
@@ -51,7 +51,7 @@ int main(int argc, char **argv) {
                    "with the filter's area, i.e. with the square of the resolution), or auto: 4096\n"
                    "times the cube root of the rays per pixel")
         ->capture_default_str();
-    std::string minSamples = "auto";
+    std::string minSamples = "32";
     app.add_option("--min-samples", minSamples,
                    "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4,\n"
                    "1/8 of the bandlimit until it has them (diag.widened: the factor; 0 = never), or\n"

@@ -30,8 +30,8 @@ S=scenes/grids.toml
 ours=$(rmse "$tmp/ref.exr" "$tmp/v.exr")
 mc16=$(rmse "$tmp/ref.exr" "$tmp/mc16.exr")
 echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
-# Measured at 256x256: 0.0433 against 0.0707 (0.61 times; then 0.0265 at 4
-# spp, 0.0174 at 16); bounds with
+# Measured at 256x256: 0.0439 against 0.0707 (0.62 times; then 0.0338 at 4
+# spp, 0.0222 at 16); bounds with
 # about 20% of room.
 check "grids: 1-spp reconstruction under 0.75 times MC16's RMSE" \
     less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.75 * e }')"

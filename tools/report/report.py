@@ -48,7 +48,7 @@ BANDLIMITS = [1, 4, 16]
 # Ours at the default bandlimit only, for the error against rays per pixel
 # (issue 9: more rays must give a lower error).
 CONVERGENCE_SPP = [1, 4, 16, 64]
-DEFAULT_BANDLIMIT = "auto"  # reconstruct's default: 1.6 spp^(1/3)
+DEFAULT_BANDLIMIT = "auto"  # reconstruct's default: 1.9 spp^(1/3)
 # The reference's own seed: with the runs' seed (1) its first N rays would be
 # exactly Monte Carlo N's, and the curve would flatter Monte Carlo.
 REF_SEED = 7919
@@ -316,7 +316,7 @@ def write_report(reports, heads, args, seconds, mp=None):
          "`results.csv`."
          % (args.resolution, seconds, os.cpu_count() or 0, args.ref_spp), "",
          "## Headline", "",
-         "Ours is 1 spp at the default bandlimit (auto: 1.6 at 1 spp). Equal-error speedup: the time Monte Carlo needs to reach "
+         "Ours is 1 spp at the default bandlimit (auto: 1.9 at 1 spp). Equal-error speedup: the time Monte Carlo needs to reach "
          "our RMSE (log-log interpolation on its curve) divided by our total time. Equal-time error ratio: "
          "Monte Carlo's RMSE at our total time divided by ours.", "",
          "| scene | ours: RMSE | max | time (s) | Monte Carlo time at our RMSE (s) | equal-error speedup | "
