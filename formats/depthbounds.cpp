@@ -93,42 +93,94 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
             blockMin_[b] = std::min(blockMin_[b], cellMin_[c]);
             blockMax_[b] = std::max(blockMax_[b], cellMax_[c]);
         }
+    runGap_ = kRunGap * (globalMax_ - globalMin_);
+    runStart_.assign(cellCount + 1, 0);
+    for (size_t c = 0; c < cellCount; ++c) {
+        runStart_[c] = uint32_t(runEnd_.size());
+        for (uint32_t i = start_[c] + 1; i <= start_[c + 1]; ++i)
+            if (i == start_[c + 1] || depth_[i] - depth_[i - 1] > runGap_) runEnd_.push_back(i);
+    }
+    runStart_[cellCount] = uint32_t(runEnd_.size());
 }
 
 double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {
     return std::fabs(Dot(receiverNormal, light.n)) > 0.9 ? 1e-4 : 1e-6;
 }
 
-bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
-                           double *d2min, double *d2max) const {
-    if (depth_.empty() || !(d1 > 0)) return false;
-    const float below = float(d1 * (1 - ownTolerance));
-    // Frustum cross-section at depth z: centred on x0 z / d1, half-size
-    // a (1 - z/d1) + margin z / d1 (light centre at lateral 0).
-    auto box = [&](double z, int k, double *blo, double *bhi) {
-        const double t = std::clamp(z / d1, 0.0, 1.0);
-        const double c = x0[k] * t, r = light_.halfExtent[k] * (1 - t) + margin[k] * t;
-        *blo = c - r;
-        *bhi = c + r;
-    };
+DepthBoundsMap::Frustum DepthBoundsMap::MakeFrustum(const double x0[2], double d1, const double margin[2]) const {
+    // Section at t = z / d1: centred on x0 t, half-size a (1 - t) + margin t.
+    Frustum f;
+    for (int k = 0; k < 2; ++k) {
+        const double a = light_.halfExtent[k];
+        f.lo0[k] = -a;
+        f.loSlope[k] = x0[k] + a - margin[k];
+        f.hi0[k] = a;
+        f.hiSlope[k] = x0[k] - a + margin[k];
+    }
+    f.invD1 = 1 / d1;
+    return f;
+}
+
+bool DepthBoundsMap::CellRange(const Frustum &f, double d1, uint32_t cLo[2], uint32_t cHi[2]) const {
     const double zLo = globalMin_, zHi = std::min(globalMax_, d1);
     if (zHi < zLo) return false;
-    uint32_t cLo[2], cHi[2];
+    const double ta = std::clamp(zLo * f.invD1, 0.0, 1.0), tb = std::clamp(zHi * f.invD1, 0.0, 1.0);
     for (int k = 0; k < 2; ++k) {
-        double a0, a1, b0, b1;
-        box(zLo, k, &a0, &a1);
-        box(zHi, k, &b0, &b1);
-        const double l = (std::min(a0, b0) - lo_[k]) / cell_[k], u = (std::max(a1, b1) - lo_[k]) / cell_[k];
+        const double lo = f.lo0[k] + std::min(ta * f.loSlope[k], tb * f.loSlope[k]);
+        const double hi = f.hi0[k] + std::max(ta * f.hiSlope[k], tb * f.hiSlope[k]);
+        const double l = (lo - lo_[k]) / cell_[k], u = (hi - lo_[k]) / cell_[k];
         if (u < 0 || l >= n_[k]) return false;
         cLo[k] = uint32_t(std::max(l, 0.0));
         cHi[k] = uint32_t(std::min(u, double(n_[k] - 1)));
     }
+    return true;
+}
+
+inline bool DepthBoundsMap::CellsMeet(uint32_t c0, uint32_t c1, uint32_t n, double a, double b,
+                                      const Frustum &f) const {
+    // The cell must meet the frustum somewhere in the depth range [a, b]:
+    // test against the bounding box of the sections at a and b (the
+    // sections' edges are linear in depth, so it holds every section
+    // between).
+    const double ta = std::clamp(a * f.invD1, 0.0, 1.0), tb = std::clamp(b * f.invD1, 0.0, 1.0);
+    for (int k = 0; k < 2; ++k) {
+        const double lo = f.lo0[k] + std::min(ta * f.loSlope[k], tb * f.loSlope[k]);
+        const double hi = f.hi0[k] + std::max(ta * f.hiSlope[k], tb * f.hiSlope[k]);
+        const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + n * cell_[k];
+        if (!(cellHi >= lo && cellLo <= hi)) return false;
+    }
+    return true;
+}
+
+inline bool DepthBoundsMap::CellInside(uint32_t c0, uint32_t c1, double a, double b, const Frustum &f) const {
+    // Inside the section at every depth in [a, b]: inside the intersection
+    // of the sections at a and b (edges linear in depth).
+    const double ta = std::clamp(a * f.invD1, 0.0, 1.0), tb = std::clamp(b * f.invD1, 0.0, 1.0);
+    for (int k = 0; k < 2; ++k) {
+        const double lo = f.lo0[k] + std::max(ta * f.loSlope[k], tb * f.loSlope[k]);
+        const double hi = f.hi0[k] + std::min(ta * f.hiSlope[k], tb * f.hiSlope[k]);
+        const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
+        if (!(cellLo >= lo && cellHi <= hi)) return false;
+    }
+    return true;
+}
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                           double *d2min, double *d2max) const {
+    if (depth_.empty() || !(d1 > 0)) return false;
+    const float below = float(d1 * (1 - ownTolerance));
+    const Frustum frustum = MakeFrustum(x0, d1, margin);
+    uint32_t cLo[2], cHi[2];
+    if (!CellRange(frustum, d1, cLo, cHi)) return false;
     double mn = INFINITY, mx = -INFINITY;
     for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
         for (uint32_t b0 = cLo[0] / kBlock; b0 <= cHi[0] / kBlock; ++b0) {
             const size_t b = size_t(b1) * blocks_[0] + b0;
-            // Empty, wholly behind the receiver, or within the bounds so far.
+            // Empty, wholly behind the receiver, within the bounds so far, or
+            // outside the frustum at every depth it holds.
             if (blockMin_[b] >= below || (blockMin_[b] >= mn && blockMax_[b] <= mx)) continue;
+            if (!CellsMeet(b0 * kBlock, b1 * kBlock, kBlock, blockMin_[b], std::min<double>(blockMax_[b], below), frustum))
+                continue;
             const uint32_t y0 = std::max(cLo[1], b1 * kBlock), y1 = std::min(cHi[1], b1 * kBlock + kBlock - 1);
             const uint32_t x0c = std::max(cLo[0], b0 * kBlock), x1c = std::min(cHi[0], b0 * kBlock + kBlock - 1);
             for (uint32_t c1 = y0; c1 <= y1; ++c1)
@@ -138,30 +190,104 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
                     // cannot change them: skip it before the search and the
                     // frustum test (empty cells have min +inf).
                     if (cellMin_[c] >= below || (cellMin_[c] >= mn && cellMax_[c] <= mx)) continue;
-                    const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
-                    const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
-                    const double a = *first, bz = *(end - 1);  // the cell's hits in front of the receiver
-                    if (a >= mn && bz <= mx) continue;
-                    // The cell must meet the frustum somewhere in its depth
-                    // range [a, bz]: test against the bounding box of the
-                    // sections at a and bz.
-                    bool meets = true;
-                    for (int k = 0; k < 2 && meets; ++k) {
-                        double a0, a1, e0, e1;
-                        box(a, k, &a0, &a1);
-                        box(bz, k, &e0, &e1);
-                        const double cellLo = lo_[k] + (k == 0 ? c0 : c1) * cell_[k], cellHi = cellLo + cell_[k];
-                        meets = cellHi >= std::min(a0, e0) && cellLo <= std::max(a1, e1);
+                    // Each run of close depths on its own: a cell holding
+                    // hits of two grids far apart would otherwise be tested
+                    // against the frustum's sections at both depths at once,
+                    // a box as wide as the light, and add the far grid's
+                    // depth wherever the near one's hits are in the frustum.
+                    // The cell's hull first: no run of a cell outside the
+                    // frustum over its whole depth range meets it; every
+                    // hit of a cell inside it at every depth is in it.
+                    const double top = std::min<double>(cellMax_[c], below);
+                    if (!CellsMeet(c0, c1, 1, cellMin_[c], top, frustum)) continue;
+                    if (CellInside(c0, c1, cellMin_[c], top, frustum)) {
+                        const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
+                        const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+                        mn = std::min(mn, double(*first));
+                        mx = std::max(mx, double(*(end - 1)));
+                        continue;
                     }
-                    if (!meets) continue;
-                    mn = std::min(mn, a);
-                    mx = std::max(mx, bz);
+                    uint32_t from = start_[c];
+                    for (uint32_t r = runStart_[c]; r < runStart_[c + 1]; from = runEnd_[r], ++r) {
+                        const float *first = depth_.data() + from, *last = depth_.data() + runEnd_[r];
+                        if (*first >= below) break;
+                        const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+                        const double a = *first, bz = *(end - 1);  // the run's hits in front of the receiver
+                        if (a >= mn && bz <= mx) continue;
+                        if (!CellsMeet(c0, c1, 1, a, bz, frustum)) continue;
+                        mn = std::min(mn, a);
+                        mx = std::max(mx, bz);
+                    }
                 }
         }
     if (!(mx >= mn)) return false;
     *d2min = mn;
     *d2max = mx;
     return true;
+}
+
+namespace {
+// Adds [lo, hi] to sorted disjoint intervals, merging those closer than gap;
+// beyond the cap, the two closest are merged.
+void AddInterval(std::vector<DepthBoundsMap::Interval> *set, double lo, double hi, double gap) {
+    auto &v = *set;
+    auto it = std::lower_bound(v.begin(), v.end(), lo, [](const DepthBoundsMap::Interval &a, double x) { return a.hi < x; });
+    // it: first interval with hi >= lo; step back over one that ends within gap.
+    if (it != v.begin() && std::prev(it)->hi >= lo - gap) --it;
+    auto last = it;
+    while (last != v.end() && last->lo <= hi + gap) {
+        lo = std::min(lo, last->lo);
+        hi = std::max(hi, last->hi);
+        ++last;
+    }
+    it = v.erase(it, last);
+    v.insert(it, {lo, hi});
+    if (v.size() > DepthBoundsMap::kMaxIntervals) {
+        size_t best = 0;
+        for (size_t i = 1; i + 1 < v.size(); ++i)
+            if (v[i + 1].lo - v[i].hi < v[best + 1].lo - v[best].hi) best = i;
+        v[best].hi = v[best + 1].hi;
+        v.erase(v.begin() + best + 1);
+    }
+}
+}  // namespace
+
+void DepthBoundsMap::QueryIntervals(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                                    std::vector<Interval> *out) const {
+    out->clear();
+    if (depth_.empty() || !(d1 > 0)) return;
+    const float below = float(d1 * (1 - ownTolerance));
+    const Frustum frustum = MakeFrustum(x0, d1, margin);
+    uint32_t cLo[2], cHi[2];
+    if (!CellRange(frustum, d1, cLo, cHi)) return;
+    // Within one interval found so far: adds nothing.
+    auto covered = [&](double lo, double hi) {
+        auto in = std::lower_bound(out->begin(), out->end(), lo, [](const Interval &v, double x) { return v.hi < x; });
+        return in != out->end() && in->lo <= lo && in->hi >= hi;
+    };
+    for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
+        for (uint32_t b0 = cLo[0] / kBlock; b0 <= cHi[0] / kBlock; ++b0) {
+            const size_t b = size_t(b1) * blocks_[0] + b0;
+            if (blockMin_[b] >= below || covered(blockMin_[b], blockMax_[b])) continue;
+            if (!CellsMeet(b0 * kBlock, b1 * kBlock, kBlock, blockMin_[b], std::min<double>(blockMax_[b], below), frustum))
+                continue;
+            const uint32_t y0 = std::max(cLo[1], b1 * kBlock), y1 = std::min(cHi[1], b1 * kBlock + kBlock - 1);
+            const uint32_t x0c = std::max(cLo[0], b0 * kBlock), x1c = std::min(cHi[0], b0 * kBlock + kBlock - 1);
+            for (uint32_t c1 = y0; c1 <= y1; ++c1)
+                for (uint32_t c0 = x0c; c0 <= x1c; ++c0) {
+                    const uint32_t c = c1 * n_[0] + c0;
+                    if (cellMin_[c] >= below || covered(cellMin_[c], cellMax_[c])) continue;
+                    if (!CellsMeet(c0, c1, 1, cellMin_[c], std::min<double>(cellMax_[c], below), frustum)) continue;
+                    uint32_t from = start_[c];
+                    for (uint32_t r = runStart_[c]; r < runStart_[c + 1]; from = runEnd_[r], ++r) {
+                        const float *first = depth_.data() + from, *last = depth_.data() + runEnd_[r];
+                        if (*first >= below) break;
+                        const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
+                        const double a = *first, z = *(end - 1);
+                        if (!covered(a, z) && CellsMeet(c0, c1, 1, a, z, frustum)) AddInterval(out, a, z, runGap_);
+                    }
+                }
+        }
 }
 
 }  // namespace slf

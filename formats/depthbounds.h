@@ -3,7 +3,8 @@
 // that lie inside the frustum from the light to the receiver's footprint.
 // A uniform grid over the hits' lateral positions, each cell holding its hit
 // depths sorted, so a query takes the hits below the receiver's own depth;
-// it tests cells, not hits, so its bounds contain the exact ones
+// it tests runs of close depths within a cell, not hits, so its bounds
+// contain the exact ones
 // (docs/DEPTHBOUNDS.md: the measured candidates, an exact grid and CGAL's
 // and FLANN's kd-trees among them, and why this grid stays). Shared by
 // sample (which receivers are in the near field and need rays of their own)
@@ -45,9 +46,24 @@ class DepthBoundsMap {
     // axis (the pixel footprint, or the filter's support). Returns false if
     // no hit lies in the frustum in front of the receiver; else bounds that
     // contain the depths of every hit that passes HitInFrustum (conservative:
-    // a cell that meets the frustum counts whole).
+    // a run of a cell's depths that meets the frustum counts whole; a whole
+    // cell would take in a far layer's depth wherever a near layer's hits
+    // of the same cell are in the frustum).
     bool Query(const double x0[2], double d1, double ownTolerance, const double margin[2], double *d2min,
                double *d2max) const;
+    // The depths of the hits in the frustum as disjoint intervals, sorted:
+    // the depth structure a receiver's occluders have (three grids give
+    // three thin intervals where Query gives one wide wedge). Conservative
+    // as Query, per run of close depths of a cell: the depths of every hit
+    // that passes HitInFrustum lie inside them. Runs closer than a gap of
+    // kRunGap of the hits' depth range are merged; at most kMaxIntervals are
+    // kept (the closest merged). Empty: none in front.
+    struct Interval {
+        double lo, hi;
+    };
+    static constexpr size_t kMaxIntervals = 16;
+    void QueryIntervals(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                        std::vector<Interval> *out) const;
     size_t HitCount() const { return depth_.size(); }
 
   private:
@@ -64,6 +80,30 @@ class DepthBoundsMap {
     static constexpr uint32_t kBlock = 4;
     uint32_t blocks_[2] = {1, 1};
     std::vector<float> cellMin_, cellMax_, blockMin_, blockMax_;
+    // Runs of each cell's sorted depths with gaps under runGap_ (kRunGap
+    // of the hits' depth range): run r of
+    // cell c is depth_[runEnd_[r - 1], runEnd_[r]) for r in
+    // [runStart_[c], runStart_[c + 1]) (runEnd_[-1] = start_[c]).
+    // Measured at 512x512, 1 spp (README, "Depth layers"): 0.01 gave trees
+    // 0.0146 and foliage 0.0129 with foliage's queries taking 16 s (every
+    // hit of its canopy a run of its own); 0.1 gives 0.0159 and 0.0126 in
+    // 8.7 s; 0.2 loses trees (0.0174). Grids are the same at all three.
+    static constexpr double kRunGap = 0.1;
+    double runGap_ = 0;
+    std::vector<uint32_t> runStart_, runEnd_;
+    // A query's frustum: along light axis k its section at depth z is
+    // [lo0 + t loSlope, hi0 + t hiSlope], t = z / d1 in [0, 1].
+    struct Frustum {
+        double lo0[2], loSlope[2], hi0[2], hiSlope[2], invD1;
+    };
+    Frustum MakeFrustum(const double x0[2], double d1, const double margin[2]) const;
+    // The cell range a frustum's bounding box covers; false if none.
+    bool CellRange(const Frustum &f, double d1, uint32_t cLo[2], uint32_t cHi[2]) const;
+    // Whether cells [c0, c0 + n) x [c1, c1 + n) meet the frustum between
+    // depths a and b.
+    bool CellsMeet(uint32_t c0, uint32_t c1, uint32_t n, double a, double b, const Frustum &f) const;
+    // Whether cell (c0, c1) lies inside the frustum at every depth in [a, b].
+    bool CellInside(uint32_t c0, uint32_t c1, double a, double b, const Frustum &f) const;
 };
 
 // Hits within this relative distance in front of the receiver's depth are

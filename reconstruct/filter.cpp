@@ -123,6 +123,7 @@ LightStrata ComputeLightStrata(const Light &L) {
                 const double y0 = ((i + 0.5) / kQ * 2 - 1) * L.halfExtent[0], y1 = ((j + 0.5) / kQ * 2 - 1) * L.halfExtent[1];
                 const int b0 = i * B / kQ, b1 = j * B / kQ;
                 bw.w[B - 1][b1 * B + b0] += L.Profile(y0, y1);
+                if (B == 1) bw.fine[(j * kFineStrata / kQ) * kFineStrata + i * kFineStrata / kQ] += L.Profile(y0, y1);
             }
     return bw;
 }
@@ -519,7 +520,6 @@ struct BlockConstants {
     float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
     float depthLo, depthHi;  // blocked before depthLo: left out; after depthHi: visible
 };
-constexpr int kFineStrata = 12;  // light cells per axis of the fine partition
 
 // Per candidate of a block: its weight w (zero outside the filter), the
 // part wv of it that saw the light, and its cell of the fine partition of
@@ -586,7 +586,7 @@ void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
 }  // namespace
 
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery &q, double keep,
-                    const FilterParams &params, double *V, GatherStats *stats) {
+                    const FilterParams &params, double *V, GatherStats *stats, FilterCells *cells) {
     const Light &L = ctx.db.Header().light;
     const FilterShape &f = q.shape;
     // Float: lateral coordinates are relative to the light's centre, so
@@ -599,8 +599,8 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     const bool disc = L.shape == LightShape::Disc, gaussian = L.profile == LightProfile::Gaussian;
     const float a0 = float(L.halfExtent[0]), a1 = float(L.halfExtent[1]), r2max = a0 * a0;
     const float negInv2s2 = gaussian ? float(-1 / (2 * L.sigma * L.sigma)) : 0.0f;
-    // Weighted visibility per cell of a 12 x 12 partition of the light's
-    // bounding box, merged below into B x B strata (B = 1..4 divides 12) as
+    // Weighted visibility per cell of a 24 x 24 partition of the light's
+    // bounding box, merged below into B x B strata (B = 1..4 divides 24) as
     // many as the count supports.
     constexpr int kFine = kFineStrata;
     const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
@@ -648,6 +648,10 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
         stats->visited += n;
         stats->inside += inside;
     }
+    if (cells) {
+        for (int i = 0; i < kFine * kFine; ++i) cells->w[i] = acc[i][0], cells->wv[i] = acc[i][1];
+        cells->inside = inside;
+    }
     if (inside == 0) return false;
     // Post-stratify over the light: the weighted visibility of each cell of a
     // B x B partition of the light, combined with the cells' light weights.
@@ -674,6 +678,81 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     // Each stratum's ratio lies in [0, 1] and the light weights are
     // positive, so V does too: no clamp (tests check the range).
     *V = num / den;
+    return true;
+}
+
+std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
+                                         int maxLayers, double minGap) {
+    std::vector<DepthLayer> layers;
+    if (intervals.empty()) return layers;
+    auto s = [d1](double d2) { return d2 / (d1 - d2); };
+    const double range = s(intervals.back().hi) - s(intervals.front().lo);
+    // The gaps wide enough, widest first, up to maxLayers - 1 of them.
+    std::vector<std::pair<double, size_t>> gaps;  // (width, index of the interval after it)
+    for (size_t i = 1; i < intervals.size(); ++i) {
+        const double g = s(intervals[i].lo) - s(intervals[i - 1].hi);
+        if (g >= minGap * range && g > 0) gaps.push_back({g, i});
+    }
+    std::sort(gaps.begin(), gaps.end(), [](auto &a, auto &b) { return a.first > b.first; });
+    if (int(gaps.size()) > maxLayers - 1) gaps.resize(size_t(std::max(maxLayers - 1, 0)));
+    std::vector<size_t> cuts;
+    for (auto &g : gaps) cuts.push_back(g.second);
+    std::sort(cuts.begin(), cuts.end());
+    size_t first = 0;
+    cuts.push_back(intervals.size());
+    for (size_t cut : cuts) {
+        layers.push_back({intervals[first].lo, intervals[cut - 1].hi});
+        first = cut;
+    }
+    return layers;
+}
+
+bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
+    constexpr int kFine = kFineStrata;
+    // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
+    // 6 x 6, 3 x 3, the whole light.
+    constexpr int kLevels = 5, kSide[kLevels] = {24, 12, 6, 3, 1};
+    if (count <= 0) return false;
+    // Per layer and level, each cell's sums; a fine cell takes each layer's
+    // transmittance from the finest cell around it holding at least
+    // minPerCell samples (counted as weight over the layer's mean weight).
+    thread_local std::vector<double> sums;
+    sums.assign(size_t(count) * kLevels * kFine * kFine * 2, 0.0);
+    auto at = [&](int l, int level, int cell) -> double * {
+        return &sums[((size_t(l) * kLevels + size_t(level)) * kFine * kFine + size_t(cell)) * 2];
+    };
+    for (int l = 0; l < count; ++l) {
+        if (layers[l].inside == 0) return false;
+        for (int c1 = 0; c1 < kFine; ++c1)
+            for (int c0 = 0; c0 < kFine; ++c0)
+                for (int level = 0; level < kLevels; ++level) {
+                    const int B = kSide[level], cell = (c1 * B / kFine) * B + c0 * B / kFine;
+                    double *s = at(l, level, cell);
+                    s[0] += layers[l].w[c1 * kFine + c0];
+                    s[1] += layers[l].wv[c1 * kFine + c0];
+                }
+    }
+    std::vector<double> perSample(static_cast<size_t>(count));
+    for (int l = 0; l < count; ++l) perSample[size_t(l)] = at(l, kLevels - 1, 0)[0] / double(layers[l].inside);
+    double num = 0, den = 0;
+    for (int c1 = 0; c1 < kFine; ++c1)
+        for (int c0 = 0; c0 < kFine; ++c0) {
+            const double lightWeight = ctx.strata.fine[c1 * kFine + c0];
+            if (!(lightWeight > 0)) continue;
+            double T = 1;
+            for (int l = 0; l < count; ++l)
+                for (int level = 0; level < kLevels; ++level) {
+                    const int B = kSide[level], cell = (c1 * B / kFine) * B + c0 * B / kFine;
+                    const double *s = at(l, level, cell);
+                    if (level + 1 < kLevels && !(s[0] >= minPerCell * perSample[size_t(l)])) continue;
+                    T *= s[1] / s[0];
+                    break;
+                }
+            num += lightWeight * T;
+            den += lightWeight;
+        }
+    if (!(den > 0)) return false;
+    *V = num / den;  // products of ratios in [0, 1]: in [0, 1]
     return true;
 }
 

@@ -54,6 +54,16 @@ struct FilterParams {
     // receiver's bounds to the union of its same-surface 3x3 neighbours'.
     double frustumMargin = 2;
     bool smoothBounds = false;
+    // Depth layers (SplitDepthLayers): a receiver whose occluders lie in
+    // depth intervals far apart gets one filter per layer, each with the
+    // narrow wedge of its own layer, and V is the product of the layers'
+    // transmittances per light stratum. 1: one filter over the whole wedge.
+    int depthLayers = 3;
+    // A gap between layers is at least this fraction of the wedge's range
+    // of inverse slopes.
+    double layerGap = 0.25;
+    // CombineLayers' fewest samples per light cell of a layer.
+    double layerCellSamples = 1;
 };
 
 // The default light bandlimit (FilterParams::bandlimit = 0), from the rays
@@ -113,15 +123,30 @@ double LightCoverage(const Light &light, double y1, double y2, double h1, double
 // rectangle [x0, x1] x [y0, y1].
 double DiscRectangleArea(double R, double x0, double x1, double y0, double y1);
 
+// One layer of a receiver's occluders: a depth range.
+struct DepthLayer {
+    double lo, hi;
+};
+// Splits a receiver's occluder depth intervals (sorted, disjoint; from
+// DepthBoundsMap::QueryIntervals) into at most maxLayers layers, at the
+// widest gaps in inverse slope s = d2 / (d1 - d2) (what the filter's width
+// follows) that are at least minGap times the whole range of s. One layer,
+// the whole range, where no gap is that wide.
+std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
+                                         int maxLayers, double minGap);
+
 struct GatherStats {
     uint64_t visited = 0;  // records examined
     uint64_t inside = 0;   // records inside the filter with non-zero weight
 };
 
 // Light weight of each cell of a B x B partition (B = 1..4) of the light's
-// bounding box: the profile's integral over cell and light.
+// bounding box, and of the fine partition (kFineStrata per side): the
+// profile's integral over cell and light.
+constexpr int kFineStrata = 24;  // light cells per axis of the fine partition
 struct LightStrata {
     double w[4][16];  // [B - 1][cell]
+    double fine[kFineStrata * kFineStrata];
 };
 LightStrata ComputeLightStrata(const Light &light);
 
@@ -287,8 +312,26 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, cons
 // occluder depth. The weighted samples are post-stratified over the light
 // (LightStrata). Returns false if no sample had weight. stats->visited
 // counts the candidates examined.
+// cells (optional): the weighted sums per cell of the fine partition of the
+// light, for CombineLayers.
+struct FilterCells {
+    double w[kFineStrata * kFineStrata], wv[kFineStrata * kFineStrata];
+    uint64_t inside;
+};
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates, const FilterQuery &q, double keep,
-                    const FilterParams &params, double *V, GatherStats *stats);
+                    const FilterParams &params, double *V, GatherStats *stats, FilterCells *cells = nullptr);
+
+// V of a receiver from its depth layers' filters (each FilterQuery with the
+// layer's bounds: blocked before it, left out; past it, visible): per
+// stratum of the light the product of the layers' transmittances, so each
+// layer is estimated from its own wide filter. The product of means equals
+// the mean of the product only where the layers' patterns are uncorrelated
+// within a stratum, so the strata are as fine as each layer's samples allow:
+// per cell of the fine partition of the light (24 x 24), each layer's
+// transmittance comes from the finest of the nested 24, 12, 6, 3 and 1
+// cells per side around it that holds minPerCell of its samples. False if a layer
+// had no sample.
+bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V);
 
 // One filter on its own, every record: ComputeVisitRanges, CollectCandidates
 // and EvaluateFilter.

@@ -23,7 +23,7 @@ int main(int argc, char **argv) {
         "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
         "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
         "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
-        "the failure detection, bandlimit widening) as OpenEXR.",
+        "the failure detection, bandlimit widening, depth layers) as OpenEXR.",
         "reconstruct"};
     std::string dbPath, rcPath, outPath;
     FilterParams params;
@@ -75,6 +75,26 @@ int main(int argc, char **argv) {
     // Experiments of docs/DEPTHBOUNDS.md, hidden from --help.
     app.add_option("--frustum-margin", params.frustumMargin, "")->group("");
     app.add_flag("--bounds-smooth", params.smoothBounds, "")->group("");
+    app.add_option("--depth-layers", params.depthLayers,
+                   "Split a receiver's occluders into up to N depth layers where their depths have\n"
+                   "gaps (at least --layer-gap of the wedge's inverse-slope range): one sheared\n"
+                   "filter per layer, each with its own narrow wedge, and V the product of the\n"
+                   "layers' transmittances per light stratum (diag.layers). 1: one filter over the\n"
+                   "whole wedge, as the paper")
+        ->capture_default_str()
+        ->check(CLI::Range(1, 4));
+    app.add_option("--layer-gap", params.layerGap,
+                   "Smallest gap between depth layers, as a fraction of the wedge's range of\n"
+                   "inverse slopes d2 / (d1 - d2)")
+        ->capture_default_str()
+        ->check(CLI::Range(0.0, 1.0));
+    app.add_option("--layer-cell-samples", params.layerCellSamples,
+                   "With depth layers: per cell of a 12 x 12 partition of the light, each layer's\n"
+                   "transmittance comes from the finest of the nested 12, 6, 3 and 1 cells per side\n"
+                   "around it that holds this many of its samples (finer: less of the bias of\n"
+                   "multiplying means; coarser: less noise)")
+        ->capture_default_str()
+        ->check(CLI::Range(0.5, 1e6));
     app.add_option("--light-strata", params.lightStrata,
                    "Post-stratify each filter's samples over the light in up to N x N\n"
                    "cells (1..4; 1 = plain weighted mean)")
@@ -143,10 +163,12 @@ int main(int argc, char **argv) {
         // Every parameter that changes the image.
         img.stringAttributes["slf.method"] = StringPrintf(
             "sheared filter, bandlimit %s, blend %g, max radius %g px, %s bounds, light strata %d, "
-            "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, detect radius %u threshold %g%s%s%s",
+            "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, depth layers %d gap %g cell samples %g, "
+            "detect radius %u threshold %g%s%s%s",
             bandlimitText.c_str(), params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
             (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
-            (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, detect.radius,
+            (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, params.depthLayers,
+            params.layerGap, params.layerCellSamples, detect.radius,
             detect.threshold, params.coverageCorrection ? ", coverage correction" : "",
             params.frustumFromSupport ? ", frustum from support" : "", params.smoothBounds ? ", smoothed bounds" : "");
         img.channels["V"] = std::move(r.V);
@@ -164,6 +186,7 @@ int main(int argc, char **argv) {
         img.channels["diag.suspect"] = std::move(r.suspect);
         img.channels["diag.routed"] = std::move(r.routed);
         img.channels["diag.widened"] = std::move(r.widened);
+        img.channels["diag.layers"] = std::move(r.layers);
         WriteExr(outPath, img, &db->Header().light);
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
         if (!quiet) {

@@ -126,6 +126,7 @@ struct PixelResult {
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
     float widened = 1;  // factor the bandlimit was divided by (MinSamples)
+    float layers = 0;   // depth layers filtered (PixelPlan::layerCount, 1: one filter)
     double ownV = -1;  // filtered pixels with enough rays of their own: their Monte Carlo estimate
 };
 
@@ -152,11 +153,16 @@ bool NearFieldEstimate(const PixelContext &ctx, uint32_t x, uint32_t y, double *
 }
 
 // A pixel's depth bounds and filter (steps 1 and 2), before any gather.
+constexpr int kMaxDepthLayers = 4;
 struct PixelPlan {
     PixelResult r;
     bool done = false;  // r is final: unlit, or no occluder in the frustum
     FilterQuery q;
-    double footprint[2] = {0, 0}, d2min = 0;  // to recompute the filter (MinSamples)
+    double footprint[2] = {0, 0};  // to recompute the filter (MinSamples)
+    // Depth layers (FilterParams::depthLayers): with two or more, one filter
+    // per layer replaces q's, V from CombineLayers.
+    int layerCount = 0;
+    FilterQuery layer[kMaxDepthLayers];
 };
 
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
@@ -216,8 +222,33 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     q.d2max = d2hi;
     plan.footprint[0] = fp[0];
     plan.footprint[1] = fp[1];
-    plan.d2min = d2lo;
     q.shape = shape;
+    // 3. Depth layers, where the wedge narrows the filter below its cap.
+    const bool wedgeLimited = shape.useFilter && ((shape.sheared[0] && shape.halfWidth[0] < params.maxRadiusPixels * fp[0]) ||
+                                                  (shape.sheared[1] && shape.halfWidth[1] < params.maxRadiusPixels * fp[1]) ||
+                                                  !shape.sheared[0] || !shape.sheared[1]);
+    if (ctx.boundsMap && params.depthLayers > 1 && wedgeLimited && !params.smoothBounds &&
+        !params.frustumFromSupport) {
+        thread_local std::vector<DepthBoundsMap::Interval> intervals;
+        const double margin[2] = {params.frustumMargin * fp[0], params.frustumMargin * fp[1]};
+        ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
+        const std::vector<DepthLayer> layers =
+            SplitDepthLayers(d1, intervals, std::min(params.depthLayers, kMaxDepthLayers), params.layerGap);
+        if (layers.size() > 1) {
+            plan.layerCount = int(layers.size());
+            float scale = INFINITY;
+            for (size_t l = 0; l < layers.size(); ++l) {
+                FilterQuery &ql = plan.layer[l];
+                ql = q;
+                ql.d2min = layers[l].lo;
+                ql.d2max = layers[l].hi;
+                ql.shape = ComputeFilterShape(d1, fp, ql.d2min, ql.d2max, L, params);
+                scale = std::min(scale, float(std::min(ql.shape.primalScale[0], ql.shape.primalScale[1])));
+            }
+            r.primalScale = scale;
+        }
+    }
+    r.layers = float(std::max(plan.layerCount, 1));
     return plan;
 }
 
@@ -299,56 +330,108 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
 // once into a buffer every filter evaluates from cache. Filters that need
 // far apart parts of the database (a tile across an occluder's edge, where
 // depths jump) are split into halves until the merged ranges cost at most
-// twice the largest single one.
+// twice the largest single one. A job is one filter: a plan's own, or one
+// of its depth layers'.
 struct TileGather {
     const PixelContext &ctx;
     std::vector<PixelPlan> &plans;
     const std::vector<uint32_t> &px, &py;  // tile pixel coordinates of each plan
-    // Per plan: the filter being gathered (the plan's own, or a widened
-    // trial), its ranges, their cell count and the fraction of records kept.
+    // Per job: its plan and layer (-1: the plan's own filter), the filter
+    // being gathered (the job's own, or a widened trial), its ranges, their
+    // cell count and the fraction of records kept.
+    std::vector<uint32_t> jobPlan;
+    std::vector<int> jobLayer;
     std::vector<FilterQuery> query;
     std::vector<VisitRanges> ranges;
     std::vector<uint64_t> cost;
     std::vector<double> keep;
-    // Per plan: the gather's result (final), and a trial's.
+    // Per job: the gather's result (final), and a trial's.
     struct Results {
         std::vector<double> V;
         std::vector<uint8_t> have;
         std::vector<GatherStats> stats;
+        std::vector<FilterCells> cells;  // layer jobs only
         void Reset(size_t n) {
             V.assign(n, 0);
             have.assign(n, 0);
             stats.assign(n, GatherStats{});
+            if (cells.size() < n) cells.resize(n);
         }
     };
     Results result, trial;
     CandidateBuffer buffer;
     uint64_t read = 0;
-    std::vector<uint32_t> shortOf;  // members with fewer than minSamples samples
+    std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
+    std::vector<uint32_t> jobs;
 
-    void Reset(size_t count) {
+    const FilterQuery &JobQuery(uint32_t j) const {
+        const PixelPlan &p = plans[jobPlan[j]];
+        return jobLayer[j] < 0 ? p.q : p.layer[jobLayer[j]];
+    }
+
+    // Gathers every filter of the tile's plans.
+    void Run() {
+        jobPlan.clear();
+        jobLayer.clear();
+        for (uint32_t m = 0; m < plans.size(); ++m) {
+            const PixelPlan &p = plans[m];
+            if (p.done || !p.q.shape.useFilter) continue;
+            for (int l = p.layerCount > 1 ? 0 : -1; l < p.layerCount; ++l) {
+                jobPlan.push_back(m);
+                jobLayer.push_back(l);
+                if (l < 0) break;  // the plan's own filter only
+            }
+        }
+        const size_t count = jobPlan.size();
         query.resize(count);
         ranges.resize(count);
         cost.assign(count, 0);
         keep.assign(count, 1.0);
         result.Reset(count);
-    }
-
-    void Run(std::vector<uint32_t> &members) {
-        for (uint32_t m : members) Prepare(m, plans[m].q);
-        Gather(members.data(), members.size(), &result);
+        if (count == 0) return;
+        jobs.resize(count);
+        for (uint32_t j = 0; j < count; ++j) jobs[j] = j, Prepare(j, JobQuery(j));
+        Gather(jobs.data(), jobs.size(), &result);
         shortOf.clear();
-        for (uint32_t m : members)
-            if (result.stats[m].inside < ctx.params.minSamples) shortOf.push_back(m);
+        for (uint32_t j = 0; j < count; ++j)
+            if (result.stats[j].inside < ctx.params.minSamples) shortOf.push_back(j);
         if (!shortOf.empty()) Widen();
     }
 
-    void Prepare(uint32_t m, const FilterQuery &q) {
-        query[m] = q;
-        ranges[m] = ComputeVisitRanges(ctx.gather(), q);
-        cost[m] = VisitCellCount(ranges[m], ctx.gather().grid);
-        keep[m] = ctx.params.maxCandidates > 0
-                      ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[m]), ctx.params.maxCandidates)
+    // Plan m's filtered estimate from its jobs (which are contiguous).
+    struct PlanResult {
+        bool have = false;
+        double V = 0;
+        GatherStats stats;
+    };
+    std::vector<PlanResult> ByPlan() const {
+        std::vector<PlanResult> out(plans.size());
+        for (size_t j = 0; j < jobPlan.size();) {
+            const uint32_t m = jobPlan[j];
+            size_t end = j;
+            while (end < jobPlan.size() && jobPlan[end] == m) ++end;
+            PlanResult &r = out[m];
+            for (size_t k = j; k < end; ++k) {
+                r.stats.visited += result.stats[k].visited;
+                r.stats.inside += result.stats[k].inside;
+            }
+            if (jobLayer[j] < 0) {
+                r.have = result.have[j];
+                r.V = result.V[j];
+            } else {
+                r.have = CombineLayers(ctx.gather(), &result.cells[j], int(end - j), ctx.params.layerCellSamples, &r.V);
+            }
+            j = end;
+        }
+        return out;
+    }
+
+    void Prepare(uint32_t j, const FilterQuery &q) {
+        query[j] = q;
+        ranges[j] = ComputeVisitRanges(ctx.gather(), q);
+        cost[j] = VisitCellCount(ranges[j], ctx.gather().grid);
+        keep[j] = ctx.params.maxCandidates > 0
+                      ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[j]), ctx.params.maxCandidates)
                       : 1.0;
     }
 
@@ -362,17 +445,37 @@ struct TileGather {
             largest = std::max(largest, cost[members[k]]);
         }
         if (count > 1 && VisitCellCount(merged, ctx.gather().grid) > 2 * largest + 16) {
-            // Split along the longer side of the members' bounding box.
+            // Split along the longer side of the members' bounding box; a
+            // tile of one pixel's layers splits by layer.
             uint32_t x0 = UINT32_MAX, x1 = 0, y0 = UINT32_MAX, y1 = 0;
             for (size_t k = 0; k < count; ++k) {
-                x0 = std::min(x0, px[members[k]]), x1 = std::max(x1, px[members[k]]);
-                y0 = std::min(y0, py[members[k]]), y1 = std::max(y1, py[members[k]]);
+                const uint32_t m = jobPlan[members[k]];
+                x0 = std::min(x0, px[m]), x1 = std::max(x1, px[m]);
+                y0 = std::min(y0, py[m]), y1 = std::max(y1, py[m]);
             }
-            const bool alongX = x1 - x0 >= y1 - y0;
-            const uint32_t mid = alongX ? (x0 + x1 + 1) / 2 : (y0 + y1 + 1) / 2;
-            uint32_t *split = std::partition(members, members + count, [&](uint32_t m) {
-                return (alongX ? px[m] : py[m]) < mid;
-            });
+            // Filters of different depth layers need different parts of
+            // the database (their shears differ): split at the widest gap
+            // between the layers' middle depths first, if any.
+            auto middle = [&](uint32_t j) { return 0.5 * (query[j].d2min + query[j].d2max); };
+            std::sort(members, members + count, [&](uint32_t a, uint32_t b) { return middle(a) < middle(b); });
+            size_t cut = 0;
+            double widest = 0;
+            for (size_t k = 1; k < count; ++k) {
+                const double gap = (middle(members[k]) - middle(members[k - 1])) / query[members[k]].d1;
+                if (gap > widest) widest = gap, cut = k;
+            }
+            uint32_t *split;
+            if (widest > 0.05) {
+                split = members + cut;
+            } else if (x1 == x0 && y1 == y0) {
+                split = members + count / 2;
+            } else {
+                const bool alongX = x1 - x0 >= y1 - y0;
+                const uint32_t mid = alongX ? (x0 + x1 + 1) / 2 : (y0 + y1 + 1) / 2;
+                split = std::partition(members, members + count, [&](uint32_t j) {
+                    return (alongX ? px[jobPlan[j]] : py[jobPlan[j]]) < mid;
+                });
+            }
             const size_t left = size_t(split - members);
             if (left > 0 && left < count) {
                 Gather(members, left, out);
@@ -383,10 +486,11 @@ struct TileGather {
         CollectCandidates(ctx.gather(), merged, &bounds, &buffer);
         read += buffer.read;
         for (size_t k = 0; k < count; ++k) {
-            const uint32_t m = members[k];
+            const uint32_t j = members[k];
             double v = 0;
-            out->have[m] = EvaluateFilter(ctx.gather(), buffer, query[m], keep[m], ctx.params, &v, &out->stats[m]);
-            out->V[m] = v;
+            out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params, &v, &out->stats[j],
+                                          jobLayer[j] >= 0 ? &out->cells[j] : nullptr);
+            out->V[j] = v;
         }
     }
 
@@ -401,25 +505,28 @@ struct TileGather {
         for (double factor : {2.0, 4.0, 8.0}) {
             if (shortOf.empty()) break;
             wide.bandlimit = ctx.params.bandlimit / factor;
-            trial.Reset(plans.size());
-            for (uint32_t m : shortOf) {
-                FilterQuery q = plans[m].q;
-                q.shape = ComputeFilterShape(q.d1, plans[m].footprint, plans[m].d2min, q.d2max, L, wide);
-                Prepare(m, q);
+            trial.Reset(jobPlan.size());
+            for (uint32_t j : shortOf) {
+                FilterQuery q = JobQuery(j);
+                q.shape = ComputeFilterShape(q.d1, plans[jobPlan[j]].footprint, q.d2min, q.d2max, L, wide);
+                Prepare(j, q);
             }
             Gather(shortOf.data(), shortOf.size(), &trial);
             size_t still = 0;
-            for (uint32_t m : shortOf) {
-                const GatherStats &st = trial.stats[m];
-                result.stats[m].visited += st.visited;
-                if (trial.have[m] && st.inside > result.stats[m].inside) {
-                    result.stats[m].inside = st.inside;
-                    result.have[m] = true;
-                    result.V[m] = trial.V[m];
-                    plans[m].r.primalScale = float(std::min(query[m].shape.primalScale[0], query[m].shape.primalScale[1]));
-                    plans[m].r.widened = float(factor);
+            for (uint32_t j : shortOf) {
+                const GatherStats &st = trial.stats[j];
+                result.stats[j].visited += st.visited;
+                if (trial.have[j] && st.inside > result.stats[j].inside) {
+                    PixelResult &r = plans[jobPlan[j]].r;
+                    result.stats[j].inside = st.inside;
+                    result.have[j] = true;
+                    result.V[j] = trial.V[j];
+                    if (jobLayer[j] >= 0) result.cells[j] = trial.cells[j];
+                    const float scale = float(std::min(query[j].shape.primalScale[0], query[j].shape.primalScale[1]));
+                    r.primalScale = jobLayer[j] < 0 ? scale : std::min(r.primalScale, scale);
+                    r.widened = std::max(r.widened, float(factor));
                 }
-                if (result.stats[m].inside < ctx.params.minSamples) shortOf[still++] = m;
+                if (result.stats[j].inside < ctx.params.minSamples) shortOf[still++] = j;
             }
             shortOf.resize(still);
         }
@@ -491,6 +598,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
         c->assign(n, 0.0f);
     out.widened.assign(n, 1.0f);
+    out.layers.assign(n, 0.0f);
     std::vector<double> ownV(n, -1.0);
     std::vector<uint8_t> filtered(n, 0);
     PixelContext context(db, rc, params);
@@ -506,31 +614,28 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         uint64_t local[5] = {0};
         GatherStats gs;
         std::vector<PixelPlan> plans;
-        std::vector<uint32_t> px, py, members;
+        std::vector<uint32_t> px, py;
         TileGather tile{ctx, plans, px, py};
         for (uint32_t ty = tileRows.begin(); ty < tileRows.end(); ++ty) {
             for (uint32_t tx = 0; tx < tilesX; ++tx) {
                 plans.clear();
                 px.clear();
                 py.clear();
-                members.clear();
                 for (uint32_t y = ty * T; y < std::min(H, ty * T + T); ++y)
                     for (uint32_t x = tx * T; x < std::min(W, tx * T + T); ++x) {
                         if (!rc.Hit(size_t(y) * W + x)) continue;
                         plans.push_back(PlanPixel(ctx, x, y));
                         px.push_back(x);
                         py.push_back(y);
-                        if (!plans.back().done && plans.back().q.shape.useFilter)
-                            members.push_back(uint32_t(plans.size() - 1));
                     }
                 const size_t count = plans.size();
-                tile.Reset(count);
-                if (!members.empty()) tile.Run(members);
+                tile.Run();
+                const std::vector<TileGather::PlanResult> filteredV = tile.ByPlan();
                 for (size_t k = 0; k < count; ++k) {
                     const uint32_t x = px[k], y = py[k];
                     const size_t i = size_t(y) * W + x;
-                    const GatherStats &st = tile.result.stats[k];
-                    const PixelResult r = FinishPixel(ctx, detect, x, y, plans[k], tile.result.have[k], tile.result.V[k], st);
+                    const GatherStats &st = filteredV[k].stats;
+                    const PixelResult r = FinishPixel(ctx, detect, x, y, plans[k], filteredV[k].have, filteredV[k].V, st);
                     gs.visited += st.visited;
                     gs.inside += st.inside;
                     ++local[0];
@@ -548,6 +653,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     out.blend[i] = r.blend;
                     out.own[i] = r.own;
                     out.widened[i] = r.widened;
+                    out.layers[i] = r.layers;
                     ownV[i] = r.ownV;
                     filtered[i] = r.kind == PixelKind::Filtered;
                     if (r.kind == PixelKind::Unlit) continue;

@@ -48,6 +48,8 @@ struct ReconstructOutput {
     // The factor each pixel's light bandlimit was divided by to reach
     // FilterParams::minSamples (1: not widened).
     std::vector<float> widened;
+    // Depth layers filtered (1: one filter; 0: none ran).
+    std::vector<float> layers;
 };
 
 // Fails if the database and the receivers do not describe the same image

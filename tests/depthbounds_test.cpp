@@ -3,6 +3,7 @@
 // reconstruct see the same hits.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 
@@ -224,3 +225,62 @@ TEST(DepthBounds, SampleRecordsAndDatabaseGiveTheSameHits) {
 }
 
 }  // namespace
+
+// The map's intervals against brute force: every hit in the frustum lies in
+// one; they are sorted and disjoint, and span Query's bounds exactly.
+TEST(DepthBounds, IntervalsHoldEveryHitAndSpanTheBounds) {
+    std::mt19937 rng(29);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int set = 0; set < 30; ++set) {
+        const Light L = TestLight();
+        std::vector<OccluderHit> hits;
+        const int layers = 1 + set % 4;
+        for (int i = 0; i < 3000; ++i) {
+            const double z = 0.5 + 0.7 * (i % layers) + 0.05 * u(rng);
+            hits.push_back({float(4 * u(rng) - 2), float(4 * u(rng) - 2), float(z)});
+        }
+        const DepthBoundsMap map(L, hits);
+        std::vector<DepthBoundsMap::Interval> iv;
+        for (int q = 0; q < 60; ++q) {
+            const double x0[2] = {4 * u(rng) - 2, 4 * u(rng) - 2}, d1 = 0.5 + 3.5 * u(rng);
+            const double margin[2] = {0.02, 0.03};
+            map.QueryIntervals(x0, d1, 1e-6, margin, &iv);
+            double a = 0, b = 0;
+            const bool found = map.Query(x0, d1, 1e-6, margin, &a, &b);
+            ASSERT_EQ(found, !iv.empty()) << set << " " << q;
+            if (!found) continue;
+            EXPECT_EQ(iv.front().lo, a);
+            EXPECT_EQ(iv.back().hi, b);
+            for (size_t k = 1; k < iv.size(); ++k) ASSERT_LT(iv[k - 1].hi, iv[k].lo);
+            for (const OccluderHit &h : hits) {
+                if (!HitInFrustum(L, h, x0, d1, 1e-6, margin)) continue;
+                const bool in = std::any_of(iv.begin(), iv.end(), [&](auto &i) { return h.depth >= i.lo && h.depth <= i.hi; });
+                ASSERT_TRUE(in) << set << " " << q << " hit at depth " << h.depth;
+            }
+        }
+    }
+}
+
+// Hits of two layers over the same lateral cell, the near one inside the
+// frustum and the far one outside it: the far depth is not in the bounds
+// (a test per cell over both depths at once took it in: the wide wedges
+// and the 8-pixel steps of issue 9).
+TEST(DepthBounds, FarLayerInTheSameCellStaysOut) {
+    const Light L = TestLight();
+    std::vector<OccluderHit> hits;
+    for (int i = 0; i < 8; ++i) {
+        hits.push_back({0.3f + 0.001f * i, 0.0f, 1.0f});  // in the section at depth 1 (half-size 0.38)
+        hits.push_back({0.3f + 0.001f * i, 0.0f, 3.0f});  // outside the section at depth 3 (0.14)
+    }
+    for (int i = 0; i < 64; ++i) hits.push_back({float(5 + i % 8), float(5 + i / 8), 2.0f});  // elsewhere
+    const DepthBoundsMap map(L, hits);
+    const double x0[2] = {0, 0}, margin[2] = {0.02, 0.02};
+    double a = 0, b = 0;
+    ASSERT_TRUE(map.Query(x0, 4, 1e-6, margin, &a, &b));
+    EXPECT_EQ(a, 1.0);
+    EXPECT_EQ(b, 1.0);
+    std::vector<DepthBoundsMap::Interval> iv;
+    map.QueryIntervals(x0, 4, 1e-6, margin, &iv);
+    ASSERT_EQ(iv.size(), 1u);
+    EXPECT_EQ(iv[0].hi, 1.0);
+}

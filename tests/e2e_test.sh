@@ -30,12 +30,12 @@ S=scenes/grids.toml
 ours=$(rmse "$tmp/ref.exr" "$tmp/v.exr")
 mc16=$(rmse "$tmp/ref.exr" "$tmp/mc16.exr")
 echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
-# Measured at 256x256: 0.0439 against 0.0707 (0.62 times; then 0.0338 at 4
-# spp, 0.0222 at 16); bounds with
-# about 20% of room.
-check "grids: 1-spp reconstruction under 0.75 times MC16's RMSE" \
-    less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.75 * e }')"
-check "grids: 1-spp RMSE under 0.053" less_than "$ours" 0.053
+# Measured at 256x256 (2026-12-16, depth layers): 0.0236 against 0.0707
+# (0.33 times; then 0.0122 at 4 spp, 0.0081 at 16; one filter over the wedge
+# gave 0.0439, 0.0338, 0.0222); bounds with about 30% of room.
+check "grids: 1-spp reconstruction under 0.45 times MC16's RMSE" \
+    less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.45 * e }')"
+check "grids: 1-spp RMSE under 0.031" less_than "$ours" 0.031
 # More rays, lower error, with default options only (issue 9).
 # E2E_CONVERGENCE=0 leaves it out: the sanitizer run (make test-sanitize)
 # checks memory, not accuracy, and reconstruction from 16 spp takes two
@@ -47,8 +47,8 @@ for spp in $( ((${E2E_CONVERGENCE:-1})) && echo 4 16); do
     "$BIN/reconstruct" "$tmp/db$spp.raydb" --receivers "$tmp/r.exr" -o "$tmp/v$spp.exr" -q
     e=$(rmse "$tmp/ref.exr" "$tmp/v$spp.exr")
     echo "grids $RES: ours ($spp spp) rmse $e"
-    check "grids: error falls to $spp spp (under 0.85 times the last)" \
-        less_than "$e" "$(awk -v e="$prev" 'BEGIN { print 0.85 * e }')"
+    check "grids: error falls to $spp spp (under 0.8 times the last; measured 0.52, 0.67)" \
+        less_than "$e" "$(awk -v e="$prev" 'BEGIN { print 0.8 * e }')"
     prev=$e
 done
 check "grids: no NaN, V in [0, 1]" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v.exr" --check
@@ -68,7 +68,7 @@ ours=$(rmse "$tmp/lref.exr" "$tmp/lv.exr")
 mc16=$(rmse "$tmp/lref.exr" "$tmp/lmc16.exr")
 echo "layers: ours (2 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
 check "layers: sloped receiver under two layers beats MC16" less_than "$ours" "$mc16"
-check "layers: rmse below 0.045 (measured 0.0350)" less_than "$ours" 0.045
+check "layers: rmse below 0.015 (measured 0.0117)" less_than "$ours" 0.015
 
 # An occluder read from an OBJ file (CGAL) casts its shadow.
 S=tests/scenes/mesh.toml
@@ -80,6 +80,6 @@ check "mesh: the OBJ occluder blocks rays" test "${occluded:-0}" -gt 100
 "$BIN/reconstruct" "$tmp/mdb.raydb" --receivers "$tmp/mr.exr" -o "$tmp/mv.exr" -q
 ours=$(rmse "$tmp/mref.exr" "$tmp/mv.exr")
 echo "mesh: ours (4 spp) rmse $ours against Monte Carlo 256"
-check "mesh: reconstruction matches its reference (rmse < 0.025, measured 0.0196)" less_than "$ours" 0.025
+check "mesh: reconstruction matches its reference (rmse < 0.018, measured 0.0136)" less_than "$ours" 0.018
 
 exit $fail

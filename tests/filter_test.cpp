@@ -708,3 +708,46 @@ TEST(FilterFlatland, ErrorFallsWithRaysAtDefaults) {
         previous = r.ours.rmse;
     }
 }
+
+// Two occluder layers far apart in depth (issue 9, wide wedges): one filter
+// over the whole wedge [1.0, 3.0] is narrow and noisy; a filter per depth
+// layer (FilterParams::depthLayers) is wide, and V is the layers' product of
+// transmittances per light stratum. Against the exact V, at 1 and 4 rays.
+// Measured: one filter 0.0534 and 0.0282, depth layers 0.0338 and 0.0192
+// (the strips make this flatland the worst case for the product: its
+// patterns vary along one light axis, the light cells are 2D).
+TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 30, 1.0, 1.05, 21);
+    AddRandomSegments(f, 30, 2.95, 3.0, 22);
+    FilterParams one;
+    one.depthLayers = 1;
+    double previous = 1;
+    for (double spp : {1.0, 4.0}) {
+        const Result wedge = RunFlatland(f, spp, one), layers = RunFlatland(f, spp, FilterParams());
+        printf("two layers, %g spp: one filter %.4f, depth layers %.4f (MC16 %.4f)\n", spp, wedge.ours.rmse,
+               layers.ours.rmse, layers.mc16.rmse);
+        EXPECT_LT(layers.ours.rmse, 0.8 * wedge.ours.rmse) << spp << " spp";
+        EXPECT_LT(layers.ours.rmse, 0.8 * previous) << spp << " spp";
+        previous = layers.ours.rmse;
+    }
+}
+
+TEST(FilterShape, SplitDepthLayersAtTheWidestGaps) {
+    using I = DepthBoundsMap::Interval;
+    const std::vector<I> three = {{1.0, 1.05}, {1.06, 1.1}, {2.0, 2.05}, {3.3, 3.4}};
+    // d1 = 4: s = d2 / (4 - d2) is 0.33 .. 0.38, 1 .. 1.05, 4.7 .. 5.7.
+    std::vector<DepthLayer> l = SplitDepthLayers(4, three, 3, 0.1);
+    ASSERT_EQ(l.size(), 3u);
+    EXPECT_EQ(l[0].lo, 1.0);
+    EXPECT_EQ(l[0].hi, 1.1);  // the small gap stays inside a layer
+    EXPECT_EQ(l[1].lo, 2.0);
+    EXPECT_EQ(l[2].hi, 3.4);
+    l = SplitDepthLayers(4, three, 2, 0.1);  // only the widest gap
+    ASSERT_EQ(l.size(), 2u);
+    EXPECT_EQ(l[0].hi, 2.05);
+    EXPECT_EQ(l[1].lo, 3.3);
+    EXPECT_EQ(SplitDepthLayers(4, three, 3, 0.9).size(), 1u);  // no gap that wide
+    EXPECT_EQ(SplitDepthLayers(4, three, 1, 0.1).size(), 1u);
+    EXPECT_TRUE(SplitDepthLayers(4, {}, 3, 0.1).empty());
+}

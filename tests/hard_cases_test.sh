@@ -121,9 +121,12 @@ run() {
 compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true; }
 
 # Bounds are the figures measured at 96x96 on 2026-12-16 plus about 30%
-# (base 0.0445, scale 1e-3 and 1e4 0.00012, translation 0.0050, tilted
-# 0.0276, grazing 0.0086, tiny 0.0436, huge 0.0241, slope 0.0428, horizon
-# 0.0755, bandlimit 0.01 0.0696, bandlimit 1000 0.160): loose enough for
+# (with depth layers: base 0.0215, scale 1e-3 and 1e4 0.000076, translation
+# 0.0036, tilted 0.0260, grazing 0.0082, tiny 0.0173, huge 0.0227, slope
+# 0.0254, horizon 0.0373, bandlimit 0.01 0.0215 (the base's two thin grids
+# give filters at their widest at either bandlimit), bandlimit 1000 0.101;
+# one filter over the wedge gave base 0.0445, tiny 0.0436, horizon 0.0755,
+# bandlimit 0.01 0.0696, 1000 0.160): loose enough for
 # another machine's float rounding, tight enough that a broken stage or
 # option fails (tests/mutants.sh shows which do).
 
@@ -134,10 +137,10 @@ compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true
 # traced relative to the scene's centre).
 scene base
 run base
-check_below "base scene (two grids)" "$RMSE" 0.058
+check_below "base scene (two grids)" "$RMSE" 0.028
 cp "$tmp/base-ref.exr" "$tmp/base-ref0.exr"
 cp "$tmp/base.exr" "$tmp/base0.exr" 2>/dev/null || true
-for variant in "scale 1e-3:s=1e-3:0.0002" "scale 1e4:s=1e4:0.0002" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.0065"; do
+for variant in "scale 1e-3:s=1e-3:0.0001" "scale 1e4:s=1e4:0.0001" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.005"; do
     label=${variant%%:*}
     rest=${variant#*:}
     bound=${rest##*:}
@@ -152,22 +155,22 @@ check_below "translated by 1e4: Monte Carlo reference against the untranslated o
 # The light: tilted 60 degrees, at grazing incidence, tiny, huge.
 scene tilted light_centre="-3.2, 0.3, 2.6" light_normal="0.866, 0.0, -0.5"
 run tilted
-check_below "light tilted 60 degrees" "$RMSE" 0.036
+check_below "light tilted 60 degrees" "$RMSE" 0.034
 scene grazing light_centre="-7.0, 0.0, 1.6" light_normal="0.985, 0.0, -0.17"
 run grazing
-check_below "light at grazing incidence" "$RMSE" 0.012
+check_below "light at grazing incidence" "$RMSE" 0.011
 scene tiny radius=0.002
 run tiny
-check_below "tiny light (hard shadows)" "$RMSE" 0.057
+check_below "tiny light (hard shadows)" "$RMSE" 0.023
 scene huge radius=4.0
 run huge
-check_below "huge light" "$RMSE" 0.032
+check_below "huge light" "$RMSE" 0.030
 
 # Receivers rising into and through the occluder layers (d1 -> d2max, d1
 # inside [d2min, d2max]).
 scene slope objects=slope
 run slope
-check_below "receiver rising through the occluders" "$RMSE" 0.056
+check_below "receiver rising through the occluders" "$RMSE" 0.033
 
 # Exact answers: nothing blocks (V = 1), everything blocks (V = 0).
 scene lit objects=none
@@ -180,13 +183,13 @@ check_below "fully occluded: V = 0 exactly" "$RMSE" 1e-9
 # Extreme footprints: the ground seen at grazing angles up to the horizon.
 scene horizon camera_pos="0.0, -9.0, 0.4" camera_at="0.0, 5.0, 0.2"
 run horizon
-check_below "ground seen edge-on to the horizon" "$RMSE" 0.098
+check_below "ground seen edge-on to the horizon" "$RMSE" 0.049
 
 # Extreme bandlimits: valid images (checked in run), and errors at their
 # measured values: a blur that is far too wide, and filters at the pixel.
 run base --bandlimit 0.01
-check_below "bandlimit 0.01" "$RMSE" 0.09
+check_below "bandlimit 0.01" "$RMSE" 0.028
 run base --bandlimit 1000
-check_below "bandlimit 1000" "$RMSE" 0.2
+check_below "bandlimit 1000" "$RMSE" 0.13
 
 exit $fail
