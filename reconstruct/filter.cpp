@@ -13,6 +13,7 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
                                const FilterParams &params) {
     FilterShape f;
     if (!(d1 > d2max)) return f;  // near field: Monte Carlo only
+    const double maxRadius = params.maxRadiusPixels > 0 ? params.maxRadiusPixels : AutoMaxRadius(1);
     f.useFilter = true;
     f.blendT = params.blend > 1 ? std::clamp((d1 - d2max) / ((params.blend - 1) * d2max), 0.0, 1.0) : 1.0;
     if (d2max <= 0) f.blendT = 1;
@@ -33,7 +34,7 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
             f.shear[k] = 0;
         } else {
             f.sheared[k] = true;
-            f.halfWidth[k] = std::min(0.5 * widthSheared, params.maxRadiusPixels * fp);
+            f.halfWidth[k] = std::min(0.5 * widthSheared, maxRadius * fp);
             f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
             // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
             // beyond that no sample can have weight (lossless clamp).
@@ -49,6 +50,10 @@ double AutoBandlimit(double raysPerPixel) {
 
 uint64_t AutoMinSamples(double raysPerPixel) {
     return uint64_t(std::llround(32 * std::sqrt(std::max(raysPerPixel, 1.0))));
+}
+
+double AutoMaxRadius(double raysPerPixel) {
+    return std::clamp(kAutoMaxRadiusAtOneRay * std::pow(std::max(raysPerPixel, 1e-3), -0.25), 2.0, 48.0);
 }
 
 uint64_t AutoMaxCandidates(double raysPerPixel) {
@@ -710,30 +715,30 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
 bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
     constexpr int kFine = kFineStrata;
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
-    // 6 x 6, 3 x 3, the whole light.
+    // 6 x 6, 3 x 3, the whole light; level k's cells start at offset[k].
     constexpr int kLevels = 5, kSide[kLevels] = {24, 12, 6, 3, 1};
-    if (count <= 0) return false;
-    // Per layer and level, each cell's sums; a fine cell takes each layer's
-    // transmittance from the finest cell around it holding at least
+    constexpr int kOffset[kLevels + 1] = {0, 576, 720, 756, 765, 766};
+    static_assert(kSide[0] == kFine, "the finest level is the fine partition");
+    if (count <= 0 || count > 8) return false;
+    // Per layer and level, each cell's sums (w, wv); a fine cell takes each
+    // layer's transmittance from the finest cell around it holding at least
     // minPerCell samples (counted as weight over the layer's mean weight).
-    thread_local std::vector<double> sums;
-    sums.assign(size_t(count) * kLevels * kFine * kFine * 2, 0.0);
-    auto at = [&](int l, int level, int cell) -> double * {
-        return &sums[((size_t(l) * kLevels + size_t(level)) * kFine * kFine + size_t(cell)) * 2];
-    };
+    double sums[8][kOffset[kLevels]][2];
+    double enough[8];
     for (int l = 0; l < count; ++l) {
         if (layers[l].inside == 0) return false;
+        std::memset(sums[l], 0, sizeof sums[l]);
         for (int c1 = 0; c1 < kFine; ++c1)
-            for (int c0 = 0; c0 < kFine; ++c0)
+            for (int c0 = 0; c0 < kFine; ++c0) {
+                const int fine = c1 * kFine + c0;
                 for (int level = 0; level < kLevels; ++level) {
-                    const int B = kSide[level], cell = (c1 * B / kFine) * B + c0 * B / kFine;
-                    double *s = at(l, level, cell);
-                    s[0] += layers[l].w[c1 * kFine + c0];
-                    s[1] += layers[l].wv[c1 * kFine + c0];
+                    const int B = kSide[level], cell = kOffset[level] + (c1 * B / kFine) * B + c0 * B / kFine;
+                    sums[l][cell][0] += layers[l].w[fine];
+                    sums[l][cell][1] += layers[l].wv[fine];
                 }
+            }
+        enough[l] = minPerCell * sums[l][kOffset[kLevels - 1]][0] / double(layers[l].inside);
     }
-    std::vector<double> perSample(static_cast<size_t>(count));
-    for (int l = 0; l < count; ++l) perSample[size_t(l)] = at(l, kLevels - 1, 0)[0] / double(layers[l].inside);
     double num = 0, den = 0;
     for (int c1 = 0; c1 < kFine; ++c1)
         for (int c0 = 0; c0 < kFine; ++c0) {
@@ -742,9 +747,9 @@ bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int coun
             double T = 1;
             for (int l = 0; l < count; ++l)
                 for (int level = 0; level < kLevels; ++level) {
-                    const int B = kSide[level], cell = (c1 * B / kFine) * B + c0 * B / kFine;
-                    const double *s = at(l, level, cell);
-                    if (level + 1 < kLevels && !(s[0] >= minPerCell * perSample[size_t(l)])) continue;
+                    const int B = kSide[level], cell = kOffset[level] + (c1 * B / kFine) * B + c0 * B / kFine;
+                    const double *s = sums[l][cell];
+                    if (level + 1 < kLevels && !(s[0] >= enough[l])) continue;
                     T *= s[1] / s[0];
                     break;
                 }

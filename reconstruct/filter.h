@@ -23,7 +23,8 @@ struct FilterParams {
     double blend = 1.1;
     // Cap on the filter half-width, in pixel footprints (the parallel-plane
     // case has unbounded width; the data never covers more than the image).
-    double maxRadiusPixels = 32;
+    // 0: chosen from the database's rays per pixel (AutoMaxRadius).
+    double maxRadiusPixels = 0;
     // Cap on the records one filter draws its samples from (0: none):
     // beyond it a uniform random subset (RecordRank). Keeps the cost per
     // pixel bounded as filters widen with the image's resolution.
@@ -95,6 +96,22 @@ uint64_t AutoMinSamples(double raysPerPixel);
 // The default cap on records per filter: grows as the cube root of the rays
 // per pixel, as the records inside an automatically sized filter do.
 uint64_t AutoMaxCandidates(double raysPerPixel);
+// The default cap on the filter half-width (FilterParams::maxRadiusPixels =
+// 0): 22.6 n^(-1/4) pixels for n rays per pixel, within [2, 48]. A thin
+// layer's filter (one grid, a depth layer) has no width from the theory
+// (its wedge is nearly a plane), so the cap is its width: wider, more
+// samples and less noise; narrower, less of the bias of reprojecting every
+// sample with one shear and of multiplying the layers' means. Measured on
+// grids at 512x512 (README, "Convergence"), RMSE by cap in pixels: 1 spp 32:
+// 0.0125, 22.6: 0.0125, 16: 0.0141; 4 spp 32: 0.00826, 22.6: 0.00794, 11.3:
+// 0.00786; 16 spp 32: 0.00671, 16: 0.00602, 11.3: 0.00524, 8: 0.00498, 5.7:
+// 0.00563; the time falls with the area (16 spp: 115 s at 32, 32 s at
+// 11.3). Where one plane really is the occluder (tests/analytic: the
+// parallel plane) the widest filter is exact and a cap only adds noise:
+// n^(-3/8) (8 pixels at 16 spp) took its 16-spp error from 0.0077 to 0.0114,
+// n^(-1/4) gives 0.0082.
+constexpr double kAutoMaxRadiusAtOneRay = 22.6;
+double AutoMaxRadius(double raysPerPixel);
 
 struct FilterShape {
     bool useFilter = false;    // false: receiver in the near field (d1 <= d2max)

@@ -43,7 +43,11 @@ int main(int argc, char **argv) {
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
                    "d1 = blend * d2max (1 = no blend)")
         ->capture_default_str();
-    app.add_option("--max-radius", params.maxRadiusPixels, "Cap on the filter half-width, in pixels")
+    std::string maxRadius = "auto";
+    app.add_option("--max-radius", maxRadius,
+                   "Cap on the filter half-width, in pixels (the width of a thin layer's filter),\n"
+                   "or auto: 22.6 n^(-1/4) within [2, 48] for n rays per pixel in the database\n"
+                   "(22.6 at 1 spp, 16 at 4, 11.3 at 16)")
         ->capture_default_str();
     app.add_option("--max-candidates", maxCandidates,
                    "Cap on the database records one filter draws from: a filter whose cells hold more\n"
@@ -136,8 +140,12 @@ int main(int argc, char **argv) {
     if (!autoCount(minSamples, &params.minSamples))
         return usage("--min-samples must be auto or an integer within [0, 2^40]");
     if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
-    if (!(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
-        return usage("--max-radius must be within [0.5, 4096]");
+    if (maxRadius != "auto") {
+        char *end = nullptr;
+        params.maxRadiusPixels = std::strtod(maxRadius.c_str(), &end);
+        if (end == maxRadius.c_str() || *end || !(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
+            return usage("--max-radius must be auto or a number within [0.5, 4096]");
+    }
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
     if (detect.radius > 4096) return usage("--detect-radius must be within [0, 4096]");
     if (!(detect.threshold >= 0 && detect.threshold <= 1)) return usage("--detect-threshold must be within [0, 1]");
@@ -160,12 +168,14 @@ int main(int argc, char **argv) {
         img.height = rc.height;
         const std::string bandlimitText =
             StringPrintf("%.4g%s", st.bandlimit, params.bandlimit > 0 ? "" : " (auto)");
+        const std::string maxRadiusText =
+            StringPrintf("%.4g%s", st.maxRadius, params.maxRadiusPixels > 0 ? "" : " (auto)");
         // Every parameter that changes the image.
         img.stringAttributes["slf.method"] = StringPrintf(
-            "sheared filter, bandlimit %s, blend %g, max radius %g px, %s bounds, light strata %d, "
+            "sheared filter, bandlimit %s, blend %g, max radius %s px, %s bounds, light strata %d, "
             "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, depth layers %d gap %g cell samples %g, "
             "detect radius %u threshold %g%s%s%s",
-            bandlimitText.c_str(), params.blend, params.maxRadiusPixels, bounds.c_str(), params.lightStrata,
+            bandlimitText.c_str(), params.blend, maxRadiusText.c_str(), bounds.c_str(), params.lightStrata,
             (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
             (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, params.depthLayers,
             params.layerGap, params.layerCellSamples, detect.radius,
@@ -204,9 +214,9 @@ int main(int argc, char **argv) {
                     double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
                     tLoad, st.seconds, tWrite);
             fprintf(stderr,
-                    "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; min samples %llu; max candidates "
-                    "%llu\n",
-                    st.raysPerPixel, bandlimitText.c_str(), (unsigned long long)st.minSamples,
+                    "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; max radius %s px; min samples %llu; "
+                    "max candidates %llu\n",
+                    st.raysPerPixel, bandlimitText.c_str(), maxRadiusText.c_str(), (unsigned long long)st.minSamples,
                     (unsigned long long)st.maxCandidates);
             fprintf(stderr,
                     "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "

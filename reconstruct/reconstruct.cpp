@@ -72,6 +72,7 @@ struct PixelContext {
         raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
         if (params.maxCandidates == kAutoMaxCandidates) params.maxCandidates = AutoMaxCandidates(raysPerPixel);
         if (!(params.bandlimit > 0)) params.bandlimit = AutoBandlimit(raysPerPixel);
+        if (!(params.maxRadiusPixels > 0)) params.maxRadiusPixels = AutoMaxRadius(raysPerPixel);
         if (params.minSamples == kAutoMinSamples) params.minSamples = AutoMinSamples(raysPerPixel);
         if (params.localBounds && anyOccluder)
             boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
@@ -265,10 +266,15 @@ void BuildGather(PixelContext *ctx) {
             if (!ctx->rc.Hit(i)) continue;
             const PixelPlan plan = PlanPixel(*ctx, x, y);
             if (plan.done || !plan.q.shape.useFilter) continue;
-            GatherHint h;
-            h.d1 = plan.q.d1;
-            for (int k = 0; k < 2; ++k) h.halfWidth[k] = plan.q.shape.halfWidth[k] + tile * plan.footprint[k];
-            hints.push_back(h);
+            // The filters the gathers will run: the plan's own or its layers'.
+            for (int l = plan.layerCount > 1 ? 0 : -1; l < plan.layerCount; ++l) {
+                const FilterShape &shape = l < 0 ? plan.q.shape : plan.layer[l].shape;
+                GatherHint h;
+                h.d1 = plan.q.d1;
+                for (int k = 0; k < 2; ++k) h.halfWidth[k] = shape.halfWidth[k] + tile * plan.footprint[k];
+                hints.push_back(h);
+                if (l < 0) break;
+            }
         }
     ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
     ctx->gatherHints = hints.size();
@@ -684,6 +690,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->raysPerPixel = ctx.raysPerPixel;
         stats->maxCandidates = ctx.params.maxCandidates;
         stats->bandlimit = ctx.params.bandlimit;
+        stats->maxRadius = ctx.params.maxRadiusPixels;
         stats->minSamples = ctx.params.minSamples;
         stats->gridHints = ctx.gatherHints;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -31,6 +31,7 @@ struct ReconstructStats {
     double raysPerPixel = 0;     // rays per receiver in the grid
     uint64_t maxCandidates = 0;  // the cap used (FilterParams::maxCandidates resolved)
     double bandlimit = 0;        // the light bandlimit used (FilterParams::bandlimit resolved)
+    double maxRadius = 0;        // the cap on the filter half-width used, in pixels
     uint64_t minSamples = 0;     // the fewest samples per filter used
     GatherGrid grid;          // the gather index (GatherContext)
     uint64_t gridHints = 0;   // filters it was sized for

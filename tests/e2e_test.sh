@@ -30,8 +30,8 @@ S=scenes/grids.toml
 ours=$(rmse "$tmp/ref.exr" "$tmp/v.exr")
 mc16=$(rmse "$tmp/ref.exr" "$tmp/mc16.exr")
 echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
-# Measured at 256x256 (2026-12-16, depth layers): 0.0236 against 0.0707
-# (0.33 times; then 0.0122 at 4 spp, 0.0081 at 16; one filter over the wedge
+# Measured at 256x256 (2026-12-16, depth layers): 0.0233 against 0.0707
+# (0.33 times; then 0.0113 at 4 spp, 0.0073 at 16; one filter over the wedge
 # gave 0.0439, 0.0338, 0.0222); bounds with about 30% of room.
 check "grids: 1-spp reconstruction under 0.45 times MC16's RMSE" \
     less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.45 * e }')"
@@ -47,7 +47,7 @@ for spp in $( ((${E2E_CONVERGENCE:-1})) && echo 4 16); do
     "$BIN/reconstruct" "$tmp/db$spp.raydb" --receivers "$tmp/r.exr" -o "$tmp/v$spp.exr" -q
     e=$(rmse "$tmp/ref.exr" "$tmp/v$spp.exr")
     echo "grids $RES: ours ($spp spp) rmse $e"
-    check "grids: error falls to $spp spp (under 0.8 times the last; measured 0.52, 0.67)" \
+    check "grids: error falls to $spp spp (under 0.8 times the last; measured 0.49, 0.64)" \
         less_than "$e" "$(awk -v e="$prev" 'BEGIN { print 0.8 * e }')"
     prev=$e
 done

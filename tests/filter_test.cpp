@@ -496,6 +496,10 @@ TEST(FilterFlatland, ParallelPlaneMatchesConvolution) {
         f.barWidth = 0.12;
         f.periodicDepth = 2.0;
         FilterParams params;
+        // The math, not the defaults: the widest filter is exact here, and
+        // the automatic cap (22.6 pixels at 1 spp) leaves this 8-row
+        // flatland fewer samples (0.0207 against 0.0183).
+        params.maxRadiusPixels = 32;
         Result r = RunFlatland(f, 1, params);
         printf("parallel plane %s: ours rmse %.4f max %.4f, MC16 rmse %.4f\n",
                profile == LightProfile::Uniform ? "uniform" : "gaussian", r.ours.rmse, r.ours.maxAbs, r.mc16.rmse);
@@ -531,6 +535,7 @@ TEST(FilterShape, DegenerateCases) {
     L.halfExtent[0] = L.halfExtent[1] = 0.5;
     FilterParams params;
     params.bandlimit = 1.5;
+    params.maxRadiusPixels = 32;
     const double fp[2] = {0.01, 0.02};
     // All occluders at one depth: unbounded width, clamped.
     FilterShape same = ComputeFilterShape(4, fp, 2, 2, L, params);
@@ -541,6 +546,14 @@ TEST(FilterShape, DegenerateCases) {
         EXPECT_TRUE(std::isfinite(same.primalScale[k]));
         EXPECT_DOUBLE_EQ(same.shear[k], 1.0);  // s = d2 / (d1 - d2)
     }
+    // Unresolved automatic cap (0): the one-ray default.
+    FilterParams unresolved = params;
+    unresolved.maxRadiusPixels = 0;
+    FilterShape autoCap = ComputeFilterShape(4, fp, 2, 2, L, unresolved);
+    for (int k = 0; k < 2; ++k) EXPECT_NEAR(autoCap.halfWidth[k], AutoMaxRadius(1) * fp[k], 1e-12);
+    EXPECT_DOUBLE_EQ(AutoMaxRadius(1), 22.6);
+    EXPECT_NEAR(AutoMaxRadius(16), 11.3, 1e-12);
+    EXPECT_EQ(AutoMaxRadius(1e9), 2.0);
     // Receiver approaching the occluders from below: finite, and blended to MC.
     for (double eps : {1e-1, 1e-4, 1e-9, 1e-15}) {
         FilterShape near = ComputeFilterShape(3 * (1 + eps), fp, 1, 3, L, params);

@@ -55,12 +55,15 @@ TOOL[max-radius-2]=reconstruct
 BODY[max-radius-2]=$(forced --max-radius 2)
 TOOL[bandlimit-0.3]=reconstruct
 BODY[bandlimit-0.3]=$(forced --bandlimit 0.3)
+TOOL[one-filter-per-wedge]=reconstruct
+BODY[one-filter-per-wedge]=$(forced --depth-layers 1)
 TOOL[no-near-field-rays]=sample
 BODY[no-near-field-rays]='for a in "$@"; do [[ $a == --mc ]] && exec "$real" "$@"; done
 '$(forced --near-spp 0)
 
 mutants=("$@")
-((${#mutants[@]})) || mutants=(crash-one-case global-bounds-one-stratum max-radius-2 bandlimit-0.3 no-near-field-rays)
+((${#mutants[@]})) || mutants=(crash-one-case global-bounds-one-stratum max-radius-2 bandlimit-0.3 one-filter-per-wedge
+    no-near-field-rays)
 survived=0
 for m in "${mutants[@]}"; do
     [[ -n ${TOOL[$m]:-} ]] || { echo "unknown mutant $m"; exit 2; }
