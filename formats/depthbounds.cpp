@@ -165,20 +165,20 @@ inline bool DepthBoundsMap::CellInside(uint32_t c0, uint32_t c1, double a, doubl
     return true;
 }
 
-bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
-                           double *d2min, double *d2max) const {
-    if (depth_.empty() || !(d1 > 0)) return false;
+template <class Skip, class Visit>
+void DepthBoundsMap::ForEachRunInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                                         Skip &&skip, Visit &&visit) const {
+    if (depth_.empty() || !(d1 > 0)) return;
     const float below = float(d1 * (1 - ownTolerance));
     const Frustum frustum = MakeFrustum(x0, d1, margin);
     uint32_t cLo[2], cHi[2];
-    if (!CellRange(frustum, d1, cLo, cHi)) return false;
-    double mn = INFINITY, mx = -INFINITY;
+    if (!CellRange(frustum, d1, cLo, cHi)) return;
     for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
         for (uint32_t b0 = cLo[0] / kBlock; b0 <= cHi[0] / kBlock; ++b0) {
             const size_t b = size_t(b1) * blocks_[0] + b0;
-            // Empty, wholly behind the receiver, within the bounds so far, or
+            // Empty, wholly behind the receiver, of no use to the caller, or
             // outside the frustum at every depth it holds.
-            if (blockMin_[b] >= below || (blockMin_[b] >= mn && blockMax_[b] <= mx)) continue;
+            if (blockMin_[b] >= below || skip(blockMin_[b], blockMax_[b])) continue;
             if (!CellsMeet(b0 * kBlock, b1 * kBlock, kBlock, blockMin_[b], std::min<double>(blockMax_[b], below), frustum))
                 continue;
             const uint32_t y0 = std::max(cLo[1], b1 * kBlock), y1 = std::min(cHi[1], b1 * kBlock + kBlock - 1);
@@ -186,40 +186,42 @@ bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, c
             for (uint32_t c1 = y0; c1 <= y1; ++c1)
                 for (uint32_t c0 = x0c; c0 <= x1c; ++c0) {
                     const uint32_t c = c1 * n_[0] + c0;
-                    // A cell whose depths lie within the bounds found so far
-                    // cannot change them: skip it before the search and the
-                    // frustum test (empty cells have min +inf).
-                    if (cellMin_[c] >= below || (cellMin_[c] >= mn && cellMax_[c] <= mx)) continue;
+                    // Empty cells have min +inf.
+                    if (cellMin_[c] >= below || skip(cellMin_[c], cellMax_[c])) continue;
+                    // The cell's hull first: no run of a cell outside the
+                    // frustum over its whole depth range meets it; every
+                    // run of a cell inside it at every depth is in it.
+                    const double top = std::min<double>(cellMax_[c], below);
+                    if (!CellsMeet(c0, c1, 1, cellMin_[c], top, frustum)) continue;
+                    const bool inside = CellInside(c0, c1, cellMin_[c], top, frustum);
                     // Each run of close depths on its own: a cell holding
                     // hits of two grids far apart would otherwise be tested
                     // against the frustum's sections at both depths at once,
                     // a box as wide as the light, and add the far grid's
                     // depth wherever the near one's hits are in the frustum.
-                    // The cell's hull first: no run of a cell outside the
-                    // frustum over its whole depth range meets it; every
-                    // hit of a cell inside it at every depth is in it.
-                    const double top = std::min<double>(cellMax_[c], below);
-                    if (!CellsMeet(c0, c1, 1, cellMin_[c], top, frustum)) continue;
-                    if (CellInside(c0, c1, cellMin_[c], top, frustum)) {
-                        const float *first = depth_.data() + start_[c], *last = depth_.data() + start_[c + 1];
-                        const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
-                        mn = std::min(mn, double(*first));
-                        mx = std::max(mx, double(*(end - 1)));
-                        continue;
-                    }
                     uint32_t from = start_[c];
                     for (uint32_t r = runStart_[c]; r < runStart_[c + 1]; from = runEnd_[r], ++r) {
                         const float *first = depth_.data() + from, *last = depth_.data() + runEnd_[r];
                         if (*first >= below) break;
                         const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
-                        const double a = *first, bz = *(end - 1);  // the run's hits in front of the receiver
-                        if (a >= mn && bz <= mx) continue;
-                        if (!CellsMeet(c0, c1, 1, a, bz, frustum)) continue;
-                        mn = std::min(mn, a);
-                        mx = std::max(mx, bz);
+                        const double a = *first, z = *(end - 1);  // the run's hits in front of the receiver
+                        if (skip(a, z) || !(inside || CellsMeet(c0, c1, 1, a, z, frustum))) continue;
+                        visit(a, z);
                     }
                 }
         }
+}
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                           double *d2min, double *d2max) const {
+    double mn = INFINITY, mx = -INFINITY;
+    // Depths within the bounds found so far cannot change them.
+    ForEachRunInFrustum(
+        x0, d1, ownTolerance, margin, [&](double lo, double hi) { return lo >= mn && hi <= mx; },
+        [&](double lo, double hi) {
+            mn = std::min(mn, lo);
+            mx = std::max(mx, hi);
+        });
     if (!(mx >= mn)) return false;
     *d2min = mn;
     *d2max = mx;
@@ -255,39 +257,14 @@ void AddInterval(std::vector<DepthBoundsMap::Interval> *set, double lo, double h
 void DepthBoundsMap::QueryIntervals(const double x0[2], double d1, double ownTolerance, const double margin[2],
                                     std::vector<Interval> *out) const {
     out->clear();
-    if (depth_.empty() || !(d1 > 0)) return;
-    const float below = float(d1 * (1 - ownTolerance));
-    const Frustum frustum = MakeFrustum(x0, d1, margin);
-    uint32_t cLo[2], cHi[2];
-    if (!CellRange(frustum, d1, cLo, cHi)) return;
-    // Within one interval found so far: adds nothing.
-    auto covered = [&](double lo, double hi) {
-        auto in = std::lower_bound(out->begin(), out->end(), lo, [](const Interval &v, double x) { return v.hi < x; });
-        return in != out->end() && in->lo <= lo && in->hi >= hi;
-    };
-    for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
-        for (uint32_t b0 = cLo[0] / kBlock; b0 <= cHi[0] / kBlock; ++b0) {
-            const size_t b = size_t(b1) * blocks_[0] + b0;
-            if (blockMin_[b] >= below || covered(blockMin_[b], blockMax_[b])) continue;
-            if (!CellsMeet(b0 * kBlock, b1 * kBlock, kBlock, blockMin_[b], std::min<double>(blockMax_[b], below), frustum))
-                continue;
-            const uint32_t y0 = std::max(cLo[1], b1 * kBlock), y1 = std::min(cHi[1], b1 * kBlock + kBlock - 1);
-            const uint32_t x0c = std::max(cLo[0], b0 * kBlock), x1c = std::min(cHi[0], b0 * kBlock + kBlock - 1);
-            for (uint32_t c1 = y0; c1 <= y1; ++c1)
-                for (uint32_t c0 = x0c; c0 <= x1c; ++c0) {
-                    const uint32_t c = c1 * n_[0] + c0;
-                    if (cellMin_[c] >= below || covered(cellMin_[c], cellMax_[c])) continue;
-                    if (!CellsMeet(c0, c1, 1, cellMin_[c], std::min<double>(cellMax_[c], below), frustum)) continue;
-                    uint32_t from = start_[c];
-                    for (uint32_t r = runStart_[c]; r < runStart_[c + 1]; from = runEnd_[r], ++r) {
-                        const float *first = depth_.data() + from, *last = depth_.data() + runEnd_[r];
-                        if (*first >= below) break;
-                        const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
-                        const double a = *first, z = *(end - 1);
-                        if (!covered(a, z) && CellsMeet(c0, c1, 1, a, z, frustum)) AddInterval(out, a, z, runGap_);
-                    }
-                }
-        }
+    // Depths within one interval found so far add nothing.
+    ForEachRunInFrustum(
+        x0, d1, ownTolerance, margin,
+        [&](double lo, double hi) {
+            auto in = std::lower_bound(out->begin(), out->end(), lo, [](const Interval &v, double x) { return v.hi < x; });
+            return in != out->end() && in->lo <= lo && in->hi >= hi;
+        },
+        [&](double lo, double hi) { AddInterval(out, lo, hi, runGap_); });
 }
 
 }  // namespace slf

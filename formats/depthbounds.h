@@ -104,6 +104,13 @@ class DepthBoundsMap {
     bool CellsMeet(uint32_t c0, uint32_t c1, uint32_t n, double a, double b, const Frustum &f) const;
     // Whether cell (c0, c1) lies inside the frustum at every depth in [a, b].
     bool CellInside(uint32_t c0, uint32_t c1, double a, double b, const Frustum &f) const;
+    // Calls visit(lo, hi) with the depth range of each run of a cell that
+    // meets the frustum in front of the receiver, in cell order; skip(lo,
+    // hi) true prunes a block, a cell or a run by its depth range (Query:
+    // within the bounds so far; QueryIntervals: within one interval).
+    template <class Skip, class Visit>
+    void ForEachRunInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2], Skip &&skip,
+                             Visit &&visit) const;
 };
 
 // Hits within this relative distance in front of the receiver's depth are

@@ -93,8 +93,8 @@ int main(int argc, char **argv) {
         ->capture_default_str()
         ->check(CLI::Range(0.0, 1.0));
     app.add_option("--layer-cell-samples", params.layerCellSamples,
-                   "With depth layers: per cell of a 12 x 12 partition of the light, each layer's\n"
-                   "transmittance comes from the finest of the nested 12, 6, 3 and 1 cells per side\n"
+                   "With depth layers: per cell of a 24 x 24 partition of the light, each layer's\n"
+                   "transmittance comes from the finest of the nested 24, 12, 6, 3 and 1 cells per side\n"
                    "around it that holds this many of its samples (finer: less of the bias of\n"
                    "multiplying means; coarser: less noise)")
         ->capture_default_str()

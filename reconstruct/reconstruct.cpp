@@ -164,6 +164,10 @@ struct PixelPlan {
     // per layer replaces q's, V from CombineLayers.
     int layerCount = 0;
     FilterQuery layer[kMaxDepthLayers];
+    // The filters the pixel gathers: its own, or its layers'.
+    bool Layered() const { return layerCount > 1; }
+    int FilterCount() const { return Layered() ? layerCount : 1; }
+    const FilterQuery &Filter(int k) const { return Layered() ? layer[k] : q; }
 };
 
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
@@ -225,9 +229,8 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     plan.footprint[1] = fp[1];
     q.shape = shape;
     // 3. Depth layers, where the wedge narrows the filter below its cap.
-    const bool wedgeLimited = shape.useFilter && ((shape.sheared[0] && shape.halfWidth[0] < params.maxRadiusPixels * fp[0]) ||
-                                                  (shape.sheared[1] && shape.halfWidth[1] < params.maxRadiusPixels * fp[1]) ||
-                                                  !shape.sheared[0] || !shape.sheared[1]);
+    auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= params.maxRadiusPixels * fp[k]; };
+    const bool wedgeLimited = shape.useFilter && !(atCap(0) && atCap(1));
     if (ctx.boundsMap && params.depthLayers > 1 && wedgeLimited && !params.smoothBounds &&
         !params.frustumFromSupport) {
         thread_local std::vector<DepthBoundsMap::Interval> intervals;
@@ -266,14 +269,11 @@ void BuildGather(PixelContext *ctx) {
             if (!ctx->rc.Hit(i)) continue;
             const PixelPlan plan = PlanPixel(*ctx, x, y);
             if (plan.done || !plan.q.shape.useFilter) continue;
-            // The filters the gathers will run: the plan's own or its layers'.
-            for (int l = plan.layerCount > 1 ? 0 : -1; l < plan.layerCount; ++l) {
-                const FilterShape &shape = l < 0 ? plan.q.shape : plan.layer[l].shape;
+            for (int l = 0; l < plan.FilterCount(); ++l) {
                 GatherHint h;
                 h.d1 = plan.q.d1;
-                for (int k = 0; k < 2; ++k) h.halfWidth[k] = shape.halfWidth[k] + tile * plan.footprint[k];
+                for (int k = 0; k < 2; ++k) h.halfWidth[k] = plan.Filter(l).shape.halfWidth[k] + tile * plan.footprint[k];
                 hints.push_back(h);
-                if (l < 0) break;
             }
         }
     ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
@@ -342,11 +342,11 @@ struct TileGather {
     const PixelContext &ctx;
     std::vector<PixelPlan> &plans;
     const std::vector<uint32_t> &px, &py;  // tile pixel coordinates of each plan
-    // Per job: its plan and layer (-1: the plan's own filter), the filter
-    // being gathered (the job's own, or a widened trial), its ranges, their
-    // cell count and the fraction of records kept.
+    // Per job: its plan and which of the plan's filters (PixelPlan::Filter)
+    // it is, the filter being gathered (the job's own, or a widened trial),
+    // its ranges, their cell count and the fraction of records kept.
     std::vector<uint32_t> jobPlan;
-    std::vector<int> jobLayer;
+    std::vector<int> jobFilter;
     std::vector<FilterQuery> query;
     std::vector<VisitRanges> ranges;
     std::vector<uint64_t> cost;
@@ -370,22 +370,19 @@ struct TileGather {
     std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
     std::vector<uint32_t> jobs;
 
-    const FilterQuery &JobQuery(uint32_t j) const {
-        const PixelPlan &p = plans[jobPlan[j]];
-        return jobLayer[j] < 0 ? p.q : p.layer[jobLayer[j]];
-    }
+    const FilterQuery &JobQuery(uint32_t j) const { return plans[jobPlan[j]].Filter(jobFilter[j]); }
+    bool Layered(uint32_t j) const { return plans[jobPlan[j]].Layered(); }
 
     // Gathers every filter of the tile's plans.
     void Run() {
         jobPlan.clear();
-        jobLayer.clear();
+        jobFilter.clear();
         for (uint32_t m = 0; m < plans.size(); ++m) {
             const PixelPlan &p = plans[m];
             if (p.done || !p.q.shape.useFilter) continue;
-            for (int l = p.layerCount > 1 ? 0 : -1; l < p.layerCount; ++l) {
+            for (int l = 0; l < p.FilterCount(); ++l) {
                 jobPlan.push_back(m);
-                jobLayer.push_back(l);
-                if (l < 0) break;  // the plan's own filter only
+                jobFilter.push_back(l);
             }
         }
         const size_t count = jobPlan.size();
@@ -421,7 +418,7 @@ struct TileGather {
                 r.stats.visited += result.stats[k].visited;
                 r.stats.inside += result.stats[k].inside;
             }
-            if (jobLayer[j] < 0) {
+            if (!Layered(uint32_t(j))) {
                 r.have = result.have[j];
                 r.V = result.V[j];
             } else {
@@ -451,8 +448,7 @@ struct TileGather {
             largest = std::max(largest, cost[members[k]]);
         }
         if (count > 1 && VisitCellCount(merged, ctx.gather().grid) > 2 * largest + 16) {
-            // Split along the longer side of the members' bounding box; a
-            // tile of one pixel's layers splits by layer.
+            // Split along the longer side of the members' bounding box.
             uint32_t x0 = UINT32_MAX, x1 = 0, y0 = UINT32_MAX, y1 = 0;
             for (size_t k = 0; k < count; ++k) {
                 const uint32_t m = jobPlan[members[k]];
@@ -495,7 +491,7 @@ struct TileGather {
             const uint32_t j = members[k];
             double v = 0;
             out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params, &v, &out->stats[j],
-                                          jobLayer[j] >= 0 ? &out->cells[j] : nullptr);
+                                          Layered(j) ? &out->cells[j] : nullptr);
             out->V[j] = v;
         }
     }
@@ -527,9 +523,9 @@ struct TileGather {
                     result.stats[j].inside = st.inside;
                     result.have[j] = true;
                     result.V[j] = trial.V[j];
-                    if (jobLayer[j] >= 0) result.cells[j] = trial.cells[j];
+                    if (Layered(j)) result.cells[j] = trial.cells[j];
                     const float scale = float(std::min(query[j].shape.primalScale[0], query[j].shape.primalScale[1]));
-                    r.primalScale = jobLayer[j] < 0 ? scale : std::min(r.primalScale, scale);
+                    r.primalScale = Layered(j) ? std::min(r.primalScale, scale) : scale;
                     r.widened = std::max(r.widened, float(factor));
                 }
                 if (result.stats[j].inside < ctx.params.minSamples) shortOf[still++] = j;
