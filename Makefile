@@ -25,7 +25,7 @@ BIN   ?= bin
 FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp formats/depthbounds.cpp
 SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
 BUILDDB_SRC := builddb/build.cpp
-RECON_SRC   := reconstruct/filter.cpp reconstruct/reconstruct.cpp
+RECON_SRC   := reconstruct/filter.cpp reconstruct/planesplat.cpp reconstruct/reconstruct.cpp
 TOOLS_SRC   := tools/imagetools.cpp
 TEST_SRC    := $(wildcard tests/*_test.cpp)
 
@@ -51,7 +51,7 @@ $(BUILD)/%.o: %.cpp
 
 # The filter's inner loop vectorizes only where float compares may not trap
 # (nothing here reads floating-point exception flags).
-$(BUILD)/reconstruct/filter.o: CXXFLAGS += -O3 -fno-trapping-math
+$(BUILD)/reconstruct/filter.o $(BUILD)/reconstruct/planesplat.o: CXXFLAGS += -O3 -fno-trapping-math
 
 # Tests reach into every stage's modules.
 $(BUILD)/tests/%.o: tests/%.cpp

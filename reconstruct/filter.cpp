@@ -653,16 +653,22 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
         stats->visited += n;
         stats->inside += inside;
     }
-    if (cells) {
-        for (int i = 0; i < kFine * kFine; ++i) cells->w[i] = acc[i][0], cells->wv[i] = acc[i][1];
-        cells->inside = inside;
-    }
+    FilterCells local;
+    FilterCells *out = cells ? cells : &local;
+    for (int i = 0; i < kFine * kFine; ++i) out->w[i] = acc[i][0], out->wv[i] = acc[i][1];
+    out->inside = inside;
     if (inside == 0) return false;
+    return PostStratify(ctx, *out, params.lightStrata, V);
+}
+
+bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightStrata, double *V) {
     // Post-stratify over the light: the weighted visibility of each cell of a
     // B x B partition of the light, combined with the cells' light weights.
     // Where samples cover the light unevenly (holes in the receivers, image
     // borders, large shears) this removes the bias toward the covered part.
-    const int B = std::clamp(int(std::sqrt(double(inside) / 8.0)), 1, std::clamp(params.lightStrata, 1, 4));
+    constexpr int kFine = kFineStrata;
+    if (cells.inside == 0) return false;
+    const int B = std::clamp(int(std::sqrt(double(cells.inside) / 8.0)), 1, std::clamp(lightStrata, 1, 4));
     const int per = kFine / B;
     double num = 0, den = 0;
     for (int c1 = 0; c1 < B; ++c1)
@@ -670,9 +676,9 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
             double w = 0, wv = 0;
             for (int j = 0; j < per; ++j)
                 for (int i = 0; i < per; ++i) {
-                    const Double2 cell = acc[(c1 * per + j) * kFine + c0 * per + i];
-                    w += cell[0];
-                    wv += cell[1];
+                    const int f = (c1 * per + j) * kFine + c0 * per + i;
+                    w += cells.w[f];
+                    wv += cells.wv[f];
                 }
             if (!(w > 0)) continue;
             const double lightWeight = ctx.strata.w[B - 1][c1 * B + c0];
@@ -715,47 +721,69 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
 bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
     constexpr int kFine = kFineStrata;
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
-    // 6 x 6, 3 x 3, the whole light; level k's cells start at offset[k].
-    constexpr int kLevels = 5, kSide[kLevels] = {24, 12, 6, 3, 1};
-    constexpr int kOffset[kLevels + 1] = {0, 576, 720, 756, 765, 766};
-    static_assert(kSide[0] == kFine, "the finest level is the fine partition");
-    if (count <= 0 || count > 8) return false;
-    // Per layer and level, each cell's sums (w, wv); a fine cell takes each
-    // layer's transmittance from the finest cell around it holding at least
+    // 6 x 6, 3 x 3, the whole light. A fine cell takes each layer's
+    // transmittance from the finest cell around it holding at least
     // minPerCell samples (counted as weight over the layer's mean weight).
-    double sums[8][kOffset[kLevels]][2];
-    double enough[8];
+    static_assert(kFine == 24, "the nested partitions halve 24 three times");
+    if (count <= 0 || count > 8) return false;
+    double product[kFine * kFine];
+    std::fill(product, product + kFine * kFine, 1.0);
     for (int l = 0; l < count; ++l) {
-        if (layers[l].inside == 0) return false;
-        std::memset(sums[l], 0, sizeof sums[l]);
-        for (int c1 = 0; c1 < kFine; ++c1)
-            for (int c0 = 0; c0 < kFine; ++c0) {
-                const int fine = c1 * kFine + c0;
-                for (int level = 0; level < kLevels; ++level) {
-                    const int B = kSide[level], cell = kOffset[level] + (c1 * B / kFine) * B + c0 * B / kFine;
-                    sums[l][cell][0] += layers[l].w[fine];
-                    sums[l][cell][1] += layers[l].wv[fine];
-                }
+        const FilterCells &c = layers[l];
+        if (c.inside == 0) return false;
+        // Each level's sums (w, wv) from the finer level's 2 x 2 (3 x 3 for
+        // the whole light).
+        double w12[144] = {}, v12[144] = {}, w6[36] = {}, v6[36] = {}, w3[9] = {}, v3[9] = {};
+        for (int c1 = 0; c1 < 24; ++c1)
+            for (int c0 = 0; c0 < 24; ++c0) {
+                const int f = c1 * 24 + c0, p = (c1 / 2) * 12 + c0 / 2;
+                w12[p] += c.w[f];
+                v12[p] += c.wv[f];
             }
-        enough[l] = minPerCell * sums[l][kOffset[kLevels - 1]][0] / double(layers[l].inside);
+        for (int c1 = 0; c1 < 12; ++c1)
+            for (int c0 = 0; c0 < 12; ++c0) {
+                const int f = c1 * 12 + c0, p = (c1 / 2) * 6 + c0 / 2;
+                w6[p] += w12[f];
+                v6[p] += v12[f];
+            }
+        for (int c1 = 0; c1 < 6; ++c1)
+            for (int c0 = 0; c0 < 6; ++c0) {
+                const int f = c1 * 6 + c0, p = (c1 / 2) * 3 + c0 / 2;
+                w3[p] += w6[f];
+                v3[p] += v6[f];
+            }
+        double w1 = 0, v1 = 0;
+        for (int i = 0; i < 9; ++i) w1 += w3[i], v1 += v3[i];
+        if (!(w1 > 0)) return false;
+        const double enough = minPerCell * w1 / double(c.inside);
+        // Each level's transmittance, from its own sums where they hold
+        // enough samples, else its parent's.
+        const double T1 = v1 / w1;
+        double T3[9], T6[36], T12[144];
+        for (int i = 0; i < 9; ++i) T3[i] = w3[i] >= enough ? v3[i] / w3[i] : T1;
+        for (int c1 = 0; c1 < 6; ++c1)
+            for (int c0 = 0; c0 < 6; ++c0) {
+                const int f = c1 * 6 + c0;
+                T6[f] = w6[f] >= enough ? v6[f] / w6[f] : T3[(c1 / 2) * 3 + c0 / 2];
+            }
+        for (int c1 = 0; c1 < 12; ++c1)
+            for (int c0 = 0; c0 < 12; ++c0) {
+                const int f = c1 * 12 + c0;
+                T12[f] = w12[f] >= enough ? v12[f] / w12[f] : T6[(c1 / 2) * 6 + c0 / 2];
+            }
+        for (int c1 = 0; c1 < 24; ++c1)
+            for (int c0 = 0; c0 < 24; ++c0) {
+                const int f = c1 * 24 + c0;
+                product[f] *= c.w[f] >= enough ? c.wv[f] / c.w[f] : T12[(c1 / 2) * 12 + c0 / 2];
+            }
     }
     double num = 0, den = 0;
-    for (int c1 = 0; c1 < kFine; ++c1)
-        for (int c0 = 0; c0 < kFine; ++c0) {
-            const double lightWeight = ctx.strata.fine[c1 * kFine + c0];
-            if (!(lightWeight > 0)) continue;
-            double T = 1;
-            for (int l = 0; l < count; ++l)
-                for (int level = 0; level < kLevels; ++level) {
-                    const int B = kSide[level], cell = kOffset[level] + (c1 * B / kFine) * B + c0 * B / kFine;
-                    const double *s = sums[l][cell];
-                    if (level + 1 < kLevels && !(s[0] >= enough[l])) continue;
-                    T *= s[1] / s[0];
-                    break;
-                }
-            num += lightWeight * T;
-            den += lightWeight;
-        }
+    for (int f = 0; f < kFine * kFine; ++f) {
+        const double lightWeight = ctx.strata.fine[f];
+        if (!(lightWeight > 0)) continue;
+        num += lightWeight * product[f];
+        den += lightWeight;
+    }
     if (!(den > 0)) return false;
     *V = num / den;  // products of ratios in [0, 1]: in [0, 1]
     return true;

@@ -42,6 +42,10 @@ struct FilterParams {
     // Off by default: with post-stratification it changed RMSE by under 2%
     // on the grid scene and cost 50% more time (README, "Measurements").
     bool coverageCorrection = false;
+    // Filters at their cap, on a tile's shared plane depth, from one
+    // summed-area table of the tile's samples (planesplat.h); false: every
+    // filter weighs every candidate (EvaluateFilter), the reference.
+    bool planeSplat = true;
     // Post-stratification of the gathered samples over the light: up to this
     // many strata per axis (1 = plain weighted mean).
     int lightStrata = 4;
@@ -337,6 +341,12 @@ struct FilterCells {
 };
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates, const FilterQuery &q, double keep,
                     const FilterParams &params, double *V, GatherStats *stats, FilterCells *cells = nullptr);
+
+// V from one filter's sums per fine light cell: the weighted visibility of
+// each cell of a B x B partition of the light (B up to lightStrata, fewer
+// where few samples: sqrt(inside / 8)), combined with the cells' light
+// weights. False if no stratum had weight.
+bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightStrata, double *V);
 
 // V of a receiver from its depth layers' filters (each FilterQuery with the
 // layer's bounds: blocked before it, left out; past it, visible): per

@@ -103,6 +103,15 @@ int main(int argc, char **argv) {
                    "Post-stratify each filter's samples over the light in up to N x N\n"
                    "cells (1..4; 1 = plain weighted mean)")
         ->capture_default_str();
+    std::string estimator = "table";
+    app.add_option("--estimator", estimator,
+                   "How filters at their width cap on a thin layer are evaluated: table (a\n"
+                   "summed-area table of the samples' positions on the filter's plane, shared by\n"
+                   "a tile's filters of nearly the same plane: 625 lookups per filter, whatever the\n"
+                   "rays and the width) or gather (every filter weighs every candidate, as all\n"
+                   "other filters do: the reference, slower)")
+        ->check(CLI::IsMember({"table", "gather"}))
+        ->capture_default_str();
     app.add_option("--detect-radius", detect.radius,
                    "Failure detection, from probes (sample --probe-spacing): a probe whose own\n"
                    "Monte Carlo estimate differs from the filter by more than --detect-threshold\n"
@@ -117,6 +126,7 @@ int main(int argc, char **argv) {
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
     params.coverageCorrection = coverage;
+    params.planeSplat = estimator == "table";
     params.localBounds = bounds == "local";
     if (!(params.frustumMargin >= 0 && params.frustumMargin <= 64)) return usage("--frustum-margin must be within [0, 64]");
     if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
@@ -172,10 +182,10 @@ int main(int argc, char **argv) {
             StringPrintf("%.4g%s", st.maxRadius, params.maxRadiusPixels > 0 ? "" : " (auto)");
         // Every parameter that changes the image.
         img.stringAttributes["slf.method"] = StringPrintf(
-            "sheared filter, bandlimit %s, blend %g, max radius %s px, %s bounds, light strata %d, "
+            "sheared filter, %s estimator, bandlimit %s, blend %g, max radius %s px, %s bounds, light strata %d, "
             "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, depth layers %d gap %g cell samples %g, "
             "detect radius %u threshold %g%s%s%s",
-            bandlimitText.c_str(), params.blend, maxRadiusText.c_str(), bounds.c_str(), params.lightStrata,
+            estimator.c_str(), bandlimitText.c_str(), params.blend, maxRadiusText.c_str(), bounds.c_str(), params.lightStrata,
             (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
             (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, params.depthLayers,
             params.layerGap, params.layerCellSamples, detect.radius,
@@ -218,6 +228,10 @@ int main(int argc, char **argv) {
                     "max candidates %llu\n",
                     st.raysPerPixel, bandlimitText.c_str(), maxRadiusText.c_str(), (unsigned long long)st.minSamples,
                     (unsigned long long)st.maxCandidates);
+            if (st.tables > 0)
+                fprintf(stderr, "reconstruct: %llu filters from %llu plane tables (%.1f per table)\n",
+                        (unsigned long long)st.tableFilters, (unsigned long long)st.tables,
+                        double(st.tableFilters) / double(st.tables));
             fprintf(stderr,
                     "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
                     "(sized for %llu filters)\n",

@@ -236,6 +236,9 @@ TEST(FilterTiles, SharedGatherEqualsPerPixel) {
     FilterParams alone, shared;
     alone.tileSize = 1;
     alone.maxCandidates = shared.maxCandidates = 0;
+    // The gather's sharing; a tile's plane table (FilterTables) holds the
+    // tile's samples, not each filter's own.
+    alone.planeSplat = shared.planeSplat = false;
     shared.tileSize = 8;
     ReconstructStats sa, ss;
     ReconstructOutput a = Reconstruct(*db, rc, alone, DetectParams(), &sa);
@@ -743,6 +746,57 @@ TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
         EXPECT_LT(layers.ours.rmse, 0.8 * wedge.ours.rmse) << spp << " spp";
         EXPECT_LT(layers.ours.rmse, 0.8 * previous) << spp << " spp";
         previous = layers.ours.rmse;
+    }
+}
+
+// The plane tables (planesplat.h) against every filter weighing every
+// candidate (FilterParams::planeSplat = false), where the table is exact in
+// the limit: one parallel plane, whose V is a convolution for any filter
+// width. Both against the exact V, the tables must serve the filters (at
+// their cap here) and be as accurate within 10% (they hold more samples: the
+// tile's, not only the filter's box). Measured: uniform light, gather
+// 0.0163, tables 0.0147; Gaussian 0.0133 and 0.0142.
+TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
+    for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
+        Flatland f(LightShape::Rectangle, profile);
+        f.period = 0.3;
+        f.barWidth = 0.12;
+        f.periodicDepth = 2.0;
+        f.height = 24;
+        FilterParams gather, tables;
+        gather.planeSplat = false;
+        const Result g = RunFlatland(f, 1, gather), t = RunFlatland(f, 1, tables);
+        printf("parallel plane %s: gather %.4f, tables %.4f (%llu of %llu filters)\n",
+               profile == LightProfile::Uniform ? "uniform" : "gaussian", g.ours.rmse, t.ours.rmse,
+               (unsigned long long)t.stats.tableFilters, (unsigned long long)t.stats.filtered);
+        EXPECT_EQ(g.stats.tableFilters, 0u);
+        EXPECT_GT(t.stats.tableFilters, t.stats.filtered / 2);
+        EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse);
+        EXPECT_LT(t.ours.rmse, 0.02);
+    }
+}
+
+// The same where the tables meet what they approximate: two thin layers
+// far apart (each filter at its cap, on its own plane, V the product of the
+// layers), a receiver row's tiles across the shadows' edges. The error must
+// still fall with the rays, and stay within 10% of the gather's. Measured at
+// 1, 4, 16 spp: gather 0.0296, 0.0176, 0.0152; tables 0.0293, 0.0165, 0.0143.
+TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 30, 1.0, 1.05, 21);
+    AddRandomSegments(f, 30, 2.95, 3.0, 22);
+    f.height = 16;
+    FilterParams gather, tables;
+    gather.planeSplat = false;
+    double previous = 1;
+    for (double spp : {1.0, 4.0, 16.0}) {
+        const Result g = RunFlatland(f, spp, gather), t = RunFlatland(f, spp, tables);
+        printf("two layers, %g spp: gather %.4f, tables %.4f (%llu table filters)\n", spp, g.ours.rmse, t.ours.rmse,
+               (unsigned long long)t.stats.tableFilters);
+        EXPECT_GT(t.stats.tableFilters, 0u) << spp << " spp";
+        EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
+        EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.87 (the gather 0.86)
+        previous = t.ours.rmse;
     }
 }
 

@@ -1,0 +1,179 @@
+#include "planesplat.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+double SplatPlaneDepth(const FilterQuery &q) {
+    const double s = q.shape.shear[0];
+    return s * q.d1 / (1 + s);
+}
+
+bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRadiusPixels, const Light &light) {
+    const FilterShape &f = q.shape;
+    if (!f.useFilter) return false;
+    for (int k = 0; k < 2; ++k) {
+        if (!f.sheared[k] || !(f.shear[k] > 0) || f.shear[k] != f.shear[0]) return false;
+        if (!(f.halfWidth[k] >= (1 - 1e-9) * maxRadiusPixels * footprint[k])) return false;
+        // The theory's own half-width (primalScale footprints, halved) holds
+        // every direction on the light: the layer is thin for this filter.
+        if (!(0.5 * f.primalScale[k] * footprint[k] >= 2 * light.halfExtent[k] / f.shear[k])) return false;
+    }
+    return true;
+}
+
+bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery *const *q, size_t count,
+                     double D, PlaneSplat *out) {
+    const Light &L = ctx.db.Header().light;
+    out->D = D;
+    out->splatted = 0;
+    // The table covers every filter's image of the light at depth D.
+    double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY}, cell[2] = {INFINITY, INFINITY};
+    double validDepth = 0, depthLo = INFINITY, depthHi = 0, blockedBefore = INFINITY;
+    double x0lo[2] = {INFINITY, INFINITY}, x0hi[2] = {-INFINITY, -INFINITY}, hw[2] = {0, 0};
+    double d1lo = INFINITY, d1hi = 0;
+    for (size_t i = 0; i < count; ++i) {
+        const FilterQuery &f = *q[i];
+        const double k = D / f.d1;
+        for (int a = 0; a < 2; ++a) {
+            const double half = L.halfExtent[a] * (1 - k), centre = f.x0[a] * k;
+            lo[a] = std::min(lo[a], centre - half);
+            hi[a] = std::max(hi[a], centre + half);
+            cell[a] = std::min(cell[a], 2 * half / (kFineStrata * kSplatSubcells));
+            x0lo[a] = std::min(x0lo[a], f.x0[a]);
+            x0hi[a] = std::max(x0hi[a], f.x0[a]);
+            hw[a] = std::max(hw[a], f.shape.halfWidth[a]);
+        }
+        d1lo = std::min(d1lo, f.d1);
+        d1hi = std::max(d1hi, f.d1);
+        validDepth = std::max(validDepth, f.d2max);
+        depthLo = std::min(depthLo, f.d2min);
+        depthHi = std::max(depthHi, f.d2max);
+        blockedBefore = std::min(blockedBefore, f.d1 * (1 - f.ownTolerance));
+    }
+    uint64_t cells = 1;
+    for (int a = 0; a < 2; ++a) {
+        if (!(cell[a] > 0) || !std::isfinite(hi[a] - lo[a])) return false;
+        const double n = std::ceil((hi[a] - lo[a]) / cell[a]) + 1;
+        if (!(n <= double(kSplatMaxCells))) return false;
+        out->n[a] = uint32_t(std::max(n, 1.0));
+        out->origin[a] = lo[a] - 0.5 * cell[a];
+        out->cell[a] = cell[a];
+        cells *= out->n[a];
+    }
+    if (cells > kSplatMaxCells) return false;
+    const uint32_t n0 = out->n[0], n1 = out->n[1];
+    out->hist.assign(size_t(cells) * 3, 0.0);
+    double *hist = out->hist.data();
+    // The same tests as EvaluateFilter's, with the filters' loosest box and
+    // strictest validity (float, like the candidates).
+    const float valid = float(validDepth) * (1 - 1e-6f), blockLo = float(depthLo) * (1 - 1e-6f);
+    const float visHi = float(depthHi) * (1 + 1e-6f), own = float(blockedBefore);
+    const float lo0 = float(x0lo[0]), hi0 = float(x0hi[0]), lo1 = float(x0lo[1]), hi1 = float(x0hi[1]);
+    const float hw0 = float(hw[0]) * (1 + 1e-5f), hw1 = float(hw[1]) * (1 + 1e-5f);
+    const float d1a = float(d1lo), d1b = float(d1hi), Df = float(D);
+    const double inv0 = 1 / cell[0], inv1 = 1 / cell[1];
+    const size_t size = c.Size();
+    uint64_t splatted = 0;
+    for (size_t j = 0; j < size; ++j) {
+        if (c.d1[j] < valid) continue;
+        const float d2 = c.d2[j];
+        if (d2 >= 0 && d2 < blockLo) continue;  // blocked before the layer: not observed in it
+        const float v1 = c.v1[j], v2 = c.v2[j], y1 = c.y1[j], y2 = c.y2[j];
+        const float a0 = v1 * d1a, b0 = v1 * d1b, a1 = v2 * d1a, b1 = v2 * d1b;
+        if (!((y1 + std::max(a0, b0) - lo0 >= -hw0) & (y1 + std::min(a0, b0) - hi0 <= hw0) &
+              (y2 + std::max(a1, b1) - lo1 >= -hw1) & (y2 + std::min(a1, b1) - hi1 <= hw1)))
+            continue;
+        const double u0 = (double(y1) + double(v1) * Df - out->origin[0]) * inv0;
+        const double u1 = (double(y2) + double(v2) * Df - out->origin[1]) * inv1;
+        if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
+        double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 3;
+        const double w = c.w[j];
+        h[0] += w;
+        h[1] += (d2 < 0 || d2 > visHi || d2 >= own) ? w : 0.0;
+        h[2] += 1;
+        ++splatted;
+    }
+    out->splatted = splatted;
+    // Prefix sums, one plane per value: sat[c * corners + i1 * (n0 + 1) + i0]
+    // sums value c over the cells below i0 and i1.
+    const size_t stride = size_t(n0) + 1, corners = stride * (size_t(n1) + 1);
+    out->sat.assign(corners * 3, 0.0);
+    for (int v = 0; v < 3; ++v) {
+        double *sat = out->sat.data() + v * corners;
+        for (uint32_t i1 = 0; i1 < n1; ++i1) {
+            double row = 0;
+            const double *h = hist + size_t(i1) * n0 * 3 + v;
+            const double *above = sat + size_t(i1) * stride;
+            double *dst = sat + (size_t(i1) + 1) * stride;
+            for (uint32_t i0 = 0; i0 < n0; ++i0) {
+                row += h[i0 * 3];
+                dst[i0 + 1] = above[i0 + 1] + row;
+            }
+        }
+    }
+    double peak = 0;
+    for (int f = 0; f < kFineStrata * kFineStrata; ++f) peak = std::max(peak, ctx.strata.fine[f]);
+    for (int f = 0; f < kFineStrata * kFineStrata; ++f) out->profile[f] = peak > 0 ? ctx.strata.fine[f] / peak : 0;
+    return true;
+}
+
+// Compiled for x86-64-v3 (AVX2 gathers: the corners' columns are scattered)
+// and for the baseline; the loader picks the one the CPU runs.
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSplat(const GatherContext &ctx,
+                                                                                     const PlaneSplat &s,
+                                                                                     const FilterQuery &q,
+                                                                                     FilterCells *cells) {
+    const Light &L = ctx.db.Header().light;
+    constexpr int kCorners = kFineStrata + 1;
+    const double k = s.D / q.d1;
+    // The corners of the light cells' images, in table cells, per axis:
+    // the cumulative sums there are bilinear between the table's corners
+    // (the samples spread evenly over their cells). Rounding to the nearest
+    // corner instead measured worse on grids (512x512, 1 spp: RMSE 0.0118
+    // -> 0.0124): the light cells' images then jump from pixel to pixel.
+    const size_t stride = size_t(s.n[0]) + 1, corners = stride * (size_t(s.n[1]) + 1);
+    int32_t column[kCorners];
+    size_t row[kCorners];
+    double fx[kCorners], fy[kCorners];
+    for (int a = 0; a < 2; ++a) {
+        const double a2 = L.halfExtent[a], step = 2 * a2 / kFineStrata;
+        for (int i = 0; i < kCorners; ++i) {
+            const double m = (-a2 + i * step) * (1 - k) + q.x0[a] * k;
+            const double u = std::clamp((m - s.origin[a]) / s.cell[a], 0.0, double(s.n[a]));
+            const uint32_t iu = std::min(uint32_t(u), s.n[a] - 1);
+            if (a == 0) column[i] = int32_t(iu), fx[i] = u - iu;
+            else row[i] = size_t(iu) * stride, fy[i] = u - iu;
+        }
+    }
+    double F[3][kCorners][kCorners];
+    for (int c = 0; c < 3; ++c)
+        for (int j = 0; j < kCorners; ++j) {
+            const double *__restrict r0 = s.sat.data() + c * corners + row[j];
+            const double *__restrict r1 = r0 + stride;
+            const double wy = fy[j];
+            for (int i = 0; i < kCorners; ++i) {
+                const int32_t o = column[i];
+                const double top = r0[o] + fx[i] * (r0[o + 1] - r0[o]);
+                const double bottom = r1[o] + fx[i] * (r1[o + 1] - r1[o]);
+                F[c][j][i] = top + wy * (bottom - top);
+            }
+        }
+    double count = 0;
+    for (int c1 = 0; c1 < kFineStrata; ++c1)
+        for (int c0 = 0; c0 < kFineStrata; ++c0) {
+            const int f = c1 * kFineStrata + c0;
+            double sum[3];
+            for (int c = 0; c < 3; ++c)
+                sum[c] = std::max(F[c][c1 + 1][c0 + 1] - F[c][c1][c0 + 1] - F[c][c1 + 1][c0] + F[c][c1][c0], 0.0);
+            // Rounding of the differences: tiny negative or wv above w.
+            const double p = sum[2] > 1e-9 ? s.profile[f] : 0.0;
+            cells->w[f] = p * sum[0];
+            cells->wv[f] = p * std::min(sum[1], sum[0]);
+            count += p > 0 ? sum[2] : 0.0;
+        }
+    cells->inside = uint64_t(std::llround(count));
+}
+
+}  // namespace slf

@@ -1,0 +1,72 @@
+// The estimator of a tile's thin-layer filters from one summed-area table
+// (issue 10: "sums over boxes in the filter's sheared frame, where the shear
+// is constant over a tile").
+//
+// A filter whose box is at its cap (or covers the whole light) restricts
+// nothing but which of its candidates lie in which cell of the light: a
+// sample counts in light cell C of a receiver at (x0, d1) when the ray from
+// C's point y' to the receiver crosses the sample's ray at the filter's
+// plane depth D = s d1 / (1 + s) (s its shear: y' = y + s dx). The crossing
+// is the sample's lateral position at depth D, m = y + v D, and the ray from
+// y' reaches depth D at m' = y' (1 - D / d1) + x0 D / d1: so the samples in
+// light cell C are the samples whose m lies in C's image under that map, a
+// box. Every filter of a tile at (nearly) the same D reads its 24 x 24 light
+// cells' sums from one table of the samples' m, built once: the cost per
+// filter is 625 table lookups, whatever the rays per pixel or the filter's
+// width, where EvaluateFilter weighs every candidate for every filter.
+#pragma once
+
+#include <vector>
+
+#include "filter.h"
+
+namespace slf {
+
+// Table cells per light cell of the fine partition, per axis: each sample is
+// spread over its table cell (bilinear lookups), so its light coordinate is
+// blurred by at most half a fine cell at 2.
+constexpr int kSplatSubcells = 2;
+// The largest table a tile may build (cells); beyond it, EvaluateFilter.
+constexpr uint64_t kSplatMaxCells = uint64_t(1) << 20;
+
+// The plane depth of a filter: where its shear's rays meet.
+double SplatPlaneDepth(const FilterQuery &q);
+
+// Whether a filter may be evaluated from a table: sheared on both axes, its
+// box at the cap (maxRadius footprints), and its layer thin: the theory's
+// own width (eq. 9) holds every direction on the light (2 a / s), so a
+// table, which keeps the samples' directions only within its tile's box,
+// drops nothing the theory asks for. A box narrowed by the wedge, or by the
+// light's image (a receiver close to its occluders), holds few candidates:
+// those filters weigh them (EvaluateFilter). Measured on a flatland of 40
+// segments in a thick band (tests: ErrorFallsWithRaysAtDefaults): tables
+// for every filter at its cap were 1-14% worse than the gather.
+bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRadiusPixels, const Light &light);
+
+// The summed-area table of one plane depth, for a set of filters.
+struct PlaneSplat {
+    double D = 0;
+    double origin[2] = {0, 0}, cell[2] = {1, 1};
+    uint32_t n[2] = {0, 0};
+    // Inclusive prefix sums over (n[0] + 1) x (n[1] + 1) corners, three
+    // values each: weight, visible weight, count.
+    std::vector<double> sat;
+    std::vector<double> hist;  // scratch
+    double profile[kFineStrata * kFineStrata];  // fine cells' light weight, max 1
+    uint64_t splatted = 0;  // candidates in the table
+};
+
+// Builds the table at depth D for the filters q[0..count) from the tile's
+// candidates: the samples valid for all of them (receiver beyond the
+// largest d2max; blocked before the smallest d2min: left out; past the
+// largest d2max: visible) inside the filters' merged box. False if the
+// table would exceed kSplatMaxCells.
+bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery *const *q, size_t count,
+                     double D, PlaneSplat *out);
+
+// One filter's sums per cell of the fine light partition (weights scaled by
+// the cells' light profile, as EvaluateFilter's samples are), from a table
+// built for it.
+void EvaluatePlaneSplat(const GatherContext &ctx, const PlaneSplat &s, const FilterQuery &q, FilterCells *cells);
+
+}  // namespace slf
