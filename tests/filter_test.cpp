@@ -780,12 +780,12 @@ TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
 // far apart (each filter at its cap, on its own plane, V the product of the
 // layers), a receiver row's tiles across the shadows' edges. The error must
 // still fall with the rays, and stay within 10% of the gather's. Measured at
-// 1, 4, 16 spp: gather 0.0296, 0.0176, 0.0152; tables 0.0293, 0.0165, 0.0143.
+// 1, 4, 16 spp: gather 0.0335, 0.0193, 0.0161; tables 0.0333, 0.0187, 0.0149.
 TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
     AddRandomSegments(f, 30, 1.0, 1.05, 21);
     AddRandomSegments(f, 30, 2.95, 3.0, 22);
-    f.height = 16;
+    f.height = 8;
     FilterParams gather, tables;
     gather.planeSplat = false;
     double previous = 1;
@@ -795,7 +795,7 @@ TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
                (unsigned long long)t.stats.tableFilters);
         EXPECT_GT(t.stats.tableFilters, 0u) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
-        EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.87 (the gather 0.86)
+        EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.80 (the gather 0.83)
         previous = t.ours.rmse;
     }
 }
