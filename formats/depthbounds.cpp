@@ -169,8 +169,12 @@ template <class Skip, class Visit>
 void DepthBoundsMap::ForEachRunInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2],
                                          Skip &&skip, Visit &&visit) const {
     if (depth_.empty() || !(d1 > 0)) return;
-    const float below = float(d1 * (1 - ownTolerance));
-    const Frustum frustum = MakeFrustum(x0, d1, margin);
+    WalkRuns(MakeFrustum(x0, d1, margin), d1, float(d1 * (1 - ownTolerance)), skip,
+             [&](uint32_t, uint32_t, uint32_t, uint32_t, double a, double z) { visit(a, z); });
+}
+
+template <class Skip, class Visit>
+void DepthBoundsMap::WalkRuns(const Frustum &frustum, double d1, float below, Skip &&skip, Visit &&visit) const {
     uint32_t cLo[2], cHi[2];
     if (!CellRange(frustum, d1, cLo, cHi)) return;
     for (uint32_t b1 = cLo[1] / kBlock; b1 <= cHi[1] / kBlock; ++b1)
@@ -206,26 +210,10 @@ void DepthBoundsMap::ForEachRunInFrustum(const double x0[2], double d1, double o
                         const float *end = *(last - 1) < below ? last : std::lower_bound(first, last, below);
                         const double a = *first, z = *(end - 1);  // the run's hits in front of the receiver
                         if (skip(a, z) || !(inside || CellsMeet(c0, c1, 1, a, z, frustum))) continue;
-                        visit(a, z);
+                        visit(c0, c1, from, runEnd_[r], a, z);
                     }
                 }
         }
-}
-
-bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
-                           double *d2min, double *d2max) const {
-    double mn = INFINITY, mx = -INFINITY;
-    // Depths within the bounds found so far cannot change them.
-    ForEachRunInFrustum(
-        x0, d1, ownTolerance, margin, [&](double lo, double hi) { return lo >= mn && hi <= mx; },
-        [&](double lo, double hi) {
-            mn = std::min(mn, lo);
-            mx = std::max(mx, hi);
-        });
-    if (!(mx >= mn)) return false;
-    *d2min = mn;
-    *d2max = mx;
-    return true;
 }
 
 namespace {
@@ -252,7 +240,33 @@ void AddInterval(std::vector<DepthBoundsMap::Interval> *set, double lo, double h
         v.erase(v.begin() + best + 1);
     }
 }
+
+// Depths within one interval found so far add nothing.
+struct IntervalSkip {
+    const std::vector<DepthBoundsMap::Interval> *set;
+    bool operator()(double lo, double hi) const {
+        auto in = std::lower_bound(set->begin(), set->end(), lo,
+                                   [](const DepthBoundsMap::Interval &v, double x) { return v.hi < x; });
+        return in != set->end() && in->lo <= lo && in->hi >= hi;
+    }
+};
 }  // namespace
+
+bool DepthBoundsMap::Query(const double x0[2], double d1, double ownTolerance, const double margin[2],
+                           double *d2min, double *d2max) const {
+    double mn = INFINITY, mx = -INFINITY;
+    // Depths within the bounds found so far cannot change them.
+    ForEachRunInFrustum(
+        x0, d1, ownTolerance, margin, [&](double lo, double hi) { return lo >= mn && hi <= mx; },
+        [&](double lo, double hi) {
+            mn = std::min(mn, lo);
+            mx = std::max(mx, hi);
+        });
+    if (!(mx >= mn)) return false;
+    *d2min = mn;
+    *d2max = mx;
+    return true;
+}
 
 void DepthBoundsMap::QueryIntervals(const double x0[2], double d1, double ownTolerance, const double margin[2],
                                     std::vector<Interval> *out) const {
@@ -260,11 +274,129 @@ void DepthBoundsMap::QueryIntervals(const double x0[2], double d1, double ownTol
     // Depths within one interval found so far add nothing.
     ForEachRunInFrustum(
         x0, d1, ownTolerance, margin,
-        [&](double lo, double hi) {
-            auto in = std::lower_bound(out->begin(), out->end(), lo, [](const Interval &v, double x) { return v.hi < x; });
-            return in != out->end() && in->lo <= lo && in->hi >= hi;
-        },
-        [&](double lo, double hi) { AddInterval(out, lo, hi, runGap_); });
+        IntervalSkip{out}, [&](double lo, double hi) { AddInterval(out, lo, hi, runGap_); });
+}
+
+void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out) const {
+    out->runs.clear();
+    out->intervals.clear();
+    out->lo = INFINITY;
+    out->hi = -INFINITY;
+    out->any = false;
+    if (depth_.empty()) return;
+    // Receiver i's section at depth z along axis k is [-a + z l_i, a + z
+    // h_i], l_i = (x0 + a - m) / d1 and h_i = (x0 - a + m) / d1
+    // (MakeFrustum): the union of the sections lies in [-a + z min l,
+    // a + z max h], valid to the deepest receiver; their intersection holds
+    // [-a + z max l, a + z min h], valid to the shallowest.
+    double d1max = 0, d1min = INFINITY, lMin[2], lMax[2], hMin[2], hMax[2];
+    float below = -INFINITY, belowMin = INFINITY;
+    for (int k = 0; k < 2; ++k) lMin[k] = hMin[k] = INFINITY, lMax[k] = hMax[k] = -INFINITY;
+    for (size_t i = 0; i < count; ++i) {
+        const Receiver &r = receivers[i];
+        if (!(r.d1 > 0)) continue;
+        out->any = true;
+        d1max = std::max(d1max, r.d1);
+        d1min = std::min(d1min, r.d1);
+        below = std::max(below, float(r.d1 * (1 - r.ownTolerance)));
+        belowMin = std::min(belowMin, float(r.d1 * (1 - r.ownTolerance)));
+        for (int k = 0; k < 2; ++k) {
+            const double a = light_.halfExtent[k], l = (r.x0[k] + a - r.margin[k]) / r.d1,
+                         h = (r.x0[k] - a + r.margin[k]) / r.d1;
+            lMin[k] = std::min(lMin[k], l), lMax[k] = std::max(lMax[k], l);
+            hMin[k] = std::min(hMin[k], h), hMax[k] = std::max(hMax[k], h);
+        }
+    }
+    if (!out->any) return;
+    Frustum all, common;
+    for (int k = 0; k < 2; ++k) {
+        const double a = light_.halfExtent[k];
+        all.lo0[k] = common.lo0[k] = -a;
+        all.hi0[k] = common.hi0[k] = a;
+        all.loSlope[k] = lMin[k] * d1max;
+        all.hiSlope[k] = hMax[k] * d1max;
+        common.loSlope[k] = lMax[k] * d1min;
+        common.hiSlope[k] = hMin[k] * d1min;
+    }
+    all.invD1 = 1 / d1max;
+    common.invD1 = 1 / d1min;
+    // A run in front of every receiver whose cell meets the intersection's
+    // sections between its depths meets every receiver's (each section
+    // holds the intersection's): every receiver's walk visits it whole.
+    WalkRuns(
+        all, d1max, below, [](double, double) { return false; },
+        [&](uint32_t c0, uint32_t c1, uint32_t from, uint32_t to, double a, double z) {
+            // (z, the run's last depth before the deepest receiver's
+            // surface, below every receiver's: each sees the run whole.)
+            if (z < belowMin && CellsMeet(c0, c1, 1, a, z, common)) {
+                out->lo = std::min(out->lo, a);
+                out->hi = std::max(out->hi, z);
+                if (!IntervalSkip{&out->intervals}(a, z)) AddInterval(&out->intervals, a, z, runGap_);
+            } else {
+                out->runs.push_back({uint16_t(c0), uint16_t(c1), from, to, float(a), float(z)});
+            }
+        });
+    // A run inside a common interval adds nothing to any receiver's bounds
+    // or intervals (each holds the common ones): only the others are kept.
+    const IntervalSkip inCommon{&out->intervals};
+    out->runs.erase(std::remove_if(out->runs.begin(), out->runs.end(),
+                                   [&](const Run &run) { return inCommon(run.lo, run.hi); }),
+                    out->runs.end());
+    // Sorted for Query's early exits.
+    std::sort(out->runs.begin(), out->runs.end(), [](const Run &x, const Run &y) { return x.lo < y.lo; });
+    out->byHi.resize(out->runs.size());
+    for (uint32_t i = 0; i < out->byHi.size(); ++i) out->byHi[i] = i;
+    std::sort(out->byHi.begin(), out->byHi.end(),
+              [&](uint32_t x, uint32_t y) { return out->runs[x].hi > out->runs[y].hi; });
+}
+
+// A group's run's depths in front of a receiver: [lo, z], false if none.
+// hi is the run's last depth before the group's deepest surface: before
+// this receiver's too, it is the last this one sees.
+inline bool DepthBoundsMap::InFront(const Run &run, float below, double *z) const {
+    if (!(run.lo < below)) return false;
+    *z = run.hi < below ? run.hi : *(std::lower_bound(depth_.data() + run.from, depth_.data() + run.to, below) - 1);
+    return true;
+}
+
+bool DepthBoundsMap::Query(const GroupRuns &group, const double x0[2], double d1, double ownTolerance,
+                           const double margin[2], double *d2min, double *d2max) const {
+    if (depth_.empty() || !(d1 > 0)) return false;
+    const float below = float(d1 * (1 - ownTolerance));
+    const Frustum frustum = MakeFrustum(x0, d1, margin);
+    double mn = group.lo, mx = group.hi, z = 0;
+    // The least depth: runs by lo, the first that meets the frustum (later
+    // ones start deeper) ...
+    for (const Run &run : group.runs) {
+        if (!(run.lo < mn)) break;
+        if (InFront(run, below, &z) && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum)) {
+            mn = run.lo;
+            break;
+        }
+    }
+    // ... the greatest: runs by hi until they end before it (z <= hi).
+    for (uint32_t index : group.byHi) {
+        const Run &run = group.runs[index];
+        if (!(run.hi > mx)) break;
+        if (InFront(run, below, &z) && z > mx && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum)) mx = z;
+    }
+    if (!(mx >= mn)) return false;
+    *d2min = mn;
+    *d2max = mx;
+    return true;
+}
+
+void DepthBoundsMap::QueryIntervals(const GroupRuns &group, const double x0[2], double d1, double ownTolerance,
+                                    const double margin[2], std::vector<Interval> *out) const {
+    *out = group.intervals;
+    if (depth_.empty() || !(d1 > 0)) return;
+    const float below = float(d1 * (1 - ownTolerance));
+    const Frustum frustum = MakeFrustum(x0, d1, margin);
+    const IntervalSkip skip{out};
+    double z = 0;
+    for (const Run &run : group.runs)
+        if (InFront(run, below, &z) && !skip(run.lo, z) && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum))
+            AddInterval(out, run.lo, z, runGap_);
 }
 
 }  // namespace slf

@@ -11,6 +11,7 @@
 // and reconstruct (the filter's wedge), so both agree.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -64,6 +65,37 @@ class DepthBoundsMap {
     static constexpr size_t kMaxIntervals = 16;
     void QueryIntervals(const double x0[2], double d1, double ownTolerance, const double margin[2],
                         std::vector<Interval> *out) const;
+
+    // A group of receivers queried together (a tile of pixels), for the
+    // same bounds and intervals as the queries above give alone (tests:
+    // DepthBounds.GroupQueriesEqualAlone) at a fraction of the cost: the
+    // light's end of every frustum is the whole light, so neighbouring
+    // receivers' frustums overlap almost entirely. One walk over the grid
+    // finds the runs of close depths that meet the union of the group's
+    // frustums; those that meet their intersection (and lie in front of
+    // every receiver) are in every receiver's bounds, merged once into
+    // common bounds and intervals; each receiver tests only the others.
+    struct Receiver {
+        double x0[2], d1, ownTolerance, margin[2];
+    };
+    struct Run {
+        uint16_t c0, c1;     // its cell
+        uint32_t from, to;   // its depths: depth_[from, to), sorted
+        float lo, hi;        // their range in front of the group's deepest receiver
+    };
+    struct GroupRuns {
+        bool any = false;                    // false: no receiver of the group had a frustum
+        double lo = INFINITY, hi = -INFINITY;  // the common runs' depth range
+        std::vector<Interval> intervals;     // the common runs' intervals
+        std::vector<Run> runs;               // the others, by lo
+        std::vector<uint32_t> byHi;          // indices into runs, by hi descending
+    };
+    void CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out) const;
+    // Query and QueryIntervals of one receiver of the group.
+    bool Query(const GroupRuns &group, const double x0[2], double d1, double ownTolerance, const double margin[2],
+               double *d2min, double *d2max) const;
+    void QueryIntervals(const GroupRuns &group, const double x0[2], double d1, double ownTolerance,
+                        const double margin[2], std::vector<Interval> *out) const;
     size_t HitCount() const { return depth_.size(); }
 
   private:
@@ -111,6 +143,13 @@ class DepthBoundsMap {
     template <class Skip, class Visit>
     void ForEachRunInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2], Skip &&skip,
                              Visit &&visit) const;
+    // The same walk for any frustum valid up to depth d1, with the hits in
+    // front of `below`; visit(c0, c1, from, to, lo, hi) also gets the run.
+    template <class Skip, class Visit>
+    void WalkRuns(const Frustum &frustum, double d1, float below, Skip &&skip, Visit &&visit) const;
+    // A group's run's depths in front of a receiver (below: its surface):
+    // [run.lo, z]; false if none.
+    bool InFront(const Run &run, float below, double *z) const;
 };
 
 // Hits within this relative distance in front of the receiver's depth are

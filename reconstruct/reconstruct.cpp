@@ -171,7 +171,9 @@ struct PixelPlan {
     const FilterQuery &Filter(int k) const { return Layered() ? layer[k] : q; }
 };
 
-PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
+// group: the runs of the depth bounds map that meet the frustums of the
+// pixel's tile (CollectTileRuns), or null to query the whole map.
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group = nullptr) {
     const RayDbHeader &h = ctx.db.Header();
     const Light &L = h.light;
     const FilterParams &params = ctx.params;
@@ -201,7 +203,8 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         d2hi = ctx.smoothHi[i];
     } else if (ctx.boundsMap) {
         const double margin[2] = {params.frustumMargin * fp[0], params.frustumMargin * fp[1]};
-        occluderInRange = ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
+        occluderInRange = group ? ctx.boundsMap->Query(*group, q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi)
+                                : ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
     }
     if (!occluderInRange) {
         r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
@@ -236,7 +239,8 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
         !params.frustumFromSupport) {
         thread_local std::vector<DepthBoundsMap::Interval> intervals;
         const double margin[2] = {params.frustumMargin * fp[0], params.frustumMargin * fp[1]};
-        ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
+        if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
+        else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
         const std::vector<DepthLayer> layers =
             SplitDepthLayers(d1, intervals, std::min(params.depthLayers, kMaxDepthLayers), params.layerGap);
         if (layers.size() > 1) {
@@ -255,6 +259,35 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y) {
     }
     r.layers = float(std::max(plan.layerCount, 1));
     return plan;
+}
+
+// The runs of the depth bounds map that meet the frustums of a tile's
+// pixels (the same frustums PlanPixel queries), collected once: every
+// pixel's queries then test only these (the same bounds as alone). Null
+// where PlanPixel does not query the map per pixel this way.
+const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32_t x0, uint32_t y0, uint32_t x1,
+                                                 uint32_t y1, std::vector<DepthBoundsMap::Receiver> *receivers,
+                                                 DepthBoundsMap::GroupRuns *out) {
+    if (!ctx.boundsMap || ctx.params.smoothBounds) return nullptr;
+    const Light &L = ctx.db.Header().light;
+    receivers->clear();
+    for (uint32_t y = y0; y < y1; ++y)
+        for (uint32_t x = x0; x < x1; ++x) {
+            const size_t i = size_t(y) * ctx.rc.width + x;
+            if (!ctx.rc.Hit(i)) continue;
+            const Vec3 p = ctx.rc.Position(i);
+            DepthBoundsMap::Receiver r;
+            r.d1 = L.Depth(p);
+            if (!(r.d1 > 0)) continue;
+            for (int k = 0; k < 2; ++k) {
+                r.x0[k] = L.Lateral(p, k);
+                r.margin[k] = ctx.params.frustumMargin * ctx.rc.footprint[k][i];
+            }
+            r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+            receivers->push_back(r);
+        }
+    ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out);
+    return out;
 }
 
 // The gather index, sized for the filters of about 4096 pixels spread over
@@ -687,15 +720,19 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         std::vector<PixelPlan> plans;
         std::vector<uint32_t> px, py;
         TileGather tile{ctx, plans, px, py};
+        std::vector<DepthBoundsMap::Receiver> tileReceivers;
+        DepthBoundsMap::GroupRuns tileRuns;
         for (uint32_t ty = tileRows.begin(); ty < tileRows.end(); ++ty) {
             for (uint32_t tx = 0; tx < tilesX; ++tx) {
                 plans.clear();
                 px.clear();
                 py.clear();
+                const DepthBoundsMap::GroupRuns *runs = CollectTileRuns(
+                    ctx, tx * T, ty * T, std::min(W, tx * T + T), std::min(H, ty * T + T), &tileReceivers, &tileRuns);
                 for (uint32_t y = ty * T; y < std::min(H, ty * T + T); ++y)
                     for (uint32_t x = tx * T; x < std::min(W, tx * T + T); ++x) {
                         if (!rc.Hit(size_t(y) * W + x)) continue;
-                        plans.push_back(PlanPixel(ctx, x, y));
+                        plans.push_back(PlanPixel(ctx, x, y, runs));
                         px.push_back(x);
                         py.push_back(y);
                     }

@@ -62,6 +62,67 @@ TEST(DepthBounds, HitInFrustumIsTheSectionTest) {
     return ::testing::AssertionSuccess();
 }
 
+// A group's queries (CollectGroupRuns, then Query and QueryIntervals from
+// the group's common bounds and other runs: reconstruct's tiles) give each
+// receiver exactly what its queries alone give: three layers of hits, some dense and some sparse, and
+// 8x8 tiles of receivers on a sloped surface, some beside the hits, with
+// receivers' own depths among the hits'.
+TEST(DepthBounds, GroupQueriesEqualAlone) {
+    const Light L = TestLight();
+    std::mt19937 rng(12);
+    std::uniform_real_distribution<double> u(-3, 3), jitter(-0.01, 0.01);
+    std::vector<OccluderHit> hits;
+    for (double depth : {1.0, 1.8, 2.9})
+        for (int i = 0; i < 6000; ++i) hits.push_back({float(u(rng)), float(u(rng)), float(depth + jitter(rng))});
+    for (int i = 0; i < 3000; ++i) hits.push_back({float(u(rng)), float(u(rng)), float(1 + 2.5 * (u(rng) + 3) / 6)});
+    const DepthBoundsMap map(L, hits);
+    size_t compared = 0, found = 0, withCommon = 0, withOthers = 0;
+    std::vector<DepthBoundsMap::Interval> alone, grouped;
+    for (int tile = 0; tile < 40; ++tile) {
+        const double cx = u(rng), cy = u(rng), step = 0.02;
+        std::vector<DepthBoundsMap::Receiver> group;
+        for (int j = 0; j < 8; ++j)
+            for (int i = 0; i < 8; ++i) {
+                DepthBoundsMap::Receiver r;
+                r.x0[0] = cx + i * step;
+                r.x0[1] = cy + j * step;
+                r.d1 = 2.2 + 0.3 * (r.x0[0] + 3) / 6 + 0.05 * i;  // sloped, some among the 2.9 layer
+                r.ownTolerance = 1e-4;
+                r.margin[0] = r.margin[1] = 2 * step;
+                group.push_back(r);
+            }
+        DepthBoundsMap::GroupRuns runs;
+        map.CollectGroupRuns(group.data(), group.size(), &runs);
+        withCommon += !runs.intervals.empty();
+        withOthers += !runs.runs.empty();
+        for (const DepthBoundsMap::Receiver &r : group) {
+            double a0 = 0, b0 = 0, a1 = 0, b1 = 0;
+            const bool f0 = map.Query(r.x0, r.d1, r.ownTolerance, r.margin, &a0, &b0);
+            const bool f1 = map.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &a1, &b1);
+            ASSERT_EQ(f0, f1);
+            if (f0) {
+                EXPECT_EQ(a0, a1);
+                EXPECT_EQ(b0, b1);
+                ++found;
+            }
+            map.QueryIntervals(r.x0, r.d1, r.ownTolerance, r.margin, &alone);
+            map.QueryIntervals(runs, r.x0, r.d1, r.ownTolerance, r.margin, &grouped);
+            ASSERT_EQ(alone.size(), grouped.size());
+            for (size_t k = 0; k < alone.size(); ++k) {
+                EXPECT_EQ(alone[k].lo, grouped[k].lo);
+                EXPECT_EQ(alone[k].hi, grouped[k].hi);
+            }
+            ++compared;
+        }
+    }
+    EXPECT_EQ(compared, 40u * 64u);
+    EXPECT_GT(found, compared / 2);
+    // Both paths taken: runs common to a whole tile, and runs each receiver
+    // tests itself.
+    EXPECT_GT(withCommon, 10u);
+    EXPECT_GT(withOthers, 10u);
+}
+
 TEST(DepthBounds, ContainsEveryHitInTheFrustum) {
     const Light L = TestLight();
     std::mt19937 rng(4);
