@@ -42,7 +42,7 @@ LIBS_COMMON := $(EXR_LIBS) -ltbb
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
 
-.PHONY: all demo report bench-depthbounds test test-sanitize test-python test-interop test-analytic test-mutants python-env fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo report bench bench-depthbounds test test-sanitize test-python test-interop test-analytic test-mutants python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -102,6 +102,13 @@ bench-depthbounds: check-deps
 			--samples $$b.s.bin -q; \
 		specs="$$specs $$s-$$r=$$b.s.bin:$$b.r.exr"; done; \
 	$(BIN)/bench_depthbounds $$specs
+
+# The pipeline's times and peak memory (issue 10): grids and foliage at
+# 1024x1024, 1 to 16 spp, against sample --mc 16, and the scaling with the
+# resolution. Prints figures, asserts nothing; about 15 minutes.
+bench: check-deps
+	@$(MAKE) --no-print-directory all
+	BIN=$(BIN) bash tests/bench.sh
 
 check-deps:
 	@bash tests/install_deps.sh
