@@ -718,6 +718,33 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
     return layers;
 }
 
+namespace {
+// Sums of 2 x 2 cells: fine is side x side, coarse (side / 2) squared.
+inline void Pool2x2(const double *fine, int side, double *coarse) {
+    const int half = side / 2;
+    for (int c1 = 0; c1 < half; ++c1)
+        for (int c0 = 0; c0 < half; ++c0) {
+            const double *f = fine + 2 * c1 * side + 2 * c0;
+            coarse[c1 * half + c0] = f[0] + f[1] + f[side] + f[side + 1];
+        }
+}
+// A level's (w, wv) choice (side x side cells): a cell's own sums where they
+// hold enough weight, else its parent's choice (parent: (side / 2) squared).
+// Pairs, not ratios: the product over layers takes one division per fine
+// cell at the end.
+inline void Refine(const double *w, const double *wv, const double *parentW, const double *parentV, int side,
+                   double enough, double *W, double *Wv) {
+    const int half = side / 2;
+    for (int c1 = 0; c1 < side; ++c1)
+        for (int c0 = 0; c0 < side; ++c0) {
+            const int f = c1 * side + c0, p = (c1 / 2) * half + c0 / 2;
+            const bool own = w[f] >= enough;
+            W[f] = own ? w[f] : parentW[p];
+            Wv[f] = own ? wv[f] : parentV[p];
+        }
+}
+}  // namespace
+
 bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
     constexpr int kFine = kFineStrata;
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
@@ -726,62 +753,45 @@ bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int coun
     // minPerCell samples (counted as weight over the layer's mean weight).
     static_assert(kFine == 24, "the nested partitions halve 24 three times");
     if (count <= 0 || count > 8) return false;
-    double product[kFine * kFine];
-    std::fill(product, product + kFine * kFine, 1.0);
+    // Per fine cell, the products over layers of the chosen sums: V's
+    // product of ratios is productV / productW.
+    double productW[kFine * kFine], productV[kFine * kFine];
+    std::fill(productW, productW + kFine * kFine, 1.0);
+    std::fill(productV, productV + kFine * kFine, 1.0);
     for (int l = 0; l < count; ++l) {
         const FilterCells &c = layers[l];
         if (c.inside == 0) return false;
         // Each level's sums (w, wv) from the finer level's 2 x 2 (3 x 3 for
         // the whole light).
-        double w12[144] = {}, v12[144] = {}, w6[36] = {}, v6[36] = {}, w3[9] = {}, v3[9] = {};
-        for (int c1 = 0; c1 < 24; ++c1)
-            for (int c0 = 0; c0 < 24; ++c0) {
-                const int f = c1 * 24 + c0, p = (c1 / 2) * 12 + c0 / 2;
-                w12[p] += c.w[f];
-                v12[p] += c.wv[f];
-            }
-        for (int c1 = 0; c1 < 12; ++c1)
-            for (int c0 = 0; c0 < 12; ++c0) {
-                const int f = c1 * 12 + c0, p = (c1 / 2) * 6 + c0 / 2;
-                w6[p] += w12[f];
-                v6[p] += v12[f];
-            }
-        for (int c1 = 0; c1 < 6; ++c1)
-            for (int c0 = 0; c0 < 6; ++c0) {
-                const int f = c1 * 6 + c0, p = (c1 / 2) * 3 + c0 / 2;
-                w3[p] += w6[f];
-                v3[p] += v6[f];
-            }
+        double w12[144], v12[144], w6[36], v6[36], w3[9], v3[9];
+        Pool2x2(c.w, 24, w12);
+        Pool2x2(c.wv, 24, v12);
+        Pool2x2(w12, 12, w6);
+        Pool2x2(v12, 12, v6);
+        Pool2x2(w6, 6, w3);
+        Pool2x2(v6, 6, v3);
         double w1 = 0, v1 = 0;
         for (int i = 0; i < 9; ++i) w1 += w3[i], v1 += v3[i];
         if (!(w1 > 0)) return false;
         const double enough = minPerCell * w1 / double(c.inside);
-        // Each level's transmittance, from its own sums where they hold
-        // enough samples, else its parent's.
-        const double T1 = v1 / w1;
-        double T3[9], T6[36], T12[144];
-        for (int i = 0; i < 9; ++i) T3[i] = w3[i] >= enough ? v3[i] / w3[i] : T1;
-        for (int c1 = 0; c1 < 6; ++c1)
-            for (int c0 = 0; c0 < 6; ++c0) {
-                const int f = c1 * 6 + c0;
-                T6[f] = w6[f] >= enough ? v6[f] / w6[f] : T3[(c1 / 2) * 3 + c0 / 2];
-            }
-        for (int c1 = 0; c1 < 12; ++c1)
-            for (int c0 = 0; c0 < 12; ++c0) {
-                const int f = c1 * 12 + c0;
-                T12[f] = w12[f] >= enough ? v12[f] / w12[f] : T6[(c1 / 2) * 6 + c0 / 2];
-            }
-        for (int c1 = 0; c1 < 24; ++c1)
-            for (int c0 = 0; c0 < 24; ++c0) {
-                const int f = c1 * 24 + c0;
-                product[f] *= c.w[f] >= enough ? c.wv[f] / c.w[f] : T12[(c1 / 2) * 12 + c0 / 2];
-            }
+        // Each level's sums, its own where they hold enough samples, else
+        // its parent's.
+        double W3[9], V3[9], W6[36], V6[36], W12[144], V12[144], W24[576], V24[576];
+        for (int i = 0; i < 9; ++i) {
+            const bool own = w3[i] >= enough;
+            W3[i] = own ? w3[i] : w1;
+            V3[i] = own ? v3[i] : v1;
+        }
+        Refine(w6, v6, W3, V3, 6, enough, W6, V6);
+        Refine(w12, v12, W6, V6, 12, enough, W12, V12);
+        Refine(c.w, c.wv, W12, V12, 24, enough, W24, V24);
+        for (int f = 0; f < kFine * kFine; ++f) productW[f] *= W24[f], productV[f] *= V24[f];
     }
     double num = 0, den = 0;
     for (int f = 0; f < kFine * kFine; ++f) {
         const double lightWeight = ctx.strata.fine[f];
         if (!(lightWeight > 0)) continue;
-        num += lightWeight * product[f];
+        num += lightWeight * productV[f] / productW[f];
         den += lightWeight;
     }
     if (!(den > 0)) return false;

@@ -64,7 +64,7 @@ bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const F
     }
     if (cells > kSplatMaxCells) return false;
     const uint32_t n0 = out->n[0], n1 = out->n[1];
-    out->hist.assign(size_t(cells) * 3, 0.0);
+    out->hist.assign(size_t(cells) * 2, 0.0);
     double *hist = out->hist.data();
     // The same tests as EvaluateFilter's, with the filters' loosest box and
     // strictest validity (float, like the candidates).
@@ -76,6 +76,7 @@ bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const F
     const double inv0 = 1 / cell[0], inv1 = 1 / cell[1];
     const size_t size = c.Size();
     uint64_t splatted = 0;
+    double total = 0;
     for (size_t j = 0; j < size; ++j) {
         if (c.d1[j] < valid) continue;
         const float d2 = c.d2[j];
@@ -88,30 +89,30 @@ bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const F
         const double u0 = (double(y1) + double(v1) * Df - out->origin[0]) * inv0;
         const double u1 = (double(y2) + double(v2) * Df - out->origin[1]) * inv1;
         if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
-        double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 3;
+        double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 2;
         const double w = c.w[j];
         h[0] += w;
         h[1] += (d2 < 0 || d2 > visHi || d2 >= own) ? w : 0.0;
-        h[2] += 1;
+        total += w;
         ++splatted;
     }
     out->splatted = splatted;
-    // Prefix sums, one plane per value: sat[c * corners + i1 * (n0 + 1) + i0]
-    // sums value c over the cells below i0 and i1.
-    const size_t stride = size_t(n0) + 1, corners = stride * (size_t(n1) + 1);
-    out->sat.assign(corners * 3, 0.0);
-    for (int v = 0; v < 3; ++v) {
-        double *sat = out->sat.data() + v * corners;
-        for (uint32_t i1 = 0; i1 < n1; ++i1) {
-            double row = 0;
-            const double *h = hist + size_t(i1) * n0 * 3 + v;
-            const double *above = sat + size_t(i1) * stride;
-            double *dst = sat + (size_t(i1) + 1) * stride;
-            for (uint32_t i0 = 0; i0 < n0; ++i0) {
-                row += h[i0 * 3];
-                dst[i0 + 1] = above[i0 + 1] + row;
+    out->meanWeight = splatted > 0 ? total / double(splatted) : 1;
+    // Prefix sums, the two values of a corner side by side:
+    // sat[(i1 * (n0 + 1) + i0) * 2 + v] sums value v over the cells below i0
+    // and i1 (one 32-byte read gives a lookup's two corners of a row).
+    const size_t stride = size_t(n0) + 1;
+    out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0);
+    for (uint32_t i1 = 0; i1 < n1; ++i1) {
+        double row[2] = {0, 0};
+        const double *h = hist + size_t(i1) * n0 * 2;
+        const double *above = out->sat.data() + size_t(i1) * stride * 2;
+        double *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
+        for (uint32_t i0 = 0; i0 < n0; ++i0)
+            for (int v = 0; v < 2; ++v) {
+                row[v] += h[i0 * 2 + v];
+                dst[(i0 + 1) * 2 + v] = above[(i0 + 1) * 2 + v] + row[v];
             }
-        }
     }
     double peak = 0;
     for (int f = 0; f < kFineStrata * kFineStrata; ++f) peak = std::max(peak, ctx.strata.fine[f]);
@@ -133,7 +134,7 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
     // (the samples spread evenly over their cells). Rounding to the nearest
     // corner instead measured worse on grids (512x512, 1 spp: RMSE 0.0118
     // -> 0.0124): the light cells' images then jump from pixel to pixel.
-    const size_t stride = size_t(s.n[0]) + 1, corners = stride * (size_t(s.n[1]) + 1);
+    const size_t stride = size_t(s.n[0]) + 1;
     int32_t column[kCorners];
     size_t row[kCorners];
     double fx[kCorners], fy[kCorners];
@@ -147,32 +148,37 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
             else row[i] = size_t(iu) * stride, fy[i] = u - iu;
         }
     }
-    double F[3][kCorners][kCorners];
-    for (int c = 0; c < 3; ++c)
-        for (int j = 0; j < kCorners; ++j) {
-            const double *__restrict r0 = s.sat.data() + c * corners + row[j];
-            const double *__restrict r1 = r0 + stride;
-            const double wy = fy[j];
-            for (int i = 0; i < kCorners; ++i) {
-                const int32_t o = column[i];
-                const double top = r0[o] + fx[i] * (r0[o + 1] - r0[o]);
-                const double bottom = r1[o] + fx[i] * (r1[o + 1] - r1[o]);
-                F[c][j][i] = top + wy * (bottom - top);
-            }
+    // (weight, visible weight) pairs.
+    typedef double Pair __attribute__((vector_size(16)));
+    const Pair *sat = reinterpret_cast<const Pair *>(s.sat.data());
+    Pair F[kCorners][kCorners];
+    for (int j = 0; j < kCorners; ++j) {
+        const Pair *__restrict r0 = sat + row[j];
+        const Pair *__restrict r1 = r0 + stride;
+        const double wy = fy[j];
+        for (int i = 0; i < kCorners; ++i) {
+            const int32_t o = column[i];
+            const Pair top = r0[o] + fx[i] * (r0[o + 1] - r0[o]);
+            const Pair bottom = r1[o] + fx[i] * (r1[o + 1] - r1[o]);
+            F[j][i] = top + wy * (bottom - top);
         }
-    double count = 0;
+    }
+    // A cell with (rounding aside) no weight is empty; the samples' count
+    // is their weight over the table's mean weight.
+    const double empty = 1e-9 * s.meanWeight;
+    double weight = 0;
     for (int c1 = 0; c1 < kFineStrata; ++c1)
         for (int c0 = 0; c0 < kFineStrata; ++c0) {
             const int f = c1 * kFineStrata + c0;
-            double sum[3];
-            for (int c = 0; c < 3; ++c)
-                sum[c] = std::max(F[c][c1 + 1][c0 + 1] - F[c][c1][c0 + 1] - F[c][c1 + 1][c0] + F[c][c1][c0], 0.0);
+            const Pair sum = F[c1 + 1][c0 + 1] - F[c1][c0 + 1] - F[c1 + 1][c0] + F[c1][c0];
             // Rounding of the differences: tiny negative or wv above w.
-            const double p = sum[2] > 1e-9 ? s.profile[f] : 0.0;
-            cells->w[f] = p * sum[0];
-            cells->wv[f] = p * std::min(sum[1], sum[0]);
-            count += p > 0 ? sum[2] : 0.0;
+            const double w = std::max(sum[0], 0.0), wv = std::min(std::max(sum[1], 0.0), w);
+            const double p = w > empty ? s.profile[f] : 0.0;
+            cells->w[f] = p * w;
+            cells->wv[f] = p * wv;
+            weight += p > 0 ? w : 0.0;
         }
+    const double count = weight / s.meanWeight;
     cells->inside = uint64_t(std::llround(count));
 }
 

@@ -48,9 +48,10 @@ struct PlaneSplat {
     double D = 0;
     double origin[2] = {0, 0}, cell[2] = {1, 1};
     uint32_t n[2] = {0, 0};
-    // Inclusive prefix sums over (n[0] + 1) x (n[1] + 1) corners, three
-    // values each: weight, visible weight, count.
+    // Inclusive prefix sums over (n[0] + 1) x (n[1] + 1) corners, two
+    // values each: weight, visible weight.
     std::vector<double> sat;
+    double meanWeight = 1;  // of the samples in the table: their count is weight / meanWeight
     std::vector<double> hist;  // scratch
     double profile[kFineStrata * kFineStrata];  // fine cells' light weight, max 1
     uint64_t splatted = 0;  // candidates in the table
