@@ -735,13 +735,18 @@ inline void Pool2x2(const double *fine, int side, double *coarse) {
 inline void Refine(const double *w, const double *wv, const double *parentW, const double *parentV, int side,
                    double enough, double *W, double *Wv) {
     const int half = side / 2;
-    for (int c1 = 0; c1 < side; ++c1)
-        for (int c0 = 0; c0 < side; ++c0) {
-            const int f = c1 * side + c0, p = (c1 / 2) * half + c0 / 2;
-            const bool own = w[f] >= enough;
-            W[f] = own ? w[f] : parentW[p];
-            Wv[f] = own ? wv[f] : parentV[p];
+    double rowW[kFineStrata], rowV[kFineStrata];  // the parents of a row, one per cell
+    for (int c1 = 0; c1 < side; ++c1) {
+        const double *pw = parentW + (c1 / 2) * half, *pv = parentV + (c1 / 2) * half;
+        for (int c0 = 0; c0 < side; ++c0) rowW[c0] = pw[c0 / 2], rowV[c0] = pv[c0 / 2];
+        const double *ow = w + c1 * side, *ov = wv + c1 * side;
+        double *tw = W + c1 * side, *tv = Wv + c1 * side;
+        for (int c0 = 0; c0 < side; ++c0) {  // arithmetic, not branches: vectorized
+            const double own = double(ow[c0] >= enough);
+            tw[c0] = own * ow[c0] + (1 - own) * rowW[c0];
+            tv[c0] = own * ov[c0] + (1 - own) * rowV[c0];
         }
+    }
 }
 }  // namespace
 
@@ -788,9 +793,8 @@ bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int coun
         for (int f = 0; f < kFine * kFine; ++f) productW[f] *= W24[f], productV[f] *= V24[f];
     }
     double num = 0, den = 0;
-    for (int f = 0; f < kFine * kFine; ++f) {
+    for (int f = 0; f < kFine * kFine; ++f) {  // cells off the light weigh 0
         const double lightWeight = ctx.strata.fine[f];
-        if (!(lightWeight > 0)) continue;
         num += lightWeight * productV[f] / productW[f];
         den += lightWeight;
     }
