@@ -264,6 +264,46 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     sparse = {};
     std::atomic<uint64_t> nearPixels{0}, extra{0}, probePixels{0}, refinedPixels{0};
     const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
+    // Which receivers are in the near field, by tiles of kTile x kTile
+    // pixels: a tile's frustums share almost all of their runs of the
+    // bounds map (DepthBoundsMap::CollectGroupRuns; the same bounds as
+    // alone). Foliage at 1024x1024, 1 spp: sample 12.8 -> 7.3 s.
+    std::vector<uint8_t> inNearField(size_t(W) * H, 0);
+    if (nearField) {
+        std::vector<uint32_t> have(size_t(W) * H, 0);
+        for (const auto &row : rows)
+            for (const SampleRecord &s : row) ++have[s.pixel];
+        constexpr uint32_t kTile = 8;
+        const uint32_t tilesY = (H + kTile - 1) / kTile;
+        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &range) {
+            std::vector<DepthBoundsMap::Receiver> group;
+            std::vector<uint32_t> pixels;
+            DepthBoundsMap::GroupRuns runs;
+            for (uint32_t ty = range.begin(); ty < range.end(); ++ty)
+                for (uint32_t x0 = 0; x0 < W; x0 += kTile) {
+                    group.clear();
+                    pixels.clear();
+                    for (uint32_t y = ty * kTile; y < std::min(H, ty * kTile + kTile); ++y)
+                        for (uint32_t x = x0; x < std::min(W, x0 + kTile); ++x) {
+                            const size_t i = size_t(y) * W + x;
+                            const ReceiverPoint r = ReceiverAt(tracer, traced, i);
+                            if (!r.valid || have[i] >= opt.nearSpp) continue;
+                            group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
+                                             {PixelFrustumMargin(rc.footprint[0][i]),
+                                              PixelFrustumMargin(rc.footprint[1][i])}});
+                            pixels.push_back(uint32_t(i));
+                        }
+                    bounds.CollectGroupRuns(group.data(), group.size(), &runs);
+                    for (size_t k = 0; k < group.size(); ++k) {
+                        const DepthBoundsMap::Receiver &r = group[k];
+                        double d2lo, d2hi;
+                        if (bounds.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &d2lo, &d2hi) &&
+                            r.d1 < opt.nearFactor * d2hi)
+                            inNearField[pixels[k]] = 1;
+                    }
+                }
+        });
+    }
     if (nearField || opt.probeSpacing > 0 || !opt.refine.empty()) {
         Progress progress("sample: near-field rays", H);
         const uint32_t S = opt.probeSpacing, half = S / 2;
@@ -287,16 +327,9 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         target = std::max(target, opt.nearSpp);
                         ++refinedPixels;
                     }
-                    if (nearField && have[x] < opt.nearSpp) {
-                        const double x0[2] = {r.x1, r.x2};
-                        const double margin[2] = {PixelFrustumMargin(rc.footprint[0][i]),
-                                                  PixelFrustumMargin(rc.footprint[1][i])};
-                        double d2lo, d2hi;
-                        if (bounds.Query(x0, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)), margin, &d2lo, &d2hi) &&
-                            r.d1 < opt.nearFactor * d2hi) {
-                            target = std::max(target, opt.nearSpp);
-                            ++nearPixels;
-                        }
+                    if (inNearField[i]) {
+                        target = std::max(target, opt.nearSpp);
+                        ++nearPixels;
                     }
                     if (have[x] >= target) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
