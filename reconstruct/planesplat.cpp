@@ -24,6 +24,44 @@ bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRa
     return true;
 }
 
+namespace {
+// The table's prefix sums from its histogram (out->hist, two values per
+// cell).
+void BuildSummedAreaTable(PlaneSplat *out) {
+    const uint32_t n0 = out->n[0], n1 = out->n[1];
+    const double *hist = out->hist.data();
+    // Prefix sums, the two values of a corner side by side:
+    // sat[(i1 * (n0 + 1) + i0) * 2 + v] sums value v over the cells below i0
+    // and i1 (one 32-byte read gives a lookup's two corners of a row).
+    // Summed in double, kept in float (half the memory a lookup reads;
+    // a sum's rounding, 6e-8 of the table's total weight, is far below one
+    // sample's weight in any cell a filter uses: EvaluatePlaneSplat counts
+    // cells under a thousandth of a sample as empty).
+    const size_t stride = size_t(n0) + 1;
+    out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0f);
+    out->column.assign(stride * 2, 0.0);
+    for (uint32_t i1 = 0; i1 < n1; ++i1) {
+        double row[2] = {0, 0};
+        const double *h = hist + size_t(i1) * n0 * 2;
+        double *column = out->column.data();
+        float *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
+        for (uint32_t i0 = 0; i0 < n0; ++i0)
+            for (int v = 0; v < 2; ++v) {
+                row[v] += h[i0 * 2 + v];
+                column[(i0 + 1) * 2 + v] += row[v];
+                dst[(i0 + 1) * 2 + v] = float(column[(i0 + 1) * 2 + v]);
+            }
+    }
+}
+
+// The fine light cells' light weights, the greatest 1.
+void SetProfile(const GatherContext &ctx, PlaneSplat *out) {
+    double peak = 0;
+    for (int f = 0; f < kFineStrata * kFineStrata; ++f) peak = std::max(peak, ctx.strata.fine[f]);
+    for (int f = 0; f < kFineStrata * kFineStrata; ++f) out->profile[f] = peak > 0 ? ctx.strata.fine[f] / peak : 0;
+}
+}  // namespace
+
 bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery *const *q, size_t count,
                      double D, PlaneSplat *out) {
     const Light &L = ctx.db.Header().light;
@@ -99,32 +137,71 @@ bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const F
     }
     out->splatted = splatted;
     out->meanWeight = splatted > 0 ? total / double(splatted) : 1;
-    // Prefix sums, the two values of a corner side by side:
-    // sat[(i1 * (n0 + 1) + i0) * 2 + v] sums value v over the cells below i0
-    // and i1 (one 32-byte read gives a lookup's two corners of a row).
-    // Summed in double, kept in float (half the memory a lookup reads;
-    // a sum's rounding, 6e-8 of the table's total weight, is far below one
-    // sample's weight in any cell a filter uses: EvaluatePlaneSplat counts
-    // cells under a thousandth of a sample as empty).
-    const size_t stride = size_t(n0) + 1;
-    out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0f);
-    out->column.assign(stride * 2, 0.0);
-    for (uint32_t i1 = 0; i1 < n1; ++i1) {
-        double row[2] = {0, 0};
-        const double *h = hist + size_t(i1) * n0 * 2;
-        double *column = out->column.data();
-        float *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
-        for (uint32_t i0 = 0; i0 < n0; ++i0)
-            for (int v = 0; v < 2; ++v) {
-                row[v] += h[i0 * 2 + v];
-                column[(i0 + 1) * 2 + v] += row[v];
-                dst[(i0 + 1) * 2 + v] = float(column[(i0 + 1) * 2 + v]);
-            }
-    }
-    double peak = 0;
-    for (int f = 0; f < kFineStrata * kFineStrata; ++f) peak = std::max(peak, ctx.strata.fine[f]);
-    for (int f = 0; f < kFineStrata * kFineStrata; ++f) out->profile[f] = peak > 0 ? ctx.strata.fine[f] / peak : 0;
+    BuildSummedAreaTable(out);
+    SetProfile(ctx, out);
     return true;
+}
+
+bool MatchesPlane(const FilterQuery &q, const PlaneKey &key, double tolerance) {
+    const double tol = tolerance * q.d1;
+    return std::fabs(SplatPlaneDepth(q) - key.D) <= tol && q.d2min >= key.d2min - tol && q.d2max <= key.d2max + tol;
+}
+
+void BuildGlobalPlaneSplat(const GatherContext &ctx, const PlaneKey &key, PlaneSplat *out) {
+    const Light &L = ctx.db.Header().light;
+    const GatherContext::Record *rec = ctx.records.data();
+    const size_t N = ctx.records.size();
+    const float valid = float(key.d2max) * (1 - 1e-6f), blockLo = float(key.d2min) * (1 - 1e-6f);
+    const float visHi = float(key.d2max) * (1 + 1e-6f), Df = float(key.D);
+    auto usable = [&](const GatherContext::Record &r) { return r.d1 >= valid && !(r.d2 >= 0 && r.d2 < blockLo); };
+    // The records' extent at depth D.
+    double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY};
+    for (size_t j = 0; j < N; ++j) {
+        const GatherContext::Record &r = rec[j];
+        if (!usable(r)) continue;
+        const double m0 = double(r.y1) + double(r.v1) * Df, m1 = double(r.y2) + double(r.v2) * Df;
+        lo[0] = std::min(lo[0], m0), hi[0] = std::max(hi[0], m0);
+        lo[1] = std::min(lo[1], m1), hi[1] = std::max(hi[1], m1);
+    }
+    out->D = key.D;
+    out->splatted = 0;
+    out->meanWeight = 1;
+    const double k = std::clamp(key.D / key.d1, 0.0, 1 - 1e-6);
+    double cell[2];
+    for (int a = 0; a < 2; ++a) {
+        cell[a] = 2 * L.halfExtent[a] * (1 - k) / (kFineStrata * kSplatSubcells);
+        if (!(hi[a] >= lo[a])) lo[a] = hi[a] = 0;
+    }
+    // Coarser cells where the records spread over more than the budget.
+    auto cellsFor = [&](int a) { return std::ceil((hi[a] - lo[a]) / cell[a]) + 2; };
+    while (cellsFor(0) * cellsFor(1) > double(kGlobalSplatMaxCells)) cell[0] *= 1.5, cell[1] *= 1.5;
+    for (int a = 0; a < 2; ++a) {
+        out->n[a] = uint32_t(cellsFor(a));
+        out->cell[a] = cell[a];
+        out->origin[a] = lo[a] - 0.5 * cell[a];
+    }
+    const uint32_t n0 = out->n[0], n1 = out->n[1];
+    out->hist.assign(size_t(n0) * n1 * 2, 0.0);
+    double *hist = out->hist.data(), total = 0;
+    uint64_t splatted = 0;
+    const double inv0 = 1 / cell[0], inv1 = 1 / cell[1];
+    for (size_t j = 0; j < N; ++j) {
+        const GatherContext::Record &r = rec[j];
+        if (!usable(r)) continue;
+        const double u0 = (double(r.y1) + double(r.v1) * Df - out->origin[0]) * inv0;
+        const double u1 = (double(r.y2) + double(r.v2) * Df - out->origin[1]) * inv1;
+        if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
+        double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 2;
+        h[0] += r.w;
+        h[1] += (r.d2 < 0 || r.d2 > visHi) ? double(r.w) : 0.0;
+        total += r.w;
+        ++splatted;
+    }
+    out->splatted = splatted;
+    out->meanWeight = splatted > 0 ? total / double(splatted) : 1;
+    BuildSummedAreaTable(out);
+    out->hist = {};
+    SetProfile(ctx, out);
 }
 
 // Compiled for x86-64-v3 (AVX2 gathers: the corners' columns are scattered)

@@ -66,6 +66,27 @@ struct PlaneSplat {
 bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery *const *q, size_t count,
                      double D, PlaneSplat *out);
 
+// A plane shared by the filters of many tiles: its depth, the layer bounds
+// of its filters, and the receiver depth its table's cells are sized for.
+struct PlaneKey {
+    double D = 0, d2min = 0, d2max = 0, d1 = 1;
+};
+// The largest table over the whole database (cells); a plane needing more
+// gets coarser cells.
+constexpr uint64_t kGlobalSplatMaxCells = uint64_t(1) << 23;
+
+// The table of a plane from every record of the database valid for its
+// filters (receiver beyond d2max; blocked before d2min: left out; past
+// d2max: visible), with no tile's box: the filters of thin layers at their
+// cap restrict no direction the theory asks for (SplatEligible). Built
+// once, it serves every filter whose plane and bounds match the key
+// (MatchesPlane): the cost of a filter is then its 625 lookups, whatever
+// the rays per pixel, and no tile collects candidates for it.
+void BuildGlobalPlaneSplat(const GatherContext &ctx, const PlaneKey &key, PlaneSplat *out);
+// Whether a filter's plane depth lies within tolerance times its receiver
+// depth of the key's, and its layer inside the key's (within as much).
+bool MatchesPlane(const FilterQuery &q, const PlaneKey &key, double tolerance);
+
 // One filter's sums per cell of the fine light partition (weights scaled by
 // the cells' light profile, as EvaluateFilter's samples are), from a table
 // built for it.

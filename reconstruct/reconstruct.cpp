@@ -58,6 +58,10 @@ struct PixelContext {
     std::unique_ptr<GatherContext> gatherIndex;
     const GatherContext &gather() const { return *gatherIndex; }
     uint64_t gatherHints = 0;
+    // Plane tables over the whole database (BuildGlobalPlaneSplat) for the
+    // planes many of the hinted filters share; planeKeys[i] is planes[i]'s.
+    std::vector<PlaneKey> planeKeys;
+    std::vector<PlaneSplat> planes;
     const IrradianceQuadrature irradiance;
     std::unique_ptr<DepthBoundsMap> boundsMap;  // null: global bounds
     bool anyOccluder;
@@ -290,6 +294,69 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32
     return out;
 }
 
+// A filter's plane matches a table's within this fraction of its receiver
+// depth: the plane's error moves a light cell's image by about its light
+// coordinate times the error over d1, under a tenth of a cell.
+constexpr double kPlaneTolerance = 0.004;
+// A plane gets a table over the whole database when this many hinted
+// filters (each one of about `step` squared pixels) share it, and its
+// layer is at most this thick (a fraction of the receiver depth: a thin
+// layer, whose depth the filters' directions do not see).
+constexpr size_t kPlaneMinHints = 4;
+constexpr double kPlaneMaxThickness = 0.02;
+// The most cells all planes' tables may hold together (float pairs: 8 bytes
+// a cell).
+constexpr uint64_t kGlobalPlanesMaxCells = uint64_t(1) << 25;
+
+// The planes the hinted filters share, each with a table over the whole
+// database: runs of the hints by plane depth. A plane's layer is the union
+// of its hints' layers: a sample blocked anywhere in it was blocked by the
+// layer (a filter's own bounds are those of the few hits in its frustum; a
+// table classifying by one filter's bounds left out the layer's hits just
+// beyond them, as if blocked before it).
+void BuildGlobalPlanes(PixelContext *ctx, std::vector<PlaneKey> hints) {
+    std::sort(hints.begin(), hints.end(), [](const PlaneKey &a, const PlaneKey &b) { return a.D < b.D; });
+    std::vector<std::pair<size_t, PlaneKey>> clusters;  // (hints, key)
+    std::vector<double> depths;
+    for (size_t i = 0; i < hints.size();) {
+        const PlaneKey &seed = hints[i];
+        size_t end = i;
+        PlaneKey key = seed;
+        double sum = 0;
+        depths.clear();
+        while (end < hints.size() && hints[end].D - seed.D <= kPlaneTolerance * seed.d1) {
+            key.d2min = std::min(key.d2min, hints[end].d2min);
+            key.d2max = std::max(key.d2max, hints[end].d2max);
+            sum += hints[end].D;
+            depths.push_back(hints[end].d1);
+            ++end;
+        }
+        const size_t members = end - i;
+        i = end;
+        std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
+        key.d1 = depths[depths.size() / 2];
+        key.D = sum / double(members);
+        if (members < kPlaneMinHints || key.d2max - key.d2min > kPlaneMaxThickness * key.d1) continue;
+        clusters.push_back({members, key});
+    }
+    // The most shared planes first, within the memory budget.
+    std::stable_sort(clusters.begin(), clusters.end(), [](auto &a, auto &b) { return a.first > b.first; });
+    ctx->planes.resize(clusters.size());
+    tbb::parallel_for(size_t(0), clusters.size(),
+                      [&](size_t c) { BuildGlobalPlaneSplat(ctx->gather(), clusters[c].second, &ctx->planes[c]); });
+    uint64_t cells = 0;
+    size_t kept = 0;
+    for (size_t c = 0; c < clusters.size(); ++c) {
+        const uint64_t n = uint64_t(ctx->planes[c].n[0]) * ctx->planes[c].n[1];
+        if (cells + n > kGlobalPlanesMaxCells) continue;
+        cells += n;
+        if (kept != c) ctx->planes[kept] = std::move(ctx->planes[c]);
+        ctx->planeKeys.push_back(clusters[c].second);
+        ++kept;
+    }
+    ctx->planes.resize(kept);
+}
+
 // The gather index, sized for the filters of about 4096 pixels spread over
 // the image, each widened by its tile (GatherHint).
 void BuildGather(PixelContext *ctx) {
@@ -297,6 +364,7 @@ void BuildGather(PixelContext *ctx) {
     const uint32_t step = std::max<uint32_t>(1, uint32_t(std::sqrt(double(W) * H / 4096.0)));
     const double tile = 0.5 * (std::max<uint32_t>(1, ctx->params.tileSize) - 1);
     std::vector<GatherHint> hints;
+    std::vector<PlaneKey> planeHints;
     for (uint32_t y = step / 2; y < H; y += step)
         for (uint32_t x = step / 2; x < W; x += step) {
             const size_t i = size_t(y) * W + x;
@@ -304,14 +372,18 @@ void BuildGather(PixelContext *ctx) {
             const PixelPlan plan = PlanPixel(*ctx, x, y);
             if (plan.done || !plan.q.shape.useFilter) continue;
             for (int l = 0; l < plan.FilterCount(); ++l) {
+                const FilterQuery &f = plan.Filter(l);
                 GatherHint h;
                 h.d1 = plan.q.d1;
-                for (int k = 0; k < 2; ++k) h.halfWidth[k] = plan.Filter(l).shape.halfWidth[k] + tile * plan.footprint[k];
+                for (int k = 0; k < 2; ++k) h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
                 hints.push_back(h);
+                if (SplatEligible(f, plan.footprint, ctx->params.maxRadiusPixels, ctx->db.Header().light))
+                    planeHints.push_back({SplatPlaneDepth(f), f.d2min, f.d2max, f.d1});
             }
         }
     ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
     ctx->gatherHints = hints.size();
+    if (ctx->params.planeSplat && !ctx->params.coverageCorrection) BuildGlobalPlanes(ctx, planeHints);
 }
 
 // Whether a pixel cast rays beyond its share of the grid (builddb's
@@ -404,8 +476,9 @@ struct TileGather {
     PlaneSplat table;
     std::vector<uint32_t> tableJobs;
     std::vector<const FilterQuery *> tableQueries;
-    uint64_t read = 0, tables = 0, tableFilters = 0;
+    uint64_t read = 0, tables = 0, tableFilters = 0, globalFilters = 0;
     std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
+    std::vector<uint32_t> trialJobs;
     std::vector<uint32_t> jobs;
 
     const FilterQuery &JobQuery(uint32_t j) const { return plans[jobPlan[j]].Filter(jobFilter[j]); }
@@ -480,13 +553,9 @@ struct TileGather {
                       : 1.0;
     }
 
-    // The members evaluated from tables: a table for each set of members
-    // whose plane depths and layer bounds agree within kSplatDepthTolerance
-    // of the receiver depth (the plane's error moves a light cell's image by
-    // about its light coordinate times the error over d1: under a tenth of
-    // a cell; a sample blocked between two members' bounds would be counted
-    // wrongly for one of them).
-    static constexpr double kSplatDepthTolerance = 0.004;
+    // The members evaluated from tiles' tables: a table for each set of
+    // members whose plane depths and layer bounds agree within
+    // kPlaneTolerance of the receiver depth.
     std::vector<uint8_t> inRun;
     std::vector<uint32_t> run;
     void EvaluateTables(uint32_t *members, size_t count, Results *out) {
@@ -496,7 +565,7 @@ struct TileGather {
         for (size_t first = 0; first < count; ++first) {
             if (inRun[first]) continue;
             const FilterQuery &q0 = query[members[first]];
-            const double D0 = SplatPlaneDepth(q0), tol = kSplatDepthTolerance * q0.d1;
+            const double D0 = SplatPlaneDepth(q0), tol = kPlaneTolerance * q0.d1;
             run.clear();
             for (size_t k = first; k < count && SplatPlaneDepth(query[members[k]]) - D0 <= tol; ++k) {
                 const FilterQuery &q = query[members[k]];
@@ -533,7 +602,36 @@ struct TileGather {
         }
     }
 
+    // Evaluates the members whose plane has a table over the whole database
+    // (BuildGlobalPlanes) and moves the others to the front: returns their
+    // count.
+    size_t ServeFromPlanes(uint32_t *members, size_t count, Results *out) {
+        if (ctx.planes.empty()) return count;
+        size_t left = 0;
+        for (size_t k = 0; k < count; ++k) {
+            const uint32_t j = members[k];
+            size_t p = 0;
+            if (splat[j])
+                while (p < ctx.planeKeys.size() && !MatchesPlane(query[j], ctx.planeKeys[p], kPlaneTolerance)) ++p;
+            if (!splat[j] || p == ctx.planeKeys.size()) {
+                members[left++] = j;
+                continue;
+            }
+            FilterCells local;
+            FilterCells &cells = Layered(j) ? out->cells[j] : local;
+            EvaluatePlaneSplat(ctx.gather(), ctx.planes[p], query[j], &cells);
+            double v = 0;
+            out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.lightStrata, &v);
+            out->V[j] = v;
+            out->stats[j].inside += cells.inside;
+            ++globalFilters;
+        }
+        return left;
+    }
+
     void Gather(uint32_t *members, size_t count, Results *out) {
+        count = ServeFromPlanes(members, count, out);
+        if (count == 0) return;
         VisitRanges merged = ranges[members[0]];
         TileBounds bounds = BoundsOf(query[members[0]], keep[members[0]]);
         uint64_t largest = cost[members[0]];
@@ -615,7 +713,8 @@ struct TileGather {
                 q.shape = ComputeFilterShape(q.d1, plans[jobPlan[j]].footprint, q.d2min, q.d2max, L, wide);
                 Prepare(j, q);
             }
-            Gather(shortOf.data(), shortOf.size(), &trial);
+            trialJobs = shortOf;  // Gather reorders and compacts its members
+            Gather(trialJobs.data(), trialJobs.size(), &trial);
             size_t still = 0;
             for (uint32_t j : shortOf) {
                 const GatherStats &st = trial.stats[j];
@@ -712,7 +811,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
     const uint32_t T = std::max<uint32_t>(1, params.tileSize);
     const uint32_t tilesX = (W + T - 1) / T, tilesY = (H + T - 1) / T;
-    std::atomic<uint64_t> readAll{0}, tablesAll{0}, tableFiltersAll{0};
+    std::atomic<uint64_t> readAll{0}, tablesAll{0}, tableFiltersAll{0}, globalFiltersAll{0};
     Progress progress("reconstruct", tilesY);
     tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &tileRows) {
         uint64_t local[5] = {0};
@@ -779,6 +878,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         readAll += tile.read;
         tablesAll += tile.tables;
         tableFiltersAll += tile.tableFilters;
+        globalFiltersAll += tile.globalFilters;
     });
     if (detect.radius > 0) DetectFailures(rc, detect, ownV, filtered, &out, stats);
     if (stats) {
@@ -792,6 +892,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->read = readAll;
         stats->tables = tablesAll;
         stats->tableFilters = tableFiltersAll;
+        stats->globalFilters = globalFiltersAll;
+        stats->globalPlanes = ctx.planes.size();
         stats->grid = ctx.gather().grid;
         stats->raysPerPixel = ctx.raysPerPixel;
         stats->maxCandidates = ctx.params.maxCandidates;

@@ -754,8 +754,8 @@ TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
 // the limit: one parallel plane, whose V is a convolution for any filter
 // width. Both against the exact V, the tables must serve the filters (at
 // their cap here) and be as accurate within 10% (they hold more samples: the
-// tile's, not only the filter's box). Measured: uniform light, gather
-// 0.0163, tables 0.0147; Gaussian 0.0133 and 0.0142.
+// tile's or the whole database's, not only the filter's box). Measured:
+// uniform light, gather 0.0163, tables 0.0115; Gaussian 0.0133 and 0.0096.
 TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
         Flatland f(LightShape::Rectangle, profile);
@@ -768,9 +768,9 @@ TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
         const Result g = RunFlatland(f, 1, gather), t = RunFlatland(f, 1, tables);
         printf("parallel plane %s: gather %.4f, tables %.4f (%llu of %llu filters)\n",
                profile == LightProfile::Uniform ? "uniform" : "gaussian", g.ours.rmse, t.ours.rmse,
-               (unsigned long long)t.stats.tableFilters, (unsigned long long)t.stats.filtered);
-        EXPECT_EQ(g.stats.tableFilters, 0u);
-        EXPECT_GT(t.stats.tableFilters, t.stats.filtered / 2);
+               (unsigned long long)(t.stats.tableFilters + t.stats.globalFilters), (unsigned long long)t.stats.filtered);
+        EXPECT_EQ(g.stats.tableFilters + g.stats.globalFilters, 0u);
+        EXPECT_GT(t.stats.tableFilters + t.stats.globalFilters, t.stats.filtered / 2);
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse);
         EXPECT_LT(t.ours.rmse, 0.02);
     }
@@ -780,7 +780,7 @@ TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
 // far apart (each filter at its cap, on its own plane, V the product of the
 // layers), a receiver row's tiles across the shadows' edges. The error must
 // still fall with the rays, and stay within 10% of the gather's. Measured at
-// 1, 4, 16 spp: gather 0.0335, 0.0193, 0.0161; tables 0.0333, 0.0187, 0.0149.
+// 1, 4, 16 spp: gather 0.0335, 0.0193, 0.0161; tables 0.0337, 0.0189, 0.0154.
 TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
     AddRandomSegments(f, 30, 1.0, 1.05, 21);
@@ -792,10 +792,10 @@ TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
     for (double spp : {1.0, 4.0, 16.0}) {
         const Result g = RunFlatland(f, spp, gather), t = RunFlatland(f, spp, tables);
         printf("two layers, %g spp: gather %.4f, tables %.4f (%llu table filters)\n", spp, g.ours.rmse, t.ours.rmse,
-               (unsigned long long)t.stats.tableFilters);
-        EXPECT_GT(t.stats.tableFilters, 0u) << spp << " spp";
+               (unsigned long long)(t.stats.tableFilters + t.stats.globalFilters));
+        EXPECT_GT(t.stats.tableFilters + t.stats.globalFilters, 0u) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
-        EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.80 (the gather 0.83)
+        EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.81 (the gather 0.83)
         previous = t.ours.rmse;
     }
 }
