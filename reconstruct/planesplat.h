@@ -10,10 +10,13 @@
 // is the sample's lateral position at depth D, m = y + v D, and the ray from
 // y' reaches depth D at m' = y' (1 - D / d1) + x0 D / d1: so the samples in
 // light cell C are the samples whose m lies in C's image under that map, a
-// box. Every filter of a tile at (nearly) the same D reads its 24 x 24 light
-// cells' sums from one table of the samples' m, built once: the cost per
-// filter is 625 table lookups, whatever the rays per pixel or the filter's
-// width, where EvaluateFilter weighs every candidate for every filter.
+// box. Filters at (nearly) the same D read their 24 x 24 light cells' sums
+// from one table of the samples' m, built once: the cost per filter is 625
+// table lookups, whatever the rays per pixel or the filter's width, where
+// EvaluateFilter weighs every candidate for every filter. Two kinds: a
+// table of every record of the database for a plane many filters share
+// (BuildGlobalPlaneSplat, built at load), and a table of a tile's
+// candidates for the others (BuildPlaneSplat).
 #pragma once
 
 #include <vector>
