@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstring>
 
 namespace slf {
 
@@ -32,24 +31,21 @@ void BuildSummedAreaTable(PlaneSplat *out) {
     const double *hist = out->hist.data();
     // Prefix sums, the two values of a corner side by side:
     // sat[(i1 * (n0 + 1) + i0) * 2 + v] sums value v over the cells below i0
-    // and i1 (one 32-byte read gives a lookup's two corners of a row).
-    // Summed in double, kept in float (half the memory a lookup reads;
-    // a sum's rounding, 6e-8 of the table's total weight, is far below one
-    // sample's weight in any cell a filter uses: EvaluatePlaneSplat counts
-    // cells under a thousandth of a sample as empty).
+    // and i1 (one 32-byte read gives a lookup's two corners of a row). In
+    // double: a table over the whole database sums a million samples'
+    // weights, and float's rounding of such sums (6e-8 of them, 0.06 of a
+    // sample's weight at 1024x1024) is as large as a light cell's share.
     const size_t stride = size_t(n0) + 1;
-    out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0f);
-    out->column.assign(stride * 2, 0.0);
+    out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0);
     for (uint32_t i1 = 0; i1 < n1; ++i1) {
         double row[2] = {0, 0};
         const double *h = hist + size_t(i1) * n0 * 2;
-        double *column = out->column.data();
-        float *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
+        const double *above = out->sat.data() + size_t(i1) * stride * 2;
+        double *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
         for (uint32_t i0 = 0; i0 < n0; ++i0)
             for (int v = 0; v < 2; ++v) {
                 row[v] += h[i0 * 2 + v];
-                column[(i0 + 1) * 2 + v] += row[v];
-                dst[(i0 + 1) * 2 + v] = float(column[(i0 + 1) * 2 + v]);
+                dst[(i0 + 1) * 2 + v] = above[(i0 + 1) * 2 + v] + row[v];
             }
     }
 }
@@ -232,36 +228,31 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
             else row[i] = size_t(iu) * stride, fy[i] = u - iu;
         }
     }
-    // (weight, visible weight) pairs, the four of a lookup's row in one
-    // 16-byte read.
-    typedef float Pair __attribute__((vector_size(8)));
-    typedef float Quad __attribute__((vector_size(16)));
-    const float *sat = s.sat.data();
+    // (weight, visible weight) pairs.
+    typedef double Pair __attribute__((vector_size(16)));
+    const Pair *sat = reinterpret_cast<const Pair *>(s.sat.data());
     Pair F[kCorners][kCorners];
     for (int j = 0; j < kCorners; ++j) {
-        const float *__restrict r0 = sat + row[j] * 2;
-        const float *__restrict r1 = r0 + stride * 2;
-        const float wy = float(fy[j]);
+        const Pair *__restrict r0 = sat + row[j];
+        const Pair *__restrict r1 = r0 + stride;
+        const double wy = fy[j];
         for (int i = 0; i < kCorners; ++i) {
-            const int32_t o = column[i] * 2;
-            Quad a, b;
-            std::memcpy(&a, r0 + o, sizeof a);
-            std::memcpy(&b, r1 + o, sizeof b);
-            const Quad ab = a + wy * (b - a);  // (w0, v0, w1, v1) at the row between
-            const float x = float(fx[i]);
-            F[j][i] = Pair{ab[0] + x * (ab[2] - ab[0]), ab[1] + x * (ab[3] - ab[1])};
+            const int32_t o = column[i];
+            const Pair top = r0[o] + fx[i] * (r0[o + 1] - r0[o]);
+            const Pair bottom = r1[o] + fx[i] * (r1[o + 1] - r1[o]);
+            F[j][i] = top + wy * (bottom - top);
         }
     }
-    // A cell under a thousandth of a sample is empty (the table's float
-    // rounding); the samples' count is their weight over the mean weight.
-    const double empty = 1e-3 * s.meanWeight;
+    // A cell with (rounding aside) no weight is empty; the samples' count
+    // is their weight over the table's mean weight.
+    const double empty = 1e-9 * s.meanWeight;
     double weight = 0;
     for (int c1 = 0; c1 < kFineStrata; ++c1)
         for (int c0 = 0; c0 < kFineStrata; ++c0) {
             const int f = c1 * kFineStrata + c0;
-            const Pair sum = (F[c1 + 1][c0 + 1] - F[c1][c0 + 1]) - (F[c1 + 1][c0] - F[c1][c0]);
+            const Pair sum = F[c1 + 1][c0 + 1] - F[c1][c0 + 1] - F[c1 + 1][c0] + F[c1][c0];
             // Rounding of the differences: tiny negative or wv above w.
-            const double w = std::max(double(sum[0]), 0.0), wv = std::min(std::max(double(sum[1]), 0.0), w);
+            const double w = std::max(sum[0], 0.0), wv = std::min(std::max(sum[1], 0.0), w);
             const double p = w > empty ? s.profile[f] : 0.0;
             cells->w[f] = p * w;
             cells->wv[f] = p * wv;

@@ -53,8 +53,7 @@ struct PlaneSplat {
     uint32_t n[2] = {0, 0};
     // Inclusive prefix sums over (n[0] + 1) x (n[1] + 1) corners, two
     // values each: weight, visible weight.
-    std::vector<float> sat;
-    std::vector<double> column;  // scratch: a column's running sums
+    std::vector<double> sat;
     double meanWeight = 1;  // of the samples in the table: their count is weight / meanWeight
     std::vector<double> hist;  // scratch
     double profile[kFineStrata * kFineStrata];  // fine cells' light weight, max 1
