@@ -228,11 +228,8 @@ int main(int argc, char **argv) {
                     "max candidates %llu\n",
                     st.raysPerPixel, bandlimitText.c_str(), maxRadiusText.c_str(), (unsigned long long)st.minSamples,
                     (unsigned long long)st.maxCandidates);
-            if (st.tables > 0 || st.globalPlanes > 0)
-                fprintf(stderr,
-                        "reconstruct: plane tables: %llu filters from %llu whole-database planes, %llu from %llu "
-                        "tiles' tables\n",
-                        (unsigned long long)st.globalFilters, (unsigned long long)st.globalPlanes,
+            if (st.tables > 0)
+                fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
                         (unsigned long long)st.tableFilters, (unsigned long long)st.tables);
             fprintf(stderr,
                     "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "

@@ -1,6 +1,6 @@
-// The estimator of a tile's thin-layer filters from one summed-area table
-// (issue 10: "sums over boxes in the filter's sheared frame, where the shear
-// is constant over a tile").
+// The estimator of thin-layer filters from summed-area tables
+// (issue 10: "sums over boxes in the filter's sheared frame"; one table per
+// plane depth many filters share).
 //
 // A filter whose box is at its cap (or covers the whole light) restricts
 // nothing but which of its candidates lie in which cell of the light: a
@@ -13,10 +13,9 @@
 // box. Filters at (nearly) the same D read their 24 x 24 light cells' sums
 // from one table of the samples' m, built once: the cost per filter is 625
 // table lookups, whatever the rays per pixel or the filter's width, where
-// EvaluateFilter weighs every candidate for every filter. Two kinds: a
-// table of every record of the database for a plane many filters share
-// (BuildGlobalPlaneSplat, built at load), and a table of a tile's
-// candidates for the others (BuildPlaneSplat).
+// EvaluateFilter weighs every candidate for every filter. A table holds
+// every record of the database for a plane many filters share, built at
+// load (BuildGlobalPlaneSplat).
 #pragma once
 
 #include <vector>
@@ -29,8 +28,6 @@ namespace slf {
 // spread over its table cell (bilinear lookups), so its light coordinate is
 // blurred by at most half a fine cell at 2.
 constexpr int kSplatSubcells = 2;
-// The largest table a tile may build (cells); beyond it, EvaluateFilter.
-constexpr uint64_t kSplatMaxCells = uint64_t(1) << 20;
 
 // The plane depth of a filter: where its shear's rays meet.
 double SplatPlaneDepth(const FilterQuery &q);
@@ -38,15 +35,15 @@ double SplatPlaneDepth(const FilterQuery &q);
 // Whether a filter may be evaluated from a table: sheared on both axes, its
 // box at the cap (maxRadius footprints), and its layer thin: the theory's
 // own width (eq. 9) holds every direction on the light (2 a / s), so a
-// table, which keeps the samples' directions only within its tile's box,
-// drops nothing the theory asks for. A box narrowed by the wedge, or by the
+// table, which keeps every direction through its plane, drops nothing the
+// theory asks for. A box narrowed by the wedge, or by the
 // light's image (a receiver close to its occluders), holds few candidates:
 // those filters weigh them (EvaluateFilter). Measured on a flatland of 40
 // segments in a thick band (tests: ErrorFallsWithRaysAtDefaults): tables
 // for every filter at its cap were 1-14% worse than the gather.
 bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRadiusPixels, const Light &light);
 
-// The summed-area table of one plane depth, for a set of filters.
+// The summed-area table of one plane depth.
 struct PlaneSplat {
     double D = 0;
     double origin[2] = {0, 0}, cell[2] = {1, 1};
@@ -57,16 +54,8 @@ struct PlaneSplat {
     double meanWeight = 1;  // of the samples in the table: their count is weight / meanWeight
     std::vector<double> hist;  // scratch
     double profile[kFineStrata * kFineStrata];  // fine cells' light weight, max 1
-    uint64_t splatted = 0;  // candidates in the table
+    uint64_t splatted = 0;  // records in the table
 };
-
-// Builds the table at depth D for the filters q[0..count) from the tile's
-// candidates: the samples valid for all of them (receiver beyond the
-// largest d2max; blocked before the smallest d2min: left out; past the
-// largest d2max: visible) inside the filters' merged box. False if the
-// table would exceed kSplatMaxCells.
-bool BuildPlaneSplat(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery *const *q, size_t count,
-                     double D, PlaneSplat *out);
 
 // A plane shared by the filters of many tiles: its depth, the layer bounds
 // of its filters, and the receiver depth its table's cells are sized for.

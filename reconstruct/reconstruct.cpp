@@ -457,7 +457,8 @@ struct TileGather {
     std::vector<VisitRanges> ranges;
     std::vector<uint64_t> cost;
     std::vector<double> keep;
-    std::vector<uint8_t> splat;  // evaluated from a plane's table (SplatEligible)
+    // The plane table (PixelContext::planes) a job reads, or -1: it gathers.
+    std::vector<int32_t> plane;
     // Per job: the gather's result (final), and a trial's.
     struct Results {
         std::vector<double> V;
@@ -473,10 +474,7 @@ struct TileGather {
     };
     Results result, trial;
     CandidateBuffer buffer;
-    PlaneSplat table;
-    std::vector<uint32_t> tableJobs;
-    std::vector<const FilterQuery *> tableQueries;
-    uint64_t read = 0, tables = 0, tableFilters = 0, globalFilters = 0;
+    uint64_t read = 0, tableFilters = 0;
     std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
     std::vector<uint32_t> trialJobs;
     std::vector<uint32_t> jobs;
@@ -501,7 +499,7 @@ struct TileGather {
         ranges.resize(count);
         cost.assign(count, 0);
         keep.assign(count, 1.0);
-        splat.assign(count, 0);
+        plane.assign(count, -1);
         result.Reset(count);
         if (count == 0) return;
         jobs.resize(count);
@@ -543,88 +541,37 @@ struct TileGather {
 
     void Prepare(uint32_t j, const FilterQuery &q) {
         query[j] = q;
+        plane[j] = -1;
+        if (ctx.params.planeSplat && !ctx.params.coverageCorrection &&
+            SplatEligible(q, plans[jobPlan[j]].footprint, ctx.params.maxRadiusPixels, ctx.db.Header().light))
+            for (size_t p = 0; p < ctx.planeKeys.size() && plane[j] < 0; ++p)
+                if (MatchesPlane(q, ctx.planeKeys[p], kPlaneTolerance)) plane[j] = int32_t(p);
+        if (plane[j] >= 0) return;  // no candidates to collect
         ranges[j] = ComputeVisitRanges(ctx.gather(), q);
         cost[j] = VisitCellCount(ranges[j], ctx.gather().grid);
-        splat[j] = ctx.params.planeSplat && !ctx.params.coverageCorrection &&
-                   SplatEligible(q, plans[jobPlan[j]].footprint, ctx.params.maxRadiusPixels, ctx.db.Header().light);
-        // A table reads each candidate once for all its filters: all of them.
-        keep[j] = ctx.params.maxCandidates > 0 && !splat[j]
+        keep[j] = ctx.params.maxCandidates > 0
                       ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[j]), ctx.params.maxCandidates)
                       : 1.0;
     }
 
-    // The members evaluated from tiles' tables: a table for each set of
-    // members whose plane depths and layer bounds agree within
-    // kPlaneTolerance of the receiver depth.
-    std::vector<uint8_t> inRun;
-    std::vector<uint32_t> run;
-    void EvaluateTables(uint32_t *members, size_t count, Results *out) {
-        std::sort(members, members + count,
-                  [&](uint32_t a, uint32_t b) { return SplatPlaneDepth(query[a]) < SplatPlaneDepth(query[b]); });
-        inRun.assign(count, 0);
-        for (size_t first = 0; first < count; ++first) {
-            if (inRun[first]) continue;
-            const FilterQuery &q0 = query[members[first]];
-            const double D0 = SplatPlaneDepth(q0), tol = kPlaneTolerance * q0.d1;
-            run.clear();
-            for (size_t k = first; k < count && SplatPlaneDepth(query[members[k]]) - D0 <= tol; ++k) {
-                const FilterQuery &q = query[members[k]];
-                if (inRun[k] || std::fabs(q.d2min - q0.d2min) > tol || std::fabs(q.d2max - q0.d2max) > tol) continue;
-                inRun[k] = 1;
-                run.push_back(members[k]);
-            }
-            tableQueries.clear();
-            double sum = 0;
-            for (uint32_t j : run) {
-                tableQueries.push_back(&query[j]);
-                sum += SplatPlaneDepth(query[j]);
-            }
-            const bool built = BuildPlaneSplat(ctx.gather(), buffer, tableQueries.data(), tableQueries.size(),
-                                               sum / double(run.size()), &table);
-            tables += built;
-            tableFilters += built ? run.size() : 0;
-            for (uint32_t j : run) {
-                double v = 0;
-                if (!built) {
-                    out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params, &v,
-                                                  &out->stats[j], Layered(j) ? &out->cells[j] : nullptr);
-                    out->V[j] = v;
-                    continue;
-                }
-                FilterCells local;
-                FilterCells &cells = Layered(j) ? out->cells[j] : local;
-                EvaluatePlaneSplat(ctx.gather(), table, query[j], &cells);
-                out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.lightStrata, &v);
-                out->V[j] = v;
-                out->stats[j].inside += cells.inside;
-                out->stats[j].visited += table.splatted / run.size();
-            }
-        }
-    }
-
-    // Evaluates the members whose plane has a table over the whole database
-    // (BuildGlobalPlanes) and moves the others to the front: returns their
-    // count.
+    // Evaluates the members that read a plane table and moves the others to
+    // the front: returns their count.
     size_t ServeFromPlanes(uint32_t *members, size_t count, Results *out) {
-        if (ctx.planes.empty()) return count;
         size_t left = 0;
         for (size_t k = 0; k < count; ++k) {
             const uint32_t j = members[k];
-            size_t p = 0;
-            if (splat[j])
-                while (p < ctx.planeKeys.size() && !MatchesPlane(query[j], ctx.planeKeys[p], kPlaneTolerance)) ++p;
-            if (!splat[j] || p == ctx.planeKeys.size()) {
+            if (plane[j] < 0) {
                 members[left++] = j;
                 continue;
             }
             FilterCells local;
             FilterCells &cells = Layered(j) ? out->cells[j] : local;
-            EvaluatePlaneSplat(ctx.gather(), ctx.planes[p], query[j], &cells);
+            EvaluatePlaneSplat(ctx.gather(), ctx.planes[size_t(plane[j])], query[j], &cells);
             double v = 0;
             out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.lightStrata, &v);
             out->V[j] = v;
             out->stats[j].inside += cells.inside;
-            ++globalFilters;
+            ++tableFilters;
         }
         return left;
     }
@@ -680,19 +627,13 @@ struct TileGather {
         }
         CollectCandidates(ctx.gather(), merged, &bounds, &buffer);
         read += buffer.read;
-        tableJobs.clear();
         for (size_t k = 0; k < count; ++k) {
             const uint32_t j = members[k];
-            if (splat[j]) {
-                tableJobs.push_back(j);
-                continue;
-            }
             double v = 0;
             out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params, &v, &out->stats[j],
                                           Layered(j) ? &out->cells[j] : nullptr);
             out->V[j] = v;
         }
-        if (!tableJobs.empty()) EvaluateTables(tableJobs.data(), tableJobs.size(), out);
     }
 
 
@@ -811,7 +752,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
     const uint32_t T = std::max<uint32_t>(1, params.tileSize);
     const uint32_t tilesX = (W + T - 1) / T, tilesY = (H + T - 1) / T;
-    std::atomic<uint64_t> readAll{0}, tablesAll{0}, tableFiltersAll{0}, globalFiltersAll{0};
+    std::atomic<uint64_t> readAll{0}, tableFiltersAll{0};
     Progress progress("reconstruct", tilesY);
     tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &tileRows) {
         uint64_t local[5] = {0};
@@ -876,9 +817,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         visitedAll += gs.visited;
         insideAll += gs.inside;
         readAll += tile.read;
-        tablesAll += tile.tables;
         tableFiltersAll += tile.tableFilters;
-        globalFiltersAll += tile.globalFilters;
     });
     if (detect.radius > 0) DetectFailures(rc, detect, ownV, filtered, &out, stats);
     if (stats) {
@@ -890,10 +829,8 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->visited = visitedAll;
         stats->inside = insideAll;
         stats->read = readAll;
-        stats->tables = tablesAll;
         stats->tableFilters = tableFiltersAll;
-        stats->globalFilters = globalFiltersAll;
-        stats->globalPlanes = ctx.planes.size();
+        stats->tables = ctx.planes.size();
         stats->grid = ctx.gather().grid;
         stats->raysPerPixel = ctx.raysPerPixel;
         stats->maxCandidates = ctx.params.maxCandidates;

@@ -30,8 +30,6 @@ struct ReconstructStats {
     uint64_t visited = 0, inside = 0, read = 0;
     // Filters evaluated from plane tables (planesplat.h), and the tables.
     uint64_t tableFilters = 0, tables = 0;
-    // Filters evaluated from the tables over the whole database, and those.
-    uint64_t globalFilters = 0, globalPlanes = 0;
     double raysPerPixel = 0;     // rays per receiver in the grid
     uint64_t maxCandidates = 0;  // the cap used (FilterParams::maxCandidates resolved)
     double bandlimit = 0;        // the light bandlimit used (FilterParams::bandlimit resolved)

@@ -192,6 +192,16 @@ struct Result {
     ReconstructStats stats;
 };
 
+// The parallel-plane case (Soler-Sillion): bars 0.12 wide every 0.3 at depth
+// 2, a rectangle light; V is the pattern convolved with the scaled light.
+Flatland ParallelPlane(LightProfile profile) {
+    Flatland f(LightShape::Rectangle, profile);
+    f.period = 0.3;
+    f.barWidth = 0.12;
+    f.periodicDepth = 2.0;
+    return f;
+}
+
 Result RunFlatland(const Flatland &f, double spp, const FilterParams &params) {
     auto db = MakeDatabase(f.Sparse(spp, 7));
     Receivers rc = f.MakeReceivers();
@@ -494,10 +504,7 @@ TEST(FilterFlatland, ShearSignMatters) {
 // pattern with an exact reference.
 TEST(FilterFlatland, ParallelPlaneMatchesConvolution) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
-        Flatland f(LightShape::Rectangle, profile);
-        f.period = 0.3;
-        f.barWidth = 0.12;
-        f.periodicDepth = 2.0;
+        Flatland f = ParallelPlane(profile);
         FilterParams params;
         // The math, not the defaults: the widest filter is exact here, and
         // the automatic cap (22.6 pixels at 1 spp) leaves this 8-row
@@ -515,10 +522,7 @@ TEST(FilterFlatland, ParallelPlaneMatchesConvolution) {
 // The analytic uniform-light convolution of a bar pattern, against the
 // dense quadrature used as the reference above.
 TEST(FilterFlatland, QuadratureReferenceIsExact) {
-    Flatland f(LightShape::Rectangle, LightProfile::Uniform);
-    f.period = 0.3;
-    f.barWidth = 0.12;
-    f.periodicDepth = 2.0;
+    Flatland f = ParallelPlane(LightProfile::Uniform);
     const double t = f.periodicDepth / f.d1, a = f.light.halfExtent[0];
     auto blockedUpTo = [&](double u) {  // measure of bars in (-inf, u], relative to 0
         const double k = std::floor(u / f.period), m = u - k * f.period;
@@ -754,23 +758,20 @@ TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
 // the limit: one parallel plane, whose V is a convolution for any filter
 // width. Both against the exact V, the tables must serve the filters (at
 // their cap here) and be as accurate within 10% (they hold more samples: the
-// tile's or the whole database's, not only the filter's box). Measured:
+// whole database's, not only the filter's box). Measured:
 // uniform light, gather 0.0163, tables 0.0115; Gaussian 0.0133 and 0.0096.
 TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian}) {
-        Flatland f(LightShape::Rectangle, profile);
-        f.period = 0.3;
-        f.barWidth = 0.12;
-        f.periodicDepth = 2.0;
+        Flatland f = ParallelPlane(profile);
         f.height = 24;
         FilterParams gather, tables;
         gather.planeSplat = false;
         const Result g = RunFlatland(f, 1, gather), t = RunFlatland(f, 1, tables);
         printf("parallel plane %s: gather %.4f, tables %.4f (%llu of %llu filters)\n",
                profile == LightProfile::Uniform ? "uniform" : "gaussian", g.ours.rmse, t.ours.rmse,
-               (unsigned long long)(t.stats.tableFilters + t.stats.globalFilters), (unsigned long long)t.stats.filtered);
-        EXPECT_EQ(g.stats.tableFilters + g.stats.globalFilters, 0u);
-        EXPECT_GT(t.stats.tableFilters + t.stats.globalFilters, t.stats.filtered / 2);
+               (unsigned long long)(t.stats.tableFilters), (unsigned long long)t.stats.filtered);
+        EXPECT_EQ(g.stats.tableFilters, 0u);
+        EXPECT_GT(t.stats.tableFilters, t.stats.filtered / 2);
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse);
         EXPECT_LT(t.ours.rmse, 0.02);
     }
@@ -792,8 +793,8 @@ TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
     for (double spp : {1.0, 4.0, 16.0}) {
         const Result g = RunFlatland(f, spp, gather), t = RunFlatland(f, spp, tables);
         printf("two layers, %g spp: gather %.4f, tables %.4f (%llu table filters)\n", spp, g.ours.rmse, t.ours.rmse,
-               (unsigned long long)(t.stats.tableFilters + t.stats.globalFilters));
-        EXPECT_GT(t.stats.tableFilters + t.stats.globalFilters, 0u) << spp << " spp";
+               (unsigned long long)(t.stats.tableFilters));
+        EXPECT_GT(t.stats.tableFilters, 0u) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.81 (the gather 0.83)
         previous = t.ours.rmse;

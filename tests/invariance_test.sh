@@ -30,13 +30,11 @@ done
 err8=$(metric "$tmp/ref.exr" "$tmp/tile8.exr" 2)
 for tile in 4 16; do
     # Within noise: the images differ far less than either differs from the
-    # reference. A tile's own plane table (reconstruct --estimator table,
-    # where no table over the whole database serves a filter) holds the
-    # samples of its tile's box, so the tile size moves them a little: at
-    # 128x128, tiles' tables alone put tile 4 and 16 at RMS 0.0012 and
-    # 0.0009 of tile 8, 5% and 4% of the error 0.024; with the tables over
-    # the whole database (2026-12-17) grids measure 0 apart.
+    # reference (measured at 128x128 before the plane tables: tile 16
+    # identical to tile 8, tile 4 an RMS 0.0004 apart, as the gather index is
+    # sized for the tile and the cap's subset follows the records its cells
+    # hold; with the tables over the whole database, 2026-12-17: 0 and 0).
     check_below "tile $tile against tile 8: RMS difference in V" "$(metric "$tmp/tile8.exr" "$tmp/tile$tile.exr" 2)" \
-        "$(awk -v e="$err8" 'BEGIN { print 0.1 * e }')"
+        "$(awk -v e="$err8" 'BEGIN { print 0.05 * e }')"
 done
 exit $fail
