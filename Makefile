@@ -25,7 +25,9 @@ BIN   ?= bin
 FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp formats/depthbounds.cpp
 SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
 BUILDDB_SRC := builddb/build.cpp
-RECON_SRC   := reconstruct/filter.cpp reconstruct/planesplat.cpp reconstruct/reconstruct.cpp
+RECON_SRC   := reconstruct/filtershape.cpp reconstruct/gatherindex.cpp reconstruct/estimator.cpp \
+               reconstruct/planesplat.cpp reconstruct/pixelplan.cpp reconstruct/tilegather.cpp \
+               reconstruct/nearfield.cpp reconstruct/detect.cpp reconstruct/reconstruct.cpp
 TOOLS_SRC   := tools/imagetools.cpp
 TEST_SRC    := $(wildcard tests/*_test.cpp)
 
@@ -49,9 +51,9 @@ $(BUILD)/%.o: %.cpp
 	@mkdir -p $(dir $@)
 	$(CXX) $(CXXFLAGS) -c $< -o $@
 
-# The filter's inner loop vectorizes only where float compares may not trap
+# The estimator's kernels (estimator.cpp, planesplat.cpp) vectorize only where float compares may not trap
 # (nothing here reads floating-point exception flags).
-$(BUILD)/reconstruct/filter.o $(BUILD)/reconstruct/planesplat.o: CXXFLAGS += -O3 -fno-trapping-math
+$(BUILD)/reconstruct/estimator.o $(BUILD)/reconstruct/planesplat.o: CXXFLAGS += -O3 -fno-trapping-math
 
 # Tests reach into every stage's modules.
 $(BUILD)/tests/%.o: tests/%.cpp

@@ -13,7 +13,23 @@
 
 using namespace slf;
 
-int main(int argc, char **argv) {
+namespace {
+
+// The command line.
+struct Options {
+    std::string dbPath, rcPath, outPath;
+    ReconstructParams params;
+    DetectParams detect;
+    int64_t threads = 0;
+    bool quiet = false;
+    // As given (auto or a value), for slf.method.
+    std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "32";
+    std::string bounds = "local", estimator = "table";
+};
+
+// Parses and checks the command line into *o: -1 to run, else the exit
+// status (help, or a usage error).
+int ParseOptions(int argc, char **argv, Options *o) {
     CLI::App app{"usage: reconstruct DB.raydb|- --receivers R.exr -o V.exr|- [options]\n\n"
         
         "reconstruct: stage 3 of the shadow light field pipeline (Egan et al. 2011).\n"
@@ -25,25 +41,25 @@ int main(int argc, char **argv) {
         "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
         "the failure detection, bandlimit widening, depth layers) as OpenEXR.",
         "reconstruct"};
-    std::string dbPath, rcPath, outPath;
-    FilterParams params;
-    DetectParams detect;
-    int64_t threads = 0;
-    bool quiet = false, coverage = false;
+    std::string &dbPath = o->dbPath, &rcPath = o->rcPath, &outPath = o->outPath;
+    ReconstructParams &params = o->params;
+    DetectParams &detect = o->detect;
+    int64_t &threads = o->threads;
+    bool &quiet = o->quiet;
     app.add_option("database", dbPath, "Ray database from builddb, '-' for stdin")->required();
     app.add_option("--receivers", rcPath, "Receivers G-buffer from sample (OpenEXR)")->required();
     app.add_option("-o,--output", outPath, "Output OpenEXR, '-' for stdout")->required();
-    std::string bandlimit = "auto", maxCandidates = "auto";
+    std::string &bandlimit = o->bandlimit, &maxCandidates = o->maxCandidates;
     app.add_option("--bandlimit", bandlimit,
                    "Light bandlimit, wavelengths per light diameter (higher: sharper, noisier), or\n"
                    "auto: 1.9 n^(1/3) within [1, 64] for n rays per pixel in the database, so that\n"
                    "more rays give a sharper image (reconstruct prints its choice)")
         ->capture_default_str();
-    app.add_option("--blend", params.blend,
+    app.add_option("--blend", params.shape.blend,
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
                    "d1 = blend * d2max (1 = no blend)")
         ->capture_default_str();
-    std::string maxRadius = "auto";
+    std::string &maxRadius = o->maxRadius;
     app.add_option("--max-radius", maxRadius,
                    "Cap on the filter half-width, in pixels (the width of a thin layer's filter),\n"
                    "or auto: 22.6 n^(-1/4) within [2, 48] for n rays per pixel in the database\n"
@@ -55,31 +71,22 @@ int main(int argc, char **argv) {
                    "with the filter's area, i.e. with the square of the resolution), or auto: 4096\n"
                    "times the cube root of the rays per pixel")
         ->capture_default_str();
-    std::string minSamples = "32";
+    std::string &minSamples = o->minSamples;
     app.add_option("--min-samples", minSamples,
                    "Fewest samples a filter may hold: a filter with fewer is recomputed at 1/2, 1/4,\n"
                    "1/8 of the bandlimit until it has them (diag.widened: the factor; 0 = never), or\n"
                    "auto: 32 sqrt(n), at least 32, for n rays per pixel in the database")
         ->capture_default_str();
-    app.add_option("--tile", params.tileSize, "Pixels per side of the tiles that gather their samples together")
+    app.add_option("--tile", params.gather.tileSize, "Pixels per side of the tiles that gather their samples together")
         ->capture_default_str()
         ->check(CLI::Range(1, 64));
-    app.add_flag("--coverage-correction", coverage,
-                 "Reweight samples by the inverse light coverage of their sheared light\n"
-                 "coordinate (slower; little effect with --light-strata > 1)");
-    std::string bounds = "local";
+    std::string &bounds = o->bounds;
     app.add_option("--bounds", bounds,
                    "Occluder depth bounds per receiver from the hits in its light frustum\n"
                    "(local) or the database's global [d2min, d2max] (global)")
         ->check(CLI::IsMember({"local", "global"}))
         ->capture_default_str();
-    app.add_flag("--frustum-from-support", params.frustumFromSupport,
-                 "With local bounds: widen each receiver's frustum from its pixel to the\n"
-                 "filter's support and recompute the bounds (conservative, narrower filters)");
-    // Experiments of docs/DEPTHBOUNDS.md, hidden from --help.
-    app.add_option("--frustum-margin", params.frustumMargin, "")->group("");
-    app.add_flag("--bounds-smooth", params.smoothBounds, "")->group("");
-    app.add_option("--depth-layers", params.depthLayers,
+    app.add_option("--depth-layers", params.layers.maxLayers,
                    "Split a receiver's occluders into up to N depth layers where their depths have\n"
                    "gaps (at least --layer-gap of the wedge's inverse-slope range): one sheared\n"
                    "filter per layer, each with its own narrow wedge, and V the product of the\n"
@@ -87,23 +94,23 @@ int main(int argc, char **argv) {
                    "whole wedge, as the paper")
         ->capture_default_str()
         ->check(CLI::Range(1, 4));
-    app.add_option("--layer-gap", params.layerGap,
+    app.add_option("--layer-gap", params.layers.minGap,
                    "Smallest gap between depth layers, as a fraction of the wedge's range of\n"
                    "inverse slopes d2 / (d1 - d2)")
         ->capture_default_str()
         ->check(CLI::Range(0.0, 1.0));
-    app.add_option("--layer-cell-samples", params.layerCellSamples,
+    app.add_option("--layer-cell-samples", params.layers.cellSamples,
                    "With depth layers: per cell of a 24 x 24 partition of the light, each layer's\n"
                    "transmittance comes from the finest of the nested 24, 12, 6, 3 and 1 cells per side\n"
                    "around it that holds this many of its samples (finer: less of the bias of\n"
                    "multiplying means; coarser: less noise)")
         ->capture_default_str()
         ->check(CLI::Range(0.5, 1e6));
-    app.add_option("--light-strata", params.lightStrata,
+    app.add_option("--light-strata", params.estimator.lightStrata,
                    "Post-stratify each filter's samples over the light in up to N x N\n"
                    "cells (1..4; 1 = plain weighted mean)")
         ->capture_default_str();
-    std::string estimator = "table";
+    std::string &estimator = o->estimator;
     app.add_option("--estimator", estimator,
                    "How filters at their width cap on a thin layer are evaluated: table (a\n"
                    "summed-area table of the samples' positions on the filter's plane, shared by\n"
@@ -125,15 +132,13 @@ int main(int argc, char **argv) {
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
     if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
-    params.coverageCorrection = coverage;
-    params.planeSplat = estimator == "table";
+    params.estimator.planeTables = estimator == "table";
     params.localBounds = bounds == "local";
-    if (!(params.frustumMargin >= 0 && params.frustumMargin <= 64)) return usage("--frustum-margin must be within [0, 64]");
-    if (params.lightStrata < 1 || params.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
+    if (params.estimator.lightStrata < 1 || params.estimator.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
     if (bandlimit != "auto") {
         char *end = nullptr;
-        params.bandlimit = std::strtod(bandlimit.c_str(), &end);
-        if (end == bandlimit.c_str() || *end || !(params.bandlimit >= 1e-3 && params.bandlimit <= 1e4))
+        params.shape.bandlimit = std::strtod(bandlimit.c_str(), &end);
+        if (end == bandlimit.c_str() || *end || !(params.shape.bandlimit >= 1e-3 && params.shape.bandlimit <= 1e4))
             return usage("--bandlimit must be auto or a number within [0.001, 10000]");
     }
     // auto, or an integer within [0, 2^40].
@@ -145,15 +150,15 @@ int main(int argc, char **argv) {
         *value = m;
         return true;
     };
-    if (!autoCount(maxCandidates, &params.maxCandidates))
+    if (!autoCount(maxCandidates, &params.gather.maxCandidates))
         return usage("--max-candidates must be auto or an integer within [0, 2^40]");
-    if (!autoCount(minSamples, &params.minSamples))
+    if (!autoCount(minSamples, &params.gather.minSamples))
         return usage("--min-samples must be auto or an integer within [0, 2^40]");
-    if (!(params.blend >= 1 && params.blend <= 100)) return usage("--blend must be within [1, 100]");
+    if (!(params.shape.blend >= 1 && params.shape.blend <= 100)) return usage("--blend must be within [1, 100]");
     if (maxRadius != "auto") {
         char *end = nullptr;
-        params.maxRadiusPixels = std::strtod(maxRadius.c_str(), &end);
-        if (end == maxRadius.c_str() || *end || !(params.maxRadiusPixels >= 0.5 && params.maxRadiusPixels <= 4096))
+        params.shape.maxRadiusPixels = std::strtod(maxRadius.c_str(), &end);
+        if (end == maxRadius.c_str() || *end || !(params.shape.maxRadiusPixels >= 0.5 && params.shape.maxRadiusPixels <= 4096))
             return usage("--max-radius must be auto or a number within [0.5, 4096]");
     }
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
@@ -161,88 +166,106 @@ int main(int argc, char **argv) {
     if (!(detect.threshold >= 0 && detect.threshold <= 1)) return usage("--detect-threshold must be within [0, 1]");
     if (rcPath == "-") return usage("--receivers must be a file");
     if (outPath != "-" && (outPath == dbPath || outPath == rcPath)) return usage("output would overwrite an input");
+    return -1;
+}
+
+// slf.method: every parameter that changes the image, the automatic ones
+// as resolved.
+std::string MethodDescription(const Options &o, const ReconstructStats &st) {
+    const ReconstructParams &used = st.params;
+    const auto flag = [](const std::string &given) { return given == "auto" ? " (auto)" : ""; };
+    return StringPrintf(
+        "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
+        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g cell samples %g, "
+        "detect radius %u threshold %g min rays %u z %g",
+        o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
+        flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
+        flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
+        used.layers.maxLayers, used.layers.minGap, used.layers.cellSamples, o.detect.radius, o.detect.threshold,
+        o.detect.minRays, o.detect.zScore);
+}
+
+void WriteOutput(const Options &o, const RayDatabase &db, const Receivers &rc, const ReconstructStats &st,
+                 ReconstructOutput &&r) {
+    FloatImage img;
+    img.width = rc.width;
+    img.height = rc.height;
+    img.stringAttributes["slf.method"] = MethodDescription(o, st);
+    img.channels["V"] = std::move(r.V);
+    img.channels["R"] = std::move(r.R);
+    img.channels["G"] = std::move(r.G);
+    img.channels["B"] = std::move(r.B);
+    img.channels["A"] = std::move(r.A);
+    img.channels["diag.samples"] = std::move(r.samples);
+    img.channels["diag.visited"] = std::move(r.visited);
+    img.channels["diag.primalScale"] = std::move(r.primalScale);
+    img.channels["diag.d2min"] = std::move(r.d2min);
+    img.channels["diag.d2max"] = std::move(r.d2max);
+    img.channels["diag.blend"] = std::move(r.blend);
+    img.channels["diag.own"] = std::move(r.own);
+    img.channels["diag.suspect"] = std::move(r.suspect);
+    img.channels["diag.routed"] = std::move(r.routed);
+    img.channels["diag.widened"] = std::move(r.widened);
+    img.channels["diag.layers"] = std::move(r.layers);
+    WriteExr(o.outPath, img, &db.Header().light);
+}
+
+void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
+    fprintf(stderr,
+            "reconstruct: %llu receivers (%llu filtered, %llu near-field blend, %llu fallbacks, %llu unlit); "
+            "%.1f samples in filter and %.1f candidates evaluated per filtered pixel (%.1f%% inside), "
+            "%.1f ns per candidate, %.1f records read per filtered pixel; load %.3f s, filter %.3f s, "
+            "write %.3f s\n",
+            (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
+            (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
+            double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
+            double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
+            100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
+            st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
+            double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
+            tLoad, st.seconds, tWrite);
+    fprintf(stderr,
+            "reconstruct: %.3g rays per pixel in the grid; bandlimit %.4g; max radius %.4g px; min samples %llu; "
+            "max candidates %llu\n",
+            st.raysPerPixel, st.params.shape.bandlimit, st.params.shape.maxRadiusPixels,
+            (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates);
+    if (st.tables > 0)
+        fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
+                (unsigned long long)st.tableFilters, (unsigned long long)st.tables);
+    fprintf(stderr,
+            "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
+            "(sized for %llu filters)\n",
+            st.grid.lightN[0], st.grid.lightN[1], st.grid.pN[0], st.grid.pN[1], st.grid.dRef,
+            (unsigned long long)st.gridHints);
+    if (st.detect.probes > 0)
+        fprintf(stderr,
+                "reconstruct: failure detection: %llu probes, %llu disagree with the filter; %llu suspect "
+                "pixels, %llu of them use their own rays\n",
+                (unsigned long long)st.detect.probes, (unsigned long long)st.detect.flagged, (unsigned long long)st.detect.suspect,
+                (unsigned long long)st.detect.routed);
+}
+
+}  // namespace
+
+int main(int argc, char **argv) {
+    Options o;
+    if (int status = ParseOptions(argc, argv, &o); status >= 0) return status;
     std::unique_ptr<tbb::global_control> threadLimit;
-    if (threads > 0)
-        threadLimit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, size_t(threads));
+    if (o.threads > 0)
+        threadLimit =
+            std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, size_t(o.threads));
     try {
         auto t0 = std::chrono::steady_clock::now();
-        std::unique_ptr<RayDatabase> db = RayDatabase::Load(dbPath);
-        Receivers rc = ReadReceivers(rcPath);
-        CheckCompatible(*db, rc, DisplayName(dbPath, false), rcPath);
+        std::unique_ptr<RayDatabase> db = RayDatabase::Load(o.dbPath);
+        Receivers rc = ReadReceivers(o.rcPath);
+        CheckCompatible(*db, rc, DisplayName(o.dbPath, false), o.rcPath);
         double tLoad = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         ReconstructStats st;
-        ReconstructOutput r = Reconstruct(*db, rc, params, detect, &st);
+        ReconstructOutput r = Reconstruct(*db, rc, o.params, o.detect, &st);
         auto t1 = std::chrono::steady_clock::now();
-        FloatImage img;
-        img.width = rc.width;
-        img.height = rc.height;
-        const std::string bandlimitText =
-            StringPrintf("%.4g%s", st.bandlimit, params.bandlimit > 0 ? "" : " (auto)");
-        const std::string maxRadiusText =
-            StringPrintf("%.4g%s", st.maxRadius, params.maxRadiusPixels > 0 ? "" : " (auto)");
-        // Every parameter that changes the image.
-        img.stringAttributes["slf.method"] = StringPrintf(
-            "sheared filter, %s estimator, bandlimit %s, blend %g, max radius %s px, %s bounds, light strata %d, "
-            "max candidates %llu%s, min samples %llu, tile %u, frustum margin %g, depth layers %d gap %g cell samples %g, "
-            "detect radius %u threshold %g%s%s%s",
-            estimator.c_str(), bandlimitText.c_str(), params.blend, maxRadiusText.c_str(), bounds.c_str(), params.lightStrata,
-            (unsigned long long)st.maxCandidates, maxCandidates == "auto" ? " (auto)" : "",
-            (unsigned long long)st.minSamples, params.tileSize, params.frustumMargin, params.depthLayers,
-            params.layerGap, params.layerCellSamples, detect.radius,
-            detect.threshold, params.coverageCorrection ? ", coverage correction" : "",
-            params.frustumFromSupport ? ", frustum from support" : "", params.smoothBounds ? ", smoothed bounds" : "");
-        img.channels["V"] = std::move(r.V);
-        img.channels["R"] = std::move(r.R);
-        img.channels["G"] = std::move(r.G);
-        img.channels["B"] = std::move(r.B);
-        img.channels["A"] = std::move(r.A);
-        img.channels["diag.samples"] = std::move(r.samples);
-        img.channels["diag.visited"] = std::move(r.visited);
-        img.channels["diag.primalScale"] = std::move(r.primalScale);
-        img.channels["diag.d2min"] = std::move(r.d2min);
-        img.channels["diag.d2max"] = std::move(r.d2max);
-        img.channels["diag.blend"] = std::move(r.blend);
-        img.channels["diag.own"] = std::move(r.own);
-        img.channels["diag.suspect"] = std::move(r.suspect);
-        img.channels["diag.routed"] = std::move(r.routed);
-        img.channels["diag.widened"] = std::move(r.widened);
-        img.channels["diag.layers"] = std::move(r.layers);
-        WriteExr(outPath, img, &db->Header().light);
+        WriteOutput(o, *db, rc, st, std::move(r));
         double tWrite = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
-        if (!quiet) {
-            fprintf(stderr,
-                    "reconstruct: %llu receivers (%llu filtered, %llu near-field blend, %llu fallbacks, %llu unlit); "
-                    "%.1f samples in filter and %.1f candidates evaluated per filtered pixel (%.1f%% inside), "
-                    "%.1f ns per candidate, %.1f records read per filtered pixel; load %.3f s, filter %.3f s, "
-                    "write %.3f s\n",
-                    (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
-                    (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
-                    double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
-                    double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
-                    100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
-                    st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
-                    double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
-                    tLoad, st.seconds, tWrite);
-            fprintf(stderr,
-                    "reconstruct: %.3g rays per pixel in the grid; bandlimit %s; max radius %s px; min samples %llu; "
-                    "max candidates %llu\n",
-                    st.raysPerPixel, bandlimitText.c_str(), maxRadiusText.c_str(), (unsigned long long)st.minSamples,
-                    (unsigned long long)st.maxCandidates);
-            if (st.tables > 0)
-                fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
-                        (unsigned long long)st.tableFilters, (unsigned long long)st.tables);
-            fprintf(stderr,
-                    "reconstruct: gather index: %ux%u light cells, %ux%u cells of lateral position at depth %.4g "
-                    "(sized for %llu filters)\n",
-                    st.grid.lightN[0], st.grid.lightN[1], st.grid.pN[0], st.grid.pN[1], st.grid.dRef,
-                    (unsigned long long)st.gridHints);
-            if (st.probes > 0)
-                fprintf(stderr,
-                        "reconstruct: failure detection: %llu probes, %llu disagree with the filter; %llu suspect "
-                        "pixels, %llu of them use their own rays\n",
-                        (unsigned long long)st.probes, (unsigned long long)st.flagged, (unsigned long long)st.suspect,
-                        (unsigned long long)st.routed);
-        }
+        if (!o.quiet) PrintStatistics(st, tLoad, tWrite);
     } catch (const std::exception &e) {
         fprintf(stderr, "reconstruct: %s\n", e.what());
         return 1;

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 
+#include <tbb/parallel_for.h>
+
 namespace slf {
 
 double SplatPlaneDepth(const FilterQuery &q) {
@@ -181,5 +183,49 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
     const double count = weight / s.meanWeight;
     cells->inside = uint64_t(std::llround(count));
 }
+
+void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, PlaneTables *out) {
+    std::sort(hints.begin(), hints.end(), [](const PlaneKey &a, const PlaneKey &b) { return a.D < b.D; });
+    std::vector<std::pair<size_t, PlaneKey>> clusters;  // (hints, key)
+    std::vector<double> depths;
+    for (size_t i = 0; i < hints.size();) {
+        const PlaneKey &seed = hints[i];
+        size_t end = i;
+        PlaneKey key = seed;
+        double sum = 0;
+        depths.clear();
+        while (end < hints.size() && hints[end].D - seed.D <= kPlaneTolerance * seed.d1) {
+            key.d2min = std::min(key.d2min, hints[end].d2min);
+            key.d2max = std::max(key.d2max, hints[end].d2max);
+            sum += hints[end].D;
+            depths.push_back(hints[end].d1);
+            ++end;
+        }
+        const size_t members = end - i;
+        i = end;
+        std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
+        key.d1 = depths[depths.size() / 2];
+        key.D = sum / double(members);
+        if (members < kPlaneMinHints || key.d2max - key.d2min > kPlaneMaxThickness * key.d1) continue;
+        clusters.push_back({members, key});
+    }
+    // The most shared planes first, within the memory budget.
+    std::stable_sort(clusters.begin(), clusters.end(), [](auto &a, auto &b) { return a.first > b.first; });
+    out->planes.resize(clusters.size());
+    tbb::parallel_for(size_t(0), clusters.size(),
+                      [&](size_t c) { BuildGlobalPlaneSplat(gather, clusters[c].second, &out->planes[c]); });
+    uint64_t cells = 0;
+    size_t kept = 0;
+    for (size_t c = 0; c < clusters.size(); ++c) {
+        const uint64_t n = uint64_t(out->planes[c].n[0]) * out->planes[c].n[1];
+        if (cells + n > kGlobalPlanesMaxCells) continue;
+        cells += n;
+        if (kept != c) out->planes[kept] = std::move(out->planes[c]);
+        out->keys.push_back(clusters[c].second);
+        ++kept;
+    }
+    out->planes.resize(kept);
+}
+
 
 }  // namespace slf

@@ -20,7 +20,9 @@
 
 #include <vector>
 
-#include "filter.h"
+#include "estimator.h"
+#include "filtershape.h"
+#include "gatherindex.h"
 
 namespace slf {
 
@@ -82,5 +84,39 @@ bool MatchesPlane(const FilterQuery &q, const PlaneKey &key, double tolerance);
 // the cells' light profile, as EvaluateFilter's samples are), from a table
 // built for it.
 void EvaluatePlaneSplat(const GatherContext &ctx, const PlaneSplat &s, const FilterQuery &q, FilterCells *cells);
+
+// A filter's plane matches a table's within this fraction of its receiver
+// depth: the plane's error moves a light cell's image by about its light
+// coordinate times the error over d1, under a tenth of a cell.
+constexpr double kPlaneTolerance = 0.004;
+// A plane gets a table over the whole database when this many hinted
+// filters (each one of about `step` squared pixels) share it, and its
+// layer is at most this thick (a fraction of the receiver depth: a thin
+// layer, whose depth the filters' directions do not see).
+constexpr size_t kPlaneMinHints = 4;
+constexpr double kPlaneMaxThickness = 0.02;
+// The most cells all planes' tables may hold together (float pairs: 8 bytes
+// a cell).
+constexpr uint64_t kGlobalPlanesMaxCells = uint64_t(1) << 25;
+
+// The plane tables of a database: keys[i] is planes[i]'s.
+struct PlaneTables {
+    std::vector<PlaneKey> keys;
+    std::vector<PlaneSplat> planes;
+    // The table a filter reads (MatchesPlane), or -1.
+    int32_t Find(const FilterQuery &q) const {
+        for (size_t p = 0; p < keys.size(); ++p)
+            if (MatchesPlane(q, keys[p], kPlaneTolerance)) return int32_t(p);
+        return -1;
+    }
+};
+
+// The planes the hinted filters share, each with a table over the whole
+// database: runs of the hints by plane depth. A plane's layer is the union
+// of its hints' layers: a sample blocked anywhere in it was blocked by the
+// layer (a filter's own bounds are those of the few hits in its frustum; a
+// table classifying by one filter's bounds left out the layer's hits just
+// beyond them, as if blocked before it).
+void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, PlaneTables *out);
 
 }  // namespace slf

@@ -29,8 +29,6 @@ for spp in 1 4; do
     run "default" $spp
     run "global bounds" $spp --bounds global
     run "no post-stratification (--light-strata 1)" $spp --light-strata 1
-    run "coverage correction" $spp --coverage-correction
-    run "frustum from filter support" $spp --frustum-from-support
 done
 # Index: the paper's 2D grid (1x1 light cells) against the default.
 bin/builddb $T/s1.bin -o $T/db1.raydb -q --light-cells 1x1

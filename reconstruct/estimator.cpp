@@ -1,0 +1,285 @@
+#include "estimator.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+namespace slf {
+
+namespace {
+// exp(x) for x <= 0 in float, branch-free so the loop around it vectorizes:
+// 2^x' with x' = x log2(e) split into an integer and a fractional part, a
+// degree-5 polynomial for the latter (relative error about 2e-7).
+inline __attribute__((always_inline)) float ExpNonPositive(float x) {
+    x = std::max(x, -87.0f);
+    const float t = x * 1.44269504f;
+    const float fi = std::floor(t), fr = t - fi;
+    const float p =
+        1.0f + fr * (0.693147182f + fr * (0.240226507f + fr * (0.0555041087f + fr * (0.00961812911f + fr * 0.00133335581f))));
+    const int32_t bits = (int32_t(fi) + 127) << 23;
+    float scale;
+    std::memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
+// What the branch-free pass needs of one filter.
+struct BlockConstants {
+    float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
+    float depthLo, depthHi;  // blocked before depthLo: left out; after depthHi: visible
+};
+
+// Per candidate of a block: its weight w (zero outside the filter), the
+// part wv of it that saw the light, and its cell of the fine partition of
+// the light. No branches, so the compiler vectorizes it (one instance per
+// light shape and profile keeps the loop free of tests that do not change).
+template <bool kDisc, bool kGaussian>
+inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *__restrict v1,
+                                                       const float *__restrict v2, const float *__restrict y1,
+                                                       const float *__restrict y2, const float *__restrict d1,
+                                                       const float *__restrict d2,
+                                                       const float *__restrict sampleWeight,
+                                                       const float *__restrict rank, const BlockConstants &k,
+                                                       float *__restrict w, float *__restrict wv,
+                                                       int32_t *__restrict cell) {
+    const BlockConstants c = k;
+    for (size_t j = 0; j < len; ++j) {
+        const float dx0 = y1[j] + v1[j] * c.d1 - c.x0, dx1 = y2[j] + v2[j] * c.d1 - c.x1;
+        const float yp0 = y1[j] + c.sh0 * dx0, yp1 = y2[j] + c.sh1 * dx1;
+        const float rr = yp0 * yp0 + yp1 * yp1;
+        // Products of 0/1 factors rather than && or &: no control flow.
+        const float onLight =
+            kDisc ? float(rr <= c.r2max) : float(std::fabs(yp0) <= c.a0) * float(std::fabs(yp1) <= c.a1);
+        // d1 >= validDepth: only rays that observed every occluder depth.
+        // rank < keep: the filter's uniform subset (RecordRank).
+        // Blocked before the receiver's occluder range: not observed in it.
+        const float in = float(std::fabs(dx0) <= c.hw0) * float(std::fabs(dx1) <= c.hw1) *
+                         float(d1[j] >= c.validDepth) * float(rank[j] < c.keep) *
+                         float((d2[j] < 0.0f) | (d2[j] >= c.depthLo));
+        const float profile = kGaussian ? ExpNonPositive(rr * c.negInv2s2) : 1.0f;
+        const float weight = sampleWeight[j] * profile * in * onLight;
+        w[j] = weight;
+        // Unblocked, blocked past the receiver's occluder range (by nothing
+        // its own rays meet), or only by the receiver's own surface.
+        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] > c.depthHi) | (d2[j] >= c.blockedBefore));
+        const int32_t b0 = std::min(std::max(int32_t((yp0 + c.a0) * c.toCell0), 0), kFineStrata - 1);
+        const int32_t b1 = std::min(std::max(int32_t((yp1 + c.a1) * c.toCell1), 0), kFineStrata - 1);
+        cell[j] = b1 * kFineStrata + b0;
+    }
+}
+
+// One entry point per instance, compiled twice: for x86-64-v3 (AVX2 and
+// FMA: 8 lanes, 16 registers without spills) and for the baseline; the
+// loader picks the one the CPU runs (GCC function multiversioning).
+#define SLF_WEIGHT_BLOCK_ARGS                                                                                 \
+    size_t len, const float *v1, const float *v2, const float *y1, const float *y2, const float *d1,       \
+        const float *d2, const float *sampleWeight, const float *rank, const BlockConstants &k, float *w, float *wv, \
+        int32_t *cell
+#define SLF_WEIGHT_BLOCK(name, disc, gaussian)                                                                \
+    __attribute__((target_clones("arch=x86-64-v3", "default"))) void name(SLF_WEIGHT_BLOCK_ARGS) {           \
+        WeightBlock<disc, gaussian>(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);      \
+    }
+SLF_WEIGHT_BLOCK(WeightBlockDiscGaussian, true, true)
+SLF_WEIGHT_BLOCK(WeightBlockDiscUniform, true, false)
+SLF_WEIGHT_BLOCK(WeightBlockRectGaussian, false, true)
+SLF_WEIGHT_BLOCK(WeightBlockRectUniform, false, false)
+#undef SLF_WEIGHT_BLOCK
+
+void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
+    auto *fn = disc ? (gaussian ? WeightBlockDiscGaussian : WeightBlockDiscUniform)
+                    : (gaussian ? WeightBlockRectGaussian : WeightBlockRectUniform);
+    fn(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);
+}
+#undef SLF_WEIGHT_BLOCK_ARGS
+}  // namespace
+
+bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery &q, double keep,
+                    int lightStrata, double *V, GatherStats *stats, FilterCells *cells) {
+    const Light &L = ctx.db.Header().light;
+    const FilterShape &f = q.shape;
+    // Float: lateral coordinates are relative to the light's centre, so
+    // float keeps about 1e-7 of the scene's size.
+    const float d1f = float(q.d1), x00 = float(q.x0[0]), x01 = float(q.x0[1]);
+    const float validDepth = float(q.d2max), blockedBefore = float(q.d1 * (1 - q.ownTolerance));
+    const float hw0 = float(f.halfWidth[0]), hw1 = float(f.halfWidth[1]);
+    const float sh0 = float(f.shear[0]), sh1 = float(f.shear[1]);
+    const bool disc = L.shape == LightShape::Disc, gaussian = L.profile == LightProfile::Gaussian;
+    const float a0 = float(L.halfExtent[0]), a1 = float(L.halfExtent[1]), r2max = a0 * a0;
+    const float negInv2s2 = gaussian ? float(-1 / (2 * L.sigma * L.sigma)) : 0.0f;
+    // Weighted visibility per cell of a 24 x 24 partition of the light's
+    // bounding box, merged below into B x B strata (B = 1..4 divides 24) as
+    // many as the count supports.
+    constexpr int kFine = kFineStrata;
+    const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
+    typedef double Double2 __attribute__((vector_size(16)));
+    Double2 acc[kFine * kFine] = {};  // per fine cell: sum of w, sum of wv
+    uint64_t inside = 0;
+    const size_t n = c.Prefix(keep);
+    const float *v1 = c.v1.data(), *v2 = c.v2.data(), *y1 = c.y1.data(), *y2 = c.y2.data(), *d1 = c.d1.data(),
+                *d2 = c.d2.data(), *sampleWeight = c.w.data(), *rank = c.rank.data();
+    // Blocks: a branch-free pass (vectorized) weighs every candidate, zero
+    // outside the filter; a scalar pass adds up the few inside.
+    constexpr size_t kBlock = 256;
+    float wBlock[kBlock], wvBlock[kBlock];
+    int32_t cellBlock[kBlock];
+    const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
+                           toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
+                           // float bounds are the hits' own float depths: a
+                           // relative 1e-6 keeps the bounding hits inside.
+                           float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f)};
+    for (size_t base = 0; base < n; base += kBlock) {
+        const size_t len = std::min(kBlock, n - base);
+        WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
+                       sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
+        // Branch-free: adding the zeros costs less than mispredicting which
+        // candidates are inside. Both sums of a cell in one 16-byte vector:
+        // one load, add and store per candidate.
+        for (size_t j = 0; j < len; ++j) acc[cellBlock[j]] += Double2{wBlock[j], wvBlock[j]};
+        uint32_t count = 0;  // vectorized apart
+        for (size_t j = 0; j < len; ++j) count += wBlock[j] > 0;
+        inside += count;
+    }
+    if (stats) {
+        stats->visited += n;
+        stats->inside += inside;
+    }
+    FilterCells local;
+    FilterCells *out = cells ? cells : &local;
+    for (int i = 0; i < kFine * kFine; ++i) out->w[i] = acc[i][0], out->wv[i] = acc[i][1];
+    out->inside = inside;
+    if (inside == 0) return false;
+    return PostStratify(ctx, *out, lightStrata, V);
+}
+
+bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightStrata, double *V) {
+    // Post-stratify over the light: the weighted visibility of each cell of a
+    // B x B partition of the light, combined with the cells' light weights.
+    // Where samples cover the light unevenly (holes in the receivers, image
+    // borders, large shears) this removes the bias toward the covered part.
+    constexpr int kFine = kFineStrata;
+    if (cells.inside == 0) return false;
+    const int B = std::clamp(int(std::sqrt(double(cells.inside) / 8.0)), 1, std::clamp(lightStrata, 1, 4));
+    const int per = kFine / B;
+    double num = 0, den = 0;
+    for (int c1 = 0; c1 < B; ++c1)
+        for (int c0 = 0; c0 < B; ++c0) {
+            double w = 0, wv = 0;
+            for (int j = 0; j < per; ++j)
+                for (int i = 0; i < per; ++i) {
+                    const int f = (c1 * per + j) * kFine + c0 * per + i;
+                    w += cells.w[f];
+                    wv += cells.wv[f];
+                }
+            if (!(w > 0)) continue;
+            const double lightWeight = ctx.strata.w[B - 1][c1 * B + c0];
+            num += lightWeight * wv / w;
+            den += lightWeight;
+        }
+    if (!(den > 0)) return false;
+    // Each stratum's ratio lies in [0, 1] and the light weights are
+    // positive, so V does too: no clamp (tests check the range).
+    *V = num / den;
+    return true;
+}
+
+namespace {
+// Sums of 2 x 2 cells: fine is side x side, coarse (side / 2) squared.
+inline void Pool2x2(const double *fine, int side, double *coarse) {
+    const int half = side / 2;
+    for (int c1 = 0; c1 < half; ++c1)
+        for (int c0 = 0; c0 < half; ++c0) {
+            const double *f = fine + 2 * c1 * side + 2 * c0;
+            coarse[c1 * half + c0] = f[0] + f[1] + f[side] + f[side + 1];
+        }
+}
+// A level's (w, wv) choice (side x side cells): a cell's own sums where they
+// hold enough weight, else its parent's choice (parent: (side / 2) squared).
+// Pairs, not ratios: the product over layers takes one division per fine
+// cell at the end.
+inline void Refine(const double *w, const double *wv, const double *parentW, const double *parentV, int side,
+                   double enough, double *W, double *Wv) {
+    const int half = side / 2;
+    double rowW[kFineStrata], rowV[kFineStrata];  // the parents of a row, one per cell
+    for (int c1 = 0; c1 < side; ++c1) {
+        const double *pw = parentW + (c1 / 2) * half, *pv = parentV + (c1 / 2) * half;
+        for (int c0 = 0; c0 < side; ++c0) rowW[c0] = pw[c0 / 2], rowV[c0] = pv[c0 / 2];
+        const double *ow = w + c1 * side, *ov = wv + c1 * side;
+        double *tw = W + c1 * side, *tv = Wv + c1 * side;
+        for (int c0 = 0; c0 < side; ++c0) {  // arithmetic, not branches: vectorized
+            const double own = double(ow[c0] >= enough);
+            tw[c0] = own * ow[c0] + (1 - own) * rowW[c0];
+            tv[c0] = own * ov[c0] + (1 - own) * rowV[c0];
+        }
+    }
+}
+}  // namespace
+
+bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
+    constexpr int kFine = kFineStrata;
+    // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
+    // 6 x 6, 3 x 3, the whole light. A fine cell takes each layer's
+    // transmittance from the finest cell around it holding at least
+    // minPerCell samples (counted as weight over the layer's mean weight).
+    static_assert(kFine == 24, "the nested partitions halve 24 three times");
+    if (count <= 0 || count > 8) return false;
+    // Per fine cell, the products over layers of the chosen sums: V's
+    // product of ratios is productV / productW.
+    double productW[kFine * kFine], productV[kFine * kFine];
+    std::fill(productW, productW + kFine * kFine, 1.0);
+    std::fill(productV, productV + kFine * kFine, 1.0);
+    for (int l = 0; l < count; ++l) {
+        const FilterCells &c = layers[l];
+        if (c.inside == 0) return false;
+        // Each level's sums (w, wv) from the finer level's 2 x 2 (3 x 3 for
+        // the whole light).
+        double w12[144], v12[144], w6[36], v6[36], w3[9], v3[9];
+        Pool2x2(c.w, 24, w12);
+        Pool2x2(c.wv, 24, v12);
+        Pool2x2(w12, 12, w6);
+        Pool2x2(v12, 12, v6);
+        Pool2x2(w6, 6, w3);
+        Pool2x2(v6, 6, v3);
+        double w1 = 0, v1 = 0;
+        for (int i = 0; i < 9; ++i) w1 += w3[i], v1 += v3[i];
+        if (!(w1 > 0)) return false;
+        const double enough = minPerCell * w1 / double(c.inside);
+        // Each level's sums, its own where they hold enough samples, else
+        // its parent's.
+        double W3[9], V3[9], W6[36], V6[36], W12[144], V12[144], W24[576], V24[576];
+        for (int i = 0; i < 9; ++i) {
+            const bool own = w3[i] >= enough;
+            W3[i] = own ? w3[i] : w1;
+            V3[i] = own ? v3[i] : v1;
+        }
+        Refine(w6, v6, W3, V3, 6, enough, W6, V6);
+        Refine(w12, v12, W6, V6, 12, enough, W12, V12);
+        Refine(c.w, c.wv, W12, V12, 24, enough, W24, V24);
+        for (int f = 0; f < kFine * kFine; ++f) productW[f] *= W24[f], productV[f] *= V24[f];
+    }
+    double num = 0, den = 0;
+    for (int f = 0; f < kFine * kFine; ++f) {  // cells off the light weigh 0
+        const double lightWeight = ctx.strata.fine[f];
+        num += lightWeight * productV[f] / productW[f];
+        den += lightWeight;
+    }
+    if (!(den > 0)) return false;
+    *V = num / den;  // products of ratios in [0, 1]: in [0, 1]
+    return true;
+}
+
+bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2min,
+                    double d2max,
+                    const FilterShape &shape, int lightStrata, double *V, GatherStats *stats) {
+    FilterQuery q;
+    q.x0[0] = x0[0];
+    q.x0[1] = x0[1];
+    q.d1 = d1;
+    q.ownTolerance = ownTolerance;
+    q.d2min = d2min;
+    q.d2max = d2max;
+    q.shape = shape;
+    CandidateBuffer c;
+    CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &c);
+    return EvaluateFilter(ctx, c, q, 1.0, lightStrata, V, stats);
+}
+
+}  // namespace slf

@@ -1,0 +1,77 @@
+#include "filtershape.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
+                               const ShapeParams &params) {
+    FilterShape f;
+    if (!(d1 > d2max)) return f;  // near field: Monte Carlo only
+    const double maxRadius = params.maxRadiusPixels > 0 ? params.maxRadiusPixels : AutoMaxRadius(1);
+    f.useFilter = true;
+    f.blendT = params.blend > 1 ? std::clamp((d1 - d2max) / ((params.blend - 1) * d2max), 0.0, 1.0) : 1.0;
+    if (d2max <= 0) f.blendT = 1;
+    // Inverse slopes of the occluder wedge: s(d2) = d2 / (d1 - d2).
+    const double sMin = d2min / (d1 - d2min), sMax = d2max / (d1 - d2max);
+    const double sAvg = 0.5 * (sMin + sMax), ds = std::max(sMax - sMin, 0.0);
+    for (int k = 0; k < 2; ++k) {
+        const double wy = params.bandlimit / light.Diameter(k);  // cycles per unit length
+        const double fp = footprint[k];
+        // eq. 9: primalScale = 2 Wpix / (Wy ds), Wpix = 0.5 / footprint.
+        const double widthSheared = ds > 0 ? 1.0 / (wy * ds) : INFINITY;  // primalScale * footprint
+        const double ps = widthSheared / fp;
+        f.primalScale[k] = std::isfinite(ps) ? std::min(ps, 1e30) : 1e30;
+        if (ps < 1) {
+            // Narrower than the pixel: the simple (unsheared) pixel filter.
+            f.sheared[k] = false;
+            f.halfWidth[k] = 0.5 * fp;
+            f.shear[k] = 0;
+        } else {
+            f.sheared[k] = true;
+            f.halfWidth[k] = std::min(0.5 * widthSheared, maxRadius * fp);
+            f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
+            // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
+            // beyond that no sample can have weight (lossless clamp).
+            if (sAvg > 0) f.halfWidth[k] = std::min(f.halfWidth[k], 2 * light.halfExtent[k] / sAvg);
+        }
+    }
+    return f;
+}
+
+double AutoBandlimit(double raysPerPixel) {
+    return std::clamp(kAutoBandlimitAtOneRay * std::cbrt(std::max(raysPerPixel, 0.0)), 1.0, 64.0);
+}
+
+double AutoMaxRadius(double raysPerPixel) {
+    return std::clamp(kAutoMaxRadiusAtOneRay * std::pow(std::max(raysPerPixel, 1e-3), -0.25), 2.0, 48.0);
+}
+
+std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
+                                         int maxLayers, double minGap) {
+    std::vector<DepthLayer> layers;
+    if (intervals.empty()) return layers;
+    auto s = [d1](double d2) { return d2 / (d1 - d2); };
+    const double range = s(intervals.back().hi) - s(intervals.front().lo);
+    // The gaps wide enough, widest first, up to maxLayers - 1 of them.
+    std::vector<std::pair<double, size_t>> gaps;  // (width, index of the interval after it)
+    for (size_t i = 1; i < intervals.size(); ++i) {
+        const double g = s(intervals[i].lo) - s(intervals[i - 1].hi);
+        if (g >= minGap * range && g > 0) gaps.push_back({g, i});
+    }
+    std::sort(gaps.begin(), gaps.end(), [](auto &a, auto &b) { return a.first > b.first; });
+    if (int(gaps.size()) > maxLayers - 1) gaps.resize(size_t(std::max(maxLayers - 1, 0)));
+    std::vector<size_t> cuts;
+    for (auto &g : gaps) cuts.push_back(g.second);
+    std::sort(cuts.begin(), cuts.end());
+    size_t first = 0;
+    cuts.push_back(intervals.size());
+    for (size_t cut : cuts) {
+        layers.push_back({intervals[first].lo, intervals[cut - 1].hi});
+        first = cut;
+    }
+    return layers;
+}
+
+}  // namespace slf

@@ -1,0 +1,113 @@
+// The sheared filter's shape for one receiver (METHOD.md sections 3-6):
+// from its depth, its pixel footprint and its occluders' depth bounds, the
+// box and shear of the filter, and the split of a wide wedge into depth
+// layers with a filter each.
+#pragma once
+
+#include <vector>
+
+#include "depthbounds.h"
+#include "light.h"
+
+namespace slf {
+
+// What shapes a filter (the defaults: ReconstructParams).
+struct ShapeParams {
+    // Light bandlimit Omega in wavelengths per light diameter: Wy_max = Omega / D.
+    // 0: chosen from the database's rays per pixel (AutoBandlimit).
+    double bandlimit = 0;
+    // Near field: Monte Carlo at d1 <= d2max, blended linearly to the filter
+    // at d1 = blend * d2max.
+    double blend = 1.1;
+    // Cap on the filter half-width, in pixel footprints (the parallel-plane
+    // case has unbounded width; the data never covers more than the image).
+    // 0: chosen from the database's rays per pixel (AutoMaxRadius).
+    double maxRadiusPixels = 0;
+};
+
+// The default light bandlimit (ShapeParams::bandlimit = 0), from the rays
+// per pixel in the grid. A filter holds about spp (sigma1 / fp1)
+// (sigma2 / fp2) samples, sigma_k = D_k / (Omega ds) (METHOD.md section 8):
+// a higher Omega keeps more of the light's frequencies (less blur: the bias)
+// and fewer samples (more noise). With the squared bias falling as 1 / Omega
+// and the variance growing as Omega^2 / spp the error is least at Omega
+// proportional to spp^(1/3). Measured at 512x512 (README, "Convergence"):
+// on grids the best fixed bandlimits were 2, 2.5 and 4 at 1, 4 and 16 spp,
+// nearly the same at 1 spp from 128x128 to 512x512 (so no footprint term);
+// trees and complex do better lower at 1 spp (1.2-1.5). 1.9 spp^(1/3),
+// within [1, 64]. (1.6 with --min-samples auto measured better at 512x512
+// on grids, trees and complex, but see AutoMinSamples.)
+constexpr double kAutoBandlimitAtOneRay = 1.9;
+double AutoBandlimit(double raysPerPixel);
+// The default cap on the filter half-width (ShapeParams::maxRadiusPixels =
+// 0): 22.6 n^(-1/4) pixels for n rays per pixel, within [2, 48]. A thin
+// layer's filter (one grid, a depth layer) has no width from the theory
+// (its wedge is nearly a plane), so the cap is its width: wider, more
+// samples and less noise; narrower, less of the bias of reprojecting every
+// sample with one shear and of multiplying the layers' means. Measured on
+// grids at 512x512 (README, "Convergence"), RMSE by cap in pixels: 1 spp 32:
+// 0.0125, 22.6: 0.0125, 16: 0.0141; 4 spp 32: 0.00826, 22.6: 0.00794, 11.3:
+// 0.00786; 16 spp 32: 0.00671, 16: 0.00602, 11.3: 0.00524, 8: 0.00498, 5.7:
+// 0.00563; the time falls with the area (16 spp: 115 s at 32, 32 s at
+// 11.3). Where one plane really is the occluder (tests/analytic: the
+// parallel plane) the widest filter is exact and a cap only adds noise:
+// n^(-3/8) (8 pixels at 16 spp) took its 16-spp error from 0.0077 to 0.0114,
+// n^(-1/4) gives 0.0082.
+constexpr double kAutoMaxRadiusAtOneRay = 22.6;
+double AutoMaxRadius(double raysPerPixel);
+
+struct FilterShape {
+    bool useFilter = false;    // false: receiver in the near field (d1 <= d2max)
+    bool sheared[2] = {false, false};
+    double halfWidth[2] = {0, 0};  // box half-width along x_k (world units)
+    double shear[2] = {0, 0};      // y' = y + shear * dx
+    double primalScale[2] = {0, 0};  // eq. 9, finite (clamped) for output
+    double blendT = 0;         // weight of the filtered estimate, in [0, 1]
+};
+
+// Filter for a receiver at depth d1 with the given pixel footprint along the
+// light axes, for occluders in [d2min, d2max] (d2max >= d2min >= 0).
+FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
+                               const ShapeParams &params);
+
+// Depth layers: a receiver whose occluders lie in depth intervals far apart
+// gets one filter per layer, each with the narrow wedge of its own layer,
+// and V is the product of the layers' transmittances per light cell
+// (CombineLayers).
+struct LayerParams {
+    int maxLayers = 3;  // 1: one filter over the whole wedge, as the paper
+    // A gap between layers is at least this fraction of the wedge's range
+    // of inverse slopes.
+    double minGap = 0.25;
+    // CombineLayers' fewest samples per light cell of a layer.
+    double cellSamples = 1;
+};
+
+// One layer of a receiver's occluders: a depth range.
+struct DepthLayer {
+    double lo, hi;
+};
+// Splits a receiver's occluder depth intervals (sorted, disjoint; from
+// DepthBoundsMap::QueryIntervals) into at most maxLayers layers, at the
+// widest gaps in inverse slope s = d2 / (d1 - d2) (what the filter's width
+// follows) that are at least minGap times the whole range of s. One layer,
+// the whole range, where no gap is that wide.
+std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
+                                         int maxLayers, double minGap);
+
+// One receiver's filter: what a gather needs to know about it.
+struct FilterQuery {
+    double x0[2] = {0, 0};     // receiver's lateral position in the light frame
+    double d1 = 0;             // its depth
+    double ownTolerance = 0;   // OwnSurfaceTolerance of the receiver
+    // The receiver's occluder depth bounds. Only samples whose own receiver
+    // lies at d1 >= d2max are valid (they observed every occluder depth).
+    // A sample blocked at a depth outside [d2min, d2max] was blocked by an
+    // occluder no ray of this receiver meets (METHOD.md section 9): past
+    // d2max it was free through the whole range, so it counts as visible;
+    // before d2min its ray was not observed in the range, so it is left out.
+    double d2min = 0, d2max = 0;
+    FilterShape shape;
+};
+
+}  // namespace slf

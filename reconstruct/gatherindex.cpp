@@ -1,0 +1,397 @@
+#include "gatherindex.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "error.h"
+
+namespace slf {
+
+uint64_t AutoMinSamples(double raysPerPixel) {
+    return uint64_t(std::llround(32 * std::sqrt(std::max(raysPerPixel, 1.0))));
+}
+
+uint64_t AutoMaxCandidates(double raysPerPixel) {
+    return uint64_t(4096 * std::cbrt(std::max(raysPerPixel, 1.0)));
+}
+
+int RankLayersBelow(double keep) {
+    int layers = 1;  // layer j >= 1 starts at 2^(j-1) / 64
+    while (layers < kRankLayers && double(1u << (layers - 1)) / 64 < keep) ++layers;
+    return layers;
+}
+
+namespace {
+int RankLayer(float rank) {
+    int j = 0;
+    while (j + 1 < kRankLayers && rank >= float(1u << j) / 64) ++j;
+    return j;
+}
+}  // namespace
+
+GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax[2], uint64_t records,
+                            const Light &light, const std::vector<GatherHint> &hints, uint32_t lightCells) {
+    GatherGrid g;
+    g.dRef = dRef;
+    double span[2];
+    for (int k = 0; k < 2; ++k) {
+        g.pMin[k] = pMin[k];
+        g.pMax[k] = pMax[k];
+        span[k] = std::max(pMax[k] - pMin[k], 1e-9 * (std::fabs(pMin[k]) + std::fabs(pMax[k]) + 1));
+    }
+    const double n = double(std::max<uint64_t>(records, 1)), area = span[0] * span[1];
+    // Square p cells holding perCell records on average in each of L x L
+    // light cells, no more cells than records (unless the light cells alone
+    // outnumber them).
+    auto make = [&](uint32_t L, double perCell) {
+        GatherGrid c = g;
+        c.lightN[0] = c.lightN[1] = L;
+        const double side = std::sqrt(area * L * L * perCell / n);
+        for (int k = 0; k < 2; ++k) c.pN[k] = uint32_t(std::clamp(std::ceil(span[k] / side), 1.0, 65536.0));
+        while (c.CellCount() > std::max<uint64_t>(records, 1) && (c.pN[0] > 1 || c.pN[1] > 1))
+            for (int k = 0; k < 2; ++k) c.pN[k] = std::max(1u, c.pN[k] / 2);
+        return c;
+    };
+    if (hints.empty()) return make(lightCells ? lightCells : 8, 2);
+    // Modelled cost of one gather (measured on this machine, 2026-12: about
+    // 50 ns a run of contiguous cells, 2 ns a record read).
+    constexpr double kRunNs = 50, kRecordNs = 2;
+    double best = INFINITY;
+    GatherGrid chosen = make(lightCells ? lightCells : 8, 2);
+    for (uint32_t L : {1u, 2u, 4u, 8u}) {
+        if (lightCells && L != lightCells) continue;
+        for (double perCell : {1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0}) {
+            const GatherGrid c = make(L, perCell);
+            const double cell[2] = {span[0] / c.pN[0], span[1] / c.pN[1]};
+            const double density = n / (area * L * L);  // records per unit of p area, per light cell
+            double cost = 0;
+            for (const GatherHint &h : hints) {
+                if (!(h.d1 > 0)) continue;
+                double width[2];
+                for (int k = 0; k < 2; ++k) {
+                    const double lightCell = 2 * light.halfExtent[k] / L;
+                    width[k] = std::min(span[k], 2 * h.halfWidth[k] * dRef / h.d1 +
+                                                     lightCell * std::fabs(dRef - h.d1) / h.d1);
+                }
+                const double rows = std::min(double(c.pN[1]), width[1] / cell[1] + 1);
+                const double read = density * (width[0] + cell[0]) * (width[1] + cell[1]);
+                cost += double(L) * L * (rows * kRunNs + read * kRecordNs);
+            }
+            if (cost < best) best = cost, chosen = c;
+        }
+    }
+    return chosen;
+}
+
+GatherContext::GatherContext(const RayDatabase &database, const std::vector<GatherHint> &hints,
+                             uint32_t lightCells)
+    : db(database), strata(ComputeLightStrata(database.Header().light)) {
+    const RayDbHeader &h = db.Header();
+    const Light &L = h.light;
+    const uint64_t N = h.indexedCount;
+    if (N >= UINT32_MAX)
+        Fail("ray database: %llu records in the grid; reconstruct handles at most %u", (unsigned long long)N,
+             UINT32_MAX - 1);
+    std::vector<float> sampleWeight(N, 1.0f);
+    const uint64_t pixels = uint64_t(h.width) * h.height;
+    for (uint64_t p = 0; p < pixels; ++p) {
+        uint64_t n = 0;  // the pixel's rays in the grid
+        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < N;
+        for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
+            if (*it < N) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
+    }
+    const RayRecord *rec = db.Records();
+    // The reference depth: the median receiver depth of the records.
+    double dRef = 1;
+    if (N > 0) {
+        std::vector<float> depths(N);
+        for (uint64_t i = 0; i < N; ++i) depths[i] = rec[i].d1;
+        std::nth_element(depths.begin(), depths.begin() + N / 2, depths.end());
+        if (depths[N / 2] > 0) dRef = depths[N / 2];
+    }
+    auto lateral = [&](const RayRecord &x, int k) {
+        return k == 0 ? double(x.y1) + double(x.v1) * dRef : double(x.y2) + double(x.v2) * dRef;
+    };
+    double pMin[2] = {0, 0}, pMax[2] = {1, 1};
+    if (N > 0)
+        for (int k = 0; k < 2; ++k) {
+            pMin[k] = INFINITY, pMax[k] = -INFINITY;
+            for (uint64_t i = 0; i < N; ++i) {
+                const double p = lateral(rec[i], k);
+                pMin[k] = std::min(pMin[k], p), pMax[k] = std::max(pMax[k], p);
+            }
+        }
+    grid = ChooseGatherGrid(dRef, pMin, pMax, N, L, hints, lightCells);
+    std::vector<uint32_t> cellOf(N);
+    for (uint64_t i = 0; i < N; ++i)
+        cellOf[i] = uint32_t(grid.Cell(GridCell(lateral(rec[i], 0), grid.pMin[0], grid.pMax[0], grid.pN[0]),
+                                       GridCell(lateral(rec[i], 1), grid.pMin[1], grid.pMax[1], grid.pN[1]),
+                                       GridCell(rec[i].y1, -L.halfExtent[0], L.halfExtent[0], grid.lightN[0]),
+                                       GridCell(rec[i].y2, -L.halfExtent[1], L.halfExtent[1], grid.lightN[1])));
+    // Counting sort of the grid's records by (layer, cell), stable.
+    const uint64_t cells = grid.CellCount(), stride = cells + 1;
+    cellStart.assign(kRankLayers * stride, 0);
+    allStart.assign(stride, 0);
+    std::vector<uint8_t> layerOf(N);
+    std::vector<float> rank(N);
+    for (uint64_t i = 0; i < N; ++i) {
+        rank[i] = RecordRank(rec[i]);
+        layerOf[i] = uint8_t(RankLayer(rank[i]));
+        ++cellStart[layerOf[i] * stride + cellOf[i] + 1];
+        ++allStart[cellOf[i] + 1];
+    }
+    for (uint64_t c = 0; c < cells; ++c) allStart[c + 1] += allStart[c];
+    uint32_t total = 0;
+    for (int j = 0; j < kRankLayers; ++j)
+        for (uint64_t c = 0; c < stride; ++c) {
+            const uint32_t count = cellStart[j * stride + c];
+            cellStart[j * stride + c] = total;
+            total += count;
+        }
+    // cellStart[j * stride + c + 1] now is where layer j's cell c starts;
+    // filling advances it to where the cell ends, which is where cell c + 1
+    // starts.
+    records.resize(N);
+    for (uint64_t i = 0; i < N; ++i) {
+        const RayRecord &x = rec[i];
+        records[cellStart[layerOf[i] * stride + cellOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2,
+                                                                     sampleWeight[i], rank[i]};
+    }
+}
+
+VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q) {
+    const GatherGrid &g = ctx.grid;
+    const Light &L = ctx.db.Header().light;
+    const FilterShape &f = q.shape;
+    VisitRanges r;
+    // A record's dx at depth d1 is p d1 / dRef + y t - x0 with t = 1 - d1 / dRef.
+    const double t = 1 - q.d1 / g.dRef, scale = g.dRef / q.d1;
+    for (int k = 0; k < 2; ++k) {
+        const double a = L.halfExtent[k], cell = 2 * a / g.lightN[k], span = g.pMax[k] - g.pMin[k];
+        // Float rounding of the filters' own test and of p.
+        const double pad = 1e-5 * (std::fabs(g.pMin[k]) + std::fabs(g.pMax[k]) + span +
+                                   (std::fabs(q.x0[k]) + a + f.halfWidth[k]) * scale);
+        for (uint32_t l = 0; l < g.lightN[k]; ++l) {
+            r.any[k][l] = false;
+            // Slack for records at the light's edge (stored within 1e-5).
+            const double ylo = -a * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * a;
+            double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
+            if (f.shear[k] > 0) {
+                dxLo = std::max(dxLo, (-a - yhi) / f.shear[k]);
+                dxHi = std::min(dxHi, (a - ylo) / f.shear[k]);
+                if (dxLo > dxHi) continue;
+            }
+            const double ytLo = std::min(ylo * t, yhi * t), ytHi = std::max(ylo * t, yhi * t);
+            const double plo = (q.x0[k] + dxLo - ytHi) * scale - pad, phi = (q.x0[k] + dxHi - ytLo) * scale + pad;
+            if (phi < g.pMin[k] || plo > g.pMax[k]) continue;
+            r.any[k][l] = true;
+            r.lo[k][l] = GridCell(plo, g.pMin[k], g.pMax[k], g.pN[k]);
+            r.hi[k][l] = GridCell(phi, g.pMin[k], g.pMax[k], g.pN[k]);
+        }
+    }
+    return r;
+}
+
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const GatherGrid &g) {
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < g.lightN[k]; ++l) {
+            if (!r.any[k][l]) continue;
+            if (!into->any[k][l]) {
+                into->any[k][l] = true;
+                into->lo[k][l] = r.lo[k][l];
+                into->hi[k][l] = r.hi[k][l];
+            } else {
+                into->lo[k][l] = std::min(into->lo[k][l], r.lo[k][l]);
+                into->hi[k][l] = std::max(into->hi[k][l], r.hi[k][l]);
+            }
+        }
+}
+
+uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g) {
+    uint64_t span[2] = {0, 0};
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < g.lightN[k]; ++l)
+            if (r.any[k][l]) span[k] += r.hi[k][l] - r.lo[k][l] + 1;
+    return span[0] * span[1];
+}
+
+namespace {
+// Calls visit(begin, end) for each contiguous run of cells the ranges
+// cover (per light cell and p2 cell, the p1 cells lo..hi; p1 is fastest in
+// the cell order), with begin and end taken from start (cells + 1 offsets).
+template <typename Visit>
+void ForEachRunIn(const GatherGrid &g, const uint32_t *start, const VisitRanges &r, Visit &&visit) {
+    for (uint32_t l2 = 0; l2 < g.lightN[1]; ++l2)
+        for (uint32_t l1 = 0; l1 < g.lightN[0]; ++l1) {
+            if (!r.any[0][l1] || !r.any[1][l2]) continue;
+            for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
+                visit(start[g.Cell(r.lo[0][l1], c2, l1, l2)], start[g.Cell(r.hi[0][l1], c2, l1, l2) + 1]);
+        }
+}
+
+// The same runs in each of the first `layers` rank layers.
+template <typename Visit>
+void ForEachLayerRun(const GatherContext &ctx, const VisitRanges &r, int layers, Visit &&visit) {
+    const uint64_t stride = ctx.grid.CellCount() + 1;
+    for (int j = 0; j < layers; ++j) ForEachRunIn(ctx.grid, ctx.cellStart.data() + j * stride, r, visit);
+}
+}  // namespace
+
+uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
+    uint64_t total = 0;
+    ForEachRunIn(ctx.grid, ctx.allStart.data(), r, [&](uint32_t b, uint32_t e) { total += e - b; });
+    return total;
+}
+
+float RecordRank(const RayRecord &record) {
+    // The ray's four coordinates' bits through SplitMix64's finalizer
+    // (twice); its top 24 bits as a float in [0, 1).
+    uint32_t bits[4];
+    std::memcpy(&bits[0], &record.v1, 4);
+    std::memcpy(&bits[1], &record.v2, 4);
+    std::memcpy(&bits[2], &record.y1, 4);
+    std::memcpy(&bits[3], &record.y2, 4);
+    auto mix = [](uint64_t z) {
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+        return z ^ (z >> 31);
+    };
+    const uint64_t h = mix(mix(uint64_t(bits[0]) << 32 | bits[1]) ^ (uint64_t(bits[2]) << 32 | bits[3]));
+    return float(h >> 40) * (1.0f / 16777216.0f);
+}
+
+double KeepFraction(uint64_t records, uint64_t maxCandidates) {
+    return maxCandidates > 0 && records > maxCandidates ? double(maxCandidates) / double(records) : 1.0;
+}
+
+TileBounds BoundsOf(const FilterQuery &q, double keep) {
+    TileBounds b;
+    for (int k = 0; k < 2; ++k) {
+        b.x0lo[k] = b.x0hi[k] = q.x0[k];
+        b.halfWidth[k] = q.shape.halfWidth[k];
+    }
+    b.d1lo = b.d1hi = q.d1;
+    b.validDepth = q.d2max;
+    b.keep = keep;
+    return b;
+}
+
+void MergeTileBounds(TileBounds *into, const TileBounds &b) {
+    for (int k = 0; k < 2; ++k) {
+        into->x0lo[k] = std::min(into->x0lo[k], b.x0lo[k]);
+        into->x0hi[k] = std::max(into->x0hi[k], b.x0hi[k]);
+        into->halfWidth[k] = std::max(into->halfWidth[k], b.halfWidth[k]);
+    }
+    into->d1lo = std::min(into->d1lo, b.d1lo);
+    into->d1hi = std::max(into->d1hi, b.d1hi);
+    into->validDepth = std::min(into->validDepth, b.validDepth);
+    into->keep = std::max(into->keep, b.keep);
+}
+
+void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
+                       CandidateBuffer *out) {
+    // Only the rank layers some filter keeps anything of.
+    const int layers = bounds ? RankLayersBelow(bounds->keep) : kRankLayers;
+    // The runs first, then their records: the cell lookups of one run do not
+    // wait for the records of the last, and the next runs' records are
+    // prefetched (short runs at scattered places: latency-bound otherwise).
+    uint64_t total = 0;
+    out->runs.clear();
+    ForEachLayerRun(ctx, r, layers, [&](uint32_t b, uint32_t e) {
+        if (e > b) out->runs.push_back({b, e});
+        total += e - b;
+    });
+    out->read = total;
+    // Only a tile where some filter keeps a subset needs its candidates in
+    // rank order (and a caller without tile bounds, whose keep is unknown
+    // here); otherwise pass 1 writes the buffer itself and every filter
+    // reads all of it.
+    const bool sortByRank = !bounds || bounds->keep < 1;
+    const size_t capacity = size_t(total);
+    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
+        if (a->size() < capacity) a->resize(capacity);
+    // Pass 1: the records that pass, in database order, into the buffer or
+    // (to be sorted) into scratch.
+    constexpr int kArrays = 8;
+    float *tv1 = out->v1.data(), *tv2 = out->v2.data(), *ty1 = out->y1.data(), *ty2 = out->y2.data(),
+          *td1 = out->d1.data(), *td2 = out->d2.data(), *tw = out->w.data(), *trank = out->rank.data();
+    if (sortByRank) {
+        if (out->scratch.size() < capacity * kArrays) out->scratch.resize(capacity * kArrays);
+        if (out->bucket.size() < capacity) out->bucket.resize(capacity);
+        float *t = out->scratch.data();
+        tv1 = t, tv2 = t + capacity, ty1 = t + 2 * capacity, ty2 = t + 3 * capacity, td1 = t + 4 * capacity;
+        td2 = t + 5 * capacity, tw = t + 6 * capacity, trank = t + 7 * capacity;
+    }
+    uint8_t *bucket = sortByRank ? out->bucket.data() : nullptr;
+    const GatherContext::Record *rec = ctx.records.data();
+    // The tile's box, in float like the filters' own test (a little wider:
+    // a record inside a filter must never fail it).
+    TileBounds tb{};
+    if (bounds) tb = *bounds;
+    const float d1lo = float(tb.d1lo), d1hi = float(tb.d1hi), valid = float(tb.validDepth) * (1 - 1e-6f);
+    const float lo0 = float(tb.x0lo[0]), hi0 = float(tb.x0hi[0]), lo1 = float(tb.x0lo[1]), hi1 = float(tb.x0hi[1]);
+    const float hw0 = float(tb.halfWidth[0]) * (1 + 1e-5f), hw1 = float(tb.halfWidth[1]) * (1 + 1e-5f);
+    const float maxRank = bounds ? float(tb.keep) : 1.0f;
+    size_t n = 0;
+    uint32_t histogram[kRankBuckets] = {0};
+    const size_t runCount = out->runs.size();
+    const std::array<uint32_t, 2> *runs = out->runs.data();
+    constexpr size_t kAhead = 8;
+    for (size_t k = 0; k < std::min(kAhead, runCount); ++k) __builtin_prefetch(rec + runs[k][0]);
+    for (size_t k = 0; k < runCount; ++k) {
+        if (k + kAhead < runCount) {
+            const GatherContext::Record *p = rec + runs[k + kAhead][0];
+            __builtin_prefetch(p);
+            __builtin_prefetch(p + 2);
+        }
+        for (uint32_t i = runs[k][0]; i < runs[k][1]; ++i) {
+            // Written unconditionally, kept by advancing n: about a third
+            // pass, too many mispredicted branches otherwise.
+            const GatherContext::Record &x = rec[i];
+            const float rank = x.rank, v1 = x.v1, v2 = x.v2, y1 = x.y1, y2 = x.y2, d1 = x.d1;
+            tv1[n] = v1;
+            tv2[n] = v2;
+            ty1[n] = y1;
+            ty2[n] = y2;
+            td1[n] = d1;
+            td2[n] = x.d2;
+            tw[n] = x.w;
+            trank[n] = rank;
+            const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
+            if (sortByRank) bucket[n] = bk;
+            bool pass = rank < maxRank;
+            if (bounds) {
+                // dx = y + v d1 - x0 over the tile's d1 and x0: within the
+                // largest half-width somewhere?
+                const float a0 = v1 * d1lo, b0 = v1 * d1hi, a1 = v2 * d1lo, b1 = v2 * d1hi;
+                pass &= (d1 >= valid) & (y1 + std::max(a0, b0) - lo0 >= -hw0) & (y1 + std::min(a0, b0) - hi0 <= hw0) &
+                        (y2 + std::max(a1, b1) - lo1 >= -hw1) & (y2 + std::min(a1, b1) - hi1 <= hw1);
+            }
+            histogram[bk] += pass;
+            n += pass;
+        }
+    }
+    out->size = n;
+    out->sorted = sortByRank;
+    out->bucketStart[0] = 0;
+    for (int k = 0; k < kRankBuckets; ++k) out->bucketStart[k + 1] = out->bucketStart[k] + histogram[k];
+    if (!sortByRank) return;
+    // Pass 2: counting sort by rank bucket into the buffer.
+    uint32_t fill[kRankBuckets];
+    std::copy(out->bucketStart, out->bucketStart + kRankBuckets, fill);
+    float *v1 = out->v1.data(), *v2 = out->v2.data(), *y1 = out->y1.data(), *y2 = out->y2.data(),
+          *d1 = out->d1.data(), *d2 = out->d2.data(), *w = out->w.data(), *rk = out->rank.data();
+    for (size_t j = 0; j < n; ++j) {
+        const uint32_t o = fill[bucket[j]]++;
+        v1[o] = tv1[j];
+        v2[o] = tv2[j];
+        y1[o] = ty1[j];
+        y2[o] = ty2[j];
+        d1[o] = td1[j];
+        d2[o] = td2[j];
+        w[o] = tw[j];
+        rk[o] = trank[j];
+    }
+}
+
+}  // namespace slf

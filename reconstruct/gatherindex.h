@@ -1,0 +1,191 @@
+// The gather's own index over the database's records (GatherContext), and
+// the collection of the records a tile's filters may hold (CollectCandidates)
+// into structure-of-arrays buffers the estimator reads.
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "filtershape.h"
+#include "light.h"
+#include "raydb.h"
+
+namespace slf {
+
+constexpr uint64_t kAutoMaxCandidates = UINT64_MAX, kAutoMinSamples = UINT64_MAX;
+
+// How filters gather their records.
+struct GatherParams {
+    // Cap on the records one filter draws its samples from (0: none):
+    // beyond it a uniform random subset (RecordRank). Keeps the cost per
+    // pixel bounded as filters widen with the image's resolution.
+    // kAutoMaxCandidates: AutoMaxCandidates.
+    uint64_t maxCandidates = kAutoMaxCandidates;
+    // Fewest samples a filter may hold: below, it is widened (the bandlimit
+    // halved, up to three times). 0: never. kAutoMinSamples: AutoMinSamples
+    // (not the default: see there).
+    uint64_t minSamples = 32;
+    // Pixels per side of the tiles that gather their candidates together.
+    uint32_t tileSize = 8;
+};
+
+// The default fewest samples per filter (GatherParams::minSamples): 32 sqrt(spp), at least 32. The
+// bandlimit rises with the rays everywhere, but where the wedge is wide
+// (trees under their canopy) the filter then holds too few samples; the
+// floor rising with the rays widens those filters back, per pixel. Measured
+// at 512x512 against 2048-ray references: trees at 4 spp 0.01477 (floor 32)
+// -> 0.01286 (64), at 16 spp 0.00953 -> 0.00859 (128); grids unchanged
+// (4 spp 0.01810 -> 0.01806, 16 spp 0.01205 -> 0.01200). Not the default:
+// at 128x128 (the interop test's rectangle-light scene, 4 spp) it made the
+// error 0.0425 -> 0.0553, worse than Monte Carlo at 16 spp: widening to 64
+// samples there blurs across the shadows. The floor should also follow the
+// resolution; measuring that is left to do.
+uint64_t AutoMinSamples(double raysPerPixel);
+// The default cap on records per filter: grows as the cube root of the rays
+// per pixel, as the records inside an automatically sized filter do.
+uint64_t AutoMaxCandidates(double raysPerPixel);
+// The grid's records sorted into layers by rank (RecordRank): layer 0
+// holds ranks in [0, 1/64), layer j >= 1 ranks in [2^(j-1)/64, 2^j/64), up to
+// [1/2, 1). A filter keeping fraction k of its records reads only the
+// layers that start below k: at most about 2k of them, not all.
+constexpr int kRankLayers = 7;
+// The number of layers holding every rank below keep.
+int RankLayersBelow(double keep);
+
+// The gather's own index over the grid's records (GatherContext): per cell
+// of the light (y1, y2), cells over the ray's lateral position at a
+// reference depth dRef, p = y + v dRef. Per light cell a filter at depth d1
+// needs the p of its box widened by the light cell's width times
+// |dRef - d1| / d1: nothing where d1 = dRef, where the database's own grid
+// over (y, v) widens it by the whole light cell at every depth. So flat
+// receivers take few light cells and long runs of records.
+struct GatherGrid {
+    double dRef = 1;
+    uint32_t lightN[2] = {1, 1}, pN[2] = {1, 1};
+    double pMin[2] = {0, 0}, pMax[2] = {1, 1};
+    uint64_t CellCount() const { return uint64_t(pN[0]) * pN[1] * lightN[0] * lightN[1]; }
+    // p1 fastest: a run of p1 cells is contiguous.
+    uint64_t Cell(uint32_t q1, uint32_t q2, uint32_t l1, uint32_t l2) const {
+        return ((uint64_t(l2) * lightN[0] + l1) * pN[1] + q2) * pN[0] + q1;
+    }
+};
+
+// What a gather index is sized for: a filter's depth and the half-widths of
+// the box its tile gathers (the filter's own, widened by the tile).
+struct GatherHint {
+    double d1 = 1;
+    double halfWidth[2] = {0, 0};
+};
+
+// Light cells per axis (1, 2, 4 or 8) and p cells per axis for records
+// spread over [pMin, pMax]: the grid with the least modelled cost (a cost
+// per run of contiguous cells and one per record read) over the hinted
+// filters. Without hints: 8 x 8 light cells and about 2 records per cell,
+// as the database's own grid. lightCells (tests): only that many.
+GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax[2], uint64_t records,
+                            const Light &light, const std::vector<GatherHint> &hints, uint32_t lightCells = 0);
+
+// What every gather over one database shares, computed once.
+struct GatherContext {
+    // hints: the filters the gathers will serve, to size the index.
+    explicit GatherContext(const RayDatabase &db, const std::vector<GatherHint> &hints = {},
+                           uint32_t lightCells = 0);
+    const RayDatabase &db;
+    LightStrata strata;
+    GatherGrid grid;
+    // The grid's records by rank layer and, within a layer, in the
+    // database's cell order: one 32-byte record each, as a gather reads
+    // many short runs of them (a cell holds a few records).
+    struct Record {
+        float v1, v2, y1, y2, d1, d2;
+        // 1 / (rays the record's pixel has in the grid): a pixel with more
+        // rays in the grid than its neighbours would otherwise weigh more
+        // inside every filter that reaches it, biasing the estimate toward
+        // that receiver; this weighs every pixel's rays as one.
+        float w;
+        float rank;  // RecordRank of its index in the database
+    };
+    std::vector<Record> records;
+    // Layer j's records in cell c of the grid start at
+    // cellStart[j * (grid.CellCount() + 1) + c]; allStart[c] counts those of
+    // every layer in the cells before c.
+    std::vector<uint32_t> cellStart, allStart;
+};
+
+// Per light cell and light axis, the range of p cells (GatherGrid) whose
+// records can lie inside a filter: rays that cross depth d1 inside the box,
+// dx = y + v d1 - x0 in [-h, h], with a sheared light coordinate y + s dx
+// that can still lie on the light. Several filters' ranges merge into one
+// that covers them all (a tile of pixels gathers once).
+constexpr uint32_t kGatherMaxLightCells = 8;
+struct VisitRanges {
+    uint32_t lo[2][kGatherMaxLightCells], hi[2][kGatherMaxLightCells];
+    bool any[2][kGatherMaxLightCells];
+};
+VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q);
+void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const GatherGrid &g);
+// Grid cells the ranges cover: the cost of collecting them.
+uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g);
+// Records in the ranges' cells.
+uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r);
+
+// Every record has a rank in [0, 1), a hash of its content (its ray: not
+// its place in the database, so builddb's layout changes no image): the
+// records of rank below k are a uniform random subset of fraction k of any
+// set of records, nested in k. A filter whose cells hold more records
+// than GatherParams::maxCandidates uses only those below
+// k = maxCandidates / records (METHOD.md section 8: a wide filter holds far
+// more samples than its variance needs). Neighbouring filters keep nearly
+// the same subset, so the subsampling noise varies smoothly.
+float RecordRank(const RayRecord &record);
+// The fraction of a filter's records it keeps.
+double KeepFraction(uint64_t records, uint64_t maxCandidates);
+
+// Candidate samples for one or more filters, copied out of the database into
+// structure-of-arrays so every filter of a tile evaluates them from cache;
+// sorted into kRankBuckets buckets of rank, so a filter keeping fraction k
+// reads only the first ceil(k kRankBuckets) buckets.
+constexpr int kRankBuckets = 64;
+struct CandidateBuffer {
+    // The first size entries of each array are the candidates (the arrays
+    // only grow, so a buffer reused tile after tile stops allocating).
+    std::vector<float> v1, v2, y1, y2, d1, d2, w, rank;  // as in GatherContext
+    uint32_t bucketStart[kRankBuckets + 1] = {0};
+    size_t size = 0;
+    uint64_t read = 0;  // records read: in the visited cells and rank layers
+    size_t Size() const { return size; }
+    bool sorted = false;  // in rank order (bucketStart holds)
+    // Candidates of rank below keep are among the first Prefix(keep) (all
+    // of them if unsorted; the filter's rank test still applies).
+    size_t Prefix(double keep) const {
+        return keep >= 1 || !sorted ? size
+                                    : bucketStart[std::min<int>(kRankBuckets, int(std::ceil(keep * kRankBuckets)))];
+    }
+    // Scratch for the sort, and the runs of records to read.
+    std::vector<float> scratch;
+    std::vector<uint8_t> bucket;
+    std::vector<std::array<uint32_t, 2>> runs;
+};
+
+// What all filters of a tile have in common: a box every record inside any
+// of them passes, tested while copying so the buffer holds few that no
+// filter of the tile wants.
+struct TileBounds {
+    double x0lo[2], x0hi[2];  // receivers' lateral positions
+    double d1lo, d1hi;        // receivers' depths
+    double halfWidth[2];      // largest filter half-width
+    double validDepth;        // smallest d2max: records with d1 below it are valid for no filter
+    double keep;              // largest fraction kept: records of higher rank are needed by none
+};
+TileBounds BoundsOf(const FilterQuery &q, double keep);
+void MergeTileBounds(TileBounds *into, const TileBounds &b);
+
+// Copies the records in the ranges' cells that pass the tile's bounds
+// (null: all), sorted by rank bucket; reads only the rank layers below the
+// bounds' keep.
+void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, const TileBounds *bounds,
+                       CandidateBuffer *out);
+
+}  // namespace slf

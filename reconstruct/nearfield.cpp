@@ -1,0 +1,38 @@
+#include "nearfield.h"
+
+namespace slf {
+
+bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *weighted, double *total,
+                 uint32_t *count) {
+    const uint32_t before = *count;
+    for (const uint32_t *it = db.OwnBegin(pixel); it != db.OwnEnd(pixel); ++it) {
+        const RayRecord &r = db.Records()[*it];
+        const double w = L.Profile(r.y1, r.y2);
+        *total += w;
+        if (r.d2 < 0) *weighted += w;
+        ++*count;
+    }
+    return *count > before;
+}
+
+bool NearFieldEstimate(const RayDatabase &db, uint32_t x, uint32_t y, double *V, uint32_t *own, bool *borrowed) {
+    const Light &L = db.Header().light;
+    const uint32_t W = db.Header().width, H = db.Header().height;
+    double weighted = 0, total = 0;
+    uint32_t count = 0;
+    OwnEstimate(db, L, y * W + x, &weighted, &total, &count);
+    *own = count;
+    *borrowed = count == 0;
+    if (count == 0)
+        for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+                const int64_t xx = int64_t(x) + dx, yy = int64_t(y) + dy;
+                if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
+                OwnEstimate(db, L, uint32_t(yy * W + xx), &weighted, &total, &count);
+            }
+    if (!(total > 0)) return false;
+    *V = weighted / total;
+    return true;
+}
+
+}  // namespace slf

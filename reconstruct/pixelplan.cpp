@@ -1,0 +1,120 @@
+#include "pixelplan.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+PixelContext::PixelContext(const RayDatabase &database, const Receivers &receivers, const ReconstructParams &p)
+    : db(database), rc(receivers), params(p), anyOccluder(database.Header().d2max >= 0) {
+    uint64_t hits = 0;
+    for (size_t i = 0; i < size_t(rc.width) * rc.height; ++i) hits += rc.Hit(i);
+    raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
+    GatherParams &g = params.gather;
+    ShapeParams &s = params.shape;
+    if (g.maxCandidates == kAutoMaxCandidates) g.maxCandidates = AutoMaxCandidates(raysPerPixel);
+    if (g.minSamples == kAutoMinSamples) g.minSamples = AutoMinSamples(raysPerPixel);
+    if (!(s.bandlimit > 0)) s.bandlimit = AutoBandlimit(raysPerPixel);
+    if (!(s.maxRadiusPixels > 0)) s.maxRadiusPixels = AutoMaxRadius(raysPerPixel);
+    if (params.localBounds && anyOccluder)
+        boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
+}
+
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group) {
+    const RayDbHeader &h = ctx.db.Header();
+    const Light &L = h.light;
+    const ReconstructParams &params = ctx.params;
+    const size_t i = size_t(y) * ctx.rc.width + x;
+    const Vec3 p = ctx.rc.Position(i);
+    PixelPlan plan;
+    PixelResult &r = plan.r;
+    FilterQuery &q = plan.q;
+    q.d1 = L.Depth(p);
+    if (!(q.d1 > 0)) {
+        r.kind = PixelKind::Unlit;  // on or behind the light plane: no light arrives
+        plan.done = true;
+        return plan;
+    }
+    const double d1 = q.d1;
+    q.x0[0] = L.Lateral(p, 0);
+    q.x0[1] = L.Lateral(p, 1);
+    const double fp[2] = {ctx.rc.footprint[0][i], ctx.rc.footprint[1][i]};
+    q.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+
+    // 1. Depth bounds of the occluders between the light and this receiver.
+    double d2lo = h.d2min, d2hi = h.d2max;
+    bool occluderInRange = ctx.anyOccluder;
+    const double margin[2] = {PixelFrustumMargin(fp[0]), PixelFrustumMargin(fp[1])};
+    if (ctx.boundsMap)
+        occluderInRange = group ? ctx.boundsMap->Query(*group, q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi)
+                                : ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
+    if (!occluderInRange) {
+        r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
+        r.blend = 1;
+        plan.done = true;
+        return plan;
+    }
+
+    // 2. The sheared filter.
+    const FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params.shape);
+    r.d2min = float(d2lo);
+    r.d2max = float(d2hi);
+    r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
+    q.d2min = d2lo;
+    q.d2max = d2hi;
+    plan.footprint[0] = fp[0];
+    plan.footprint[1] = fp[1];
+    q.shape = shape;
+    // 3. Depth layers, where the wedge narrows the filter below its cap.
+    auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= params.shape.maxRadiusPixels * fp[k]; };
+    const bool wedgeLimited = shape.useFilter && !(atCap(0) && atCap(1));
+    if (ctx.boundsMap && params.layers.maxLayers > 1 && wedgeLimited) {
+        thread_local std::vector<DepthBoundsMap::Interval> intervals;
+        if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
+        else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
+        const std::vector<DepthLayer> layers =
+            SplitDepthLayers(d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap);
+        if (layers.size() > 1) {
+            plan.layerCount = int(layers.size());
+            float scale = INFINITY;
+            for (size_t l = 0; l < layers.size(); ++l) {
+                FilterQuery &ql = plan.layer[l];
+                ql = q;
+                ql.d2min = layers[l].lo;
+                ql.d2max = layers[l].hi;
+                ql.shape = ComputeFilterShape(d1, fp, ql.d2min, ql.d2max, L, params.shape);
+                scale = std::min(scale, float(std::min(ql.shape.primalScale[0], ql.shape.primalScale[1])));
+            }
+            r.primalScale = scale;
+        }
+    }
+    r.layers = float(std::max(plan.layerCount, 1));
+    return plan;
+}
+
+const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32_t x0, uint32_t y0, uint32_t x1,
+                                                 uint32_t y1, std::vector<DepthBoundsMap::Receiver> *receivers,
+                                                 DepthBoundsMap::GroupRuns *out) {
+    if (!ctx.boundsMap) return nullptr;
+    const Light &L = ctx.db.Header().light;
+    receivers->clear();
+    for (uint32_t y = y0; y < y1; ++y)
+        for (uint32_t x = x0; x < x1; ++x) {
+            const size_t i = size_t(y) * ctx.rc.width + x;
+            if (!ctx.rc.Hit(i)) continue;
+            const Vec3 p = ctx.rc.Position(i);
+            DepthBoundsMap::Receiver r;
+            r.d1 = L.Depth(p);
+            if (!(r.d1 > 0)) continue;
+            for (int k = 0; k < 2; ++k) {
+                r.x0[k] = L.Lateral(p, k);
+                r.margin[k] = PixelFrustumMargin(ctx.rc.footprint[k][i]);
+            }
+            r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+            receivers->push_back(r);
+        }
+    ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out);
+    return out;
+}
+
+}  // namespace slf

@@ -1,0 +1,92 @@
+// Steps 1 and 2 of a pixel's reconstruction (METHOD.md sections 3-6 and 9),
+// before any gather: its occluders' depth bounds (DepthBoundsMap), its
+// sheared filter and, where the wedge is wide, its depth layers' filters.
+// Also what every pixel reads (PixelContext), with the parameters resolved.
+#pragma once
+
+#include <memory>
+#include <vector>
+
+#include "depthbounds.h"
+#include "estimator.h"
+#include "exr.h"
+#include "filtershape.h"
+#include "gatherindex.h"
+#include "planesplat.h"
+#include "raydb.h"
+
+namespace slf {
+
+// Every parameter that changes the image, by the part of the method it
+// belongs to.
+struct ReconstructParams {
+    ShapeParams shape;
+    LayerParams layers;
+    GatherParams gather;
+    EstimatorParams estimator;
+    // Depth bounds per receiver (DepthBoundsMap) or the database's global ones.
+    bool localBounds = true;
+};
+
+// Everything one pixel's reconstruction reads, shared by all pixels.
+struct PixelContext {
+    PixelContext(const RayDatabase &database, const Receivers &receivers, const ReconstructParams &p);
+    const RayDatabase &db;
+    const Receivers &rc;
+    // The caller's parameters with the automatic ones (bandlimit, width cap,
+    // fewest samples, record cap) resolved from the database's rays per pixel.
+    ReconstructParams params;
+    // Rays per receiver in the database's filtered records: the density the
+    // automatic parameters follow.
+    double raysPerPixel = 1;
+    std::unique_ptr<DepthBoundsMap> boundsMap;  // null: global bounds
+    bool anyOccluder;
+    // Built once the filters they serve are known (BuildGather).
+    std::unique_ptr<GatherContext> gatherIndex;
+    const GatherContext &gather() const { return *gatherIndex; }
+    uint64_t gatherHints = 0;
+    PlaneTables planes;
+};
+
+enum class PixelKind { Unlit, Lit, Filtered, NearField };
+
+struct PixelResult {
+    double V = 0;
+    PixelKind kind = PixelKind::Lit;
+    bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
+    float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
+    float widened = 1;  // factor the bandlimit was divided by (GatherParams::minSamples)
+    float layers = 0;   // depth layers filtered (PixelPlan::layerCount, 1: one filter)
+    double ownV = -1;   // filtered pixels with enough rays of their own: their Monte Carlo estimate
+};
+
+// A pixel's depth bounds and filter (steps 1 and 2), before any gather.
+constexpr int kMaxDepthLayers = 4;
+struct PixelPlan {
+    PixelResult r;
+    bool done = false;  // r is final: unlit, or no occluder in the frustum
+    FilterQuery q;
+    double footprint[2] = {0, 0};  // to recompute the filter (GatherParams::minSamples)
+    // Depth layers (LayerParams): with two or more, one filter per layer
+    // replaces q's, V from CombineLayers.
+    int layerCount = 0;
+    FilterQuery layer[kMaxDepthLayers];
+    // The filters the pixel gathers: its own, or its layers'.
+    bool Layered() const { return layerCount > 1; }
+    int FilterCount() const { return Layered() ? layerCount : 1; }
+    const FilterQuery &Filter(int k) const { return Layered() ? layer[k] : q; }
+};
+
+// group: the runs of the depth bounds map that meet the frustums of the
+// pixel's tile (CollectTileRuns), or null to query the whole map.
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group = nullptr);
+
+// The runs of the depth bounds map that meet the frustums of the pixels in
+// [x0, x1) x [y0, y1) (the same frustums PlanPixel queries), collected once:
+// every pixel's queries then test only these (the same bounds as alone).
+// Null without a bounds map.
+const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32_t x0, uint32_t y0, uint32_t x1,
+                                                 uint32_t y1, std::vector<DepthBoundsMap::Receiver> *receivers,
+                                                 DepthBoundsMap::GroupRuns *out);
+
+}  // namespace slf

@@ -1,0 +1,226 @@
+#include "tilegather.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace slf {
+
+void BuildGather(PixelContext *ctx) {
+    const uint32_t W = ctx->rc.width, H = ctx->rc.height;
+    const uint32_t step = std::max<uint32_t>(1, uint32_t(std::sqrt(double(W) * H / 4096.0)));
+    const double tile = 0.5 * (std::max<uint32_t>(1, ctx->params.gather.tileSize) - 1);
+    std::vector<GatherHint> hints;
+    std::vector<PlaneKey> planeHints;
+    for (uint32_t y = step / 2; y < H; y += step)
+        for (uint32_t x = step / 2; x < W; x += step) {
+            const size_t i = size_t(y) * W + x;
+            if (!ctx->rc.Hit(i)) continue;
+            const PixelPlan plan = PlanPixel(*ctx, x, y);
+            if (plan.done || !plan.q.shape.useFilter) continue;
+            for (int l = 0; l < plan.FilterCount(); ++l) {
+                const FilterQuery &f = plan.Filter(l);
+                GatherHint h;
+                h.d1 = plan.q.d1;
+                for (int k = 0; k < 2; ++k) h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
+                hints.push_back(h);
+                if (SplatEligible(f, plan.footprint, ctx->params.shape.maxRadiusPixels, ctx->db.Header().light))
+                    planeHints.push_back({SplatPlaneDepth(f), f.d2min, f.d2max, f.d1});
+            }
+        }
+    ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
+    ctx->gatherHints = hints.size();
+    if (ctx->params.estimator.planeTables) BuildPlaneTables(ctx->gather(), std::move(planeHints), &ctx->planes);
+}
+
+
+void TileGather::Results::Reset(size_t n) {
+    V.assign(n, 0);
+    have.assign(n, 0);
+    stats.assign(n, GatherStats{});
+    if (cells.size() < n) cells.resize(n);
+}
+
+std::vector<TileGather::PlanResult> TileGather::Run(std::vector<PixelPlan> &tilePlans, const std::vector<uint32_t> &tileX,
+                                                    const std::vector<uint32_t> &tileY) {
+    plans = &tilePlans;
+    px = &tileX;
+    py = &tileY;
+    jobPlan.clear();
+    jobFilter.clear();
+    for (uint32_t m = 0; m < plans->size(); ++m) {
+        const PixelPlan &p = (*plans)[m];
+        if (p.done || !p.q.shape.useFilter) continue;
+        for (int l = 0; l < p.FilterCount(); ++l) {
+            jobPlan.push_back(m);
+            jobFilter.push_back(l);
+        }
+    }
+    const size_t count = jobPlan.size();
+    query.resize(count);
+    ranges.resize(count);
+    cost.assign(count, 0);
+    keep.assign(count, 1.0);
+    plane.assign(count, -1);
+    result.Reset(count);
+    if (count == 0) return ByPlan();
+    jobs.resize(count);
+    for (uint32_t j = 0; j < count; ++j) jobs[j] = j, Prepare(j, JobQuery(j));
+    Gather(jobs.data(), jobs.size(), &result);
+    shortOf.clear();
+    for (uint32_t j = 0; j < count; ++j)
+        if (result.stats[j].inside < ctx.params.gather.minSamples) shortOf.push_back(j);
+    if (!shortOf.empty()) Widen();
+    return ByPlan();
+}
+
+std::vector<TileGather::PlanResult> TileGather::ByPlan() const {
+    std::vector<PlanResult> out(plans->size());
+    for (size_t j = 0; j < jobPlan.size();) {
+        const uint32_t m = jobPlan[j];
+        size_t end = j;
+        while (end < jobPlan.size() && jobPlan[end] == m) ++end;
+        PlanResult &r = out[m];
+        for (size_t k = j; k < end; ++k) {
+            r.stats.visited += result.stats[k].visited;
+            r.stats.inside += result.stats[k].inside;
+        }
+        if (!Layered(uint32_t(j))) {
+            r.have = result.have[j];
+            r.V = result.V[j];
+        } else {
+            r.have = CombineLayers(ctx.gather(), &result.cells[j], int(end - j), ctx.params.layers.cellSamples, &r.V);
+        }
+        j = end;
+    }
+    return out;
+}
+
+void TileGather::Prepare(uint32_t j, const FilterQuery &q) {
+    query[j] = q;
+    plane[j] = -1;
+    if (ctx.params.estimator.planeTables &&
+        SplatEligible(q, (*plans)[jobPlan[j]].footprint, ctx.params.shape.maxRadiusPixels, ctx.db.Header().light))
+        plane[j] = ctx.planes.Find(q);
+    if (plane[j] >= 0) return;  // no candidates to collect
+    ranges[j] = ComputeVisitRanges(ctx.gather(), q);
+    cost[j] = VisitCellCount(ranges[j], ctx.gather().grid);
+    keep[j] = ctx.params.gather.maxCandidates > 0
+                  ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[j]), ctx.params.gather.maxCandidates)
+                  : 1.0;
+}
+
+size_t TileGather::ServeFromPlanes(uint32_t *members, size_t count, TileGather::Results *out) {
+    size_t left = 0;
+    for (size_t k = 0; k < count; ++k) {
+        const uint32_t j = members[k];
+        if (plane[j] < 0) {
+            members[left++] = j;
+            continue;
+        }
+        FilterCells local;
+        FilterCells &cells = Layered(j) ? out->cells[j] : local;
+        EvaluatePlaneSplat(ctx.gather(), ctx.planes.planes[size_t(plane[j])], query[j], &cells);
+        double v = 0;
+        out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.estimator.lightStrata, &v);
+        out->V[j] = v;
+        out->stats[j].inside += cells.inside;
+        ++tableFilters;
+    }
+    return left;
+}
+
+void TileGather::Gather(uint32_t *members, size_t count, TileGather::Results *out) {
+    count = ServeFromPlanes(members, count, out);
+    if (count == 0) return;
+    VisitRanges merged = ranges[members[0]];
+    TileBounds bounds = BoundsOf(query[members[0]], keep[members[0]]);
+    uint64_t largest = cost[members[0]];
+    for (size_t k = 1; k < count; ++k) {
+        MergeVisitRanges(&merged, ranges[members[k]], ctx.gather().grid);
+        MergeTileBounds(&bounds, BoundsOf(query[members[k]], keep[members[k]]));
+        largest = std::max(largest, cost[members[k]]);
+    }
+    if (count > 1 && VisitCellCount(merged, ctx.gather().grid) > 2 * largest + 16) {
+        // Split along the longer side of the members' bounding box.
+        uint32_t x0 = UINT32_MAX, x1 = 0, y0 = UINT32_MAX, y1 = 0;
+        for (size_t k = 0; k < count; ++k) {
+            const uint32_t m = jobPlan[members[k]];
+            x0 = std::min(x0, (*px)[m]), x1 = std::max(x1, (*px)[m]);
+            y0 = std::min(y0, (*py)[m]), y1 = std::max(y1, (*py)[m]);
+        }
+        // Filters of different depth layers need different parts of
+        // the database (their shears differ): split at the widest gap
+        // between the layers' middle depths first, if any.
+        auto middle = [&](uint32_t j) { return 0.5 * (query[j].d2min + query[j].d2max); };
+        std::sort(members, members + count, [&](uint32_t a, uint32_t b) { return middle(a) < middle(b); });
+        size_t cut = 0;
+        double widest = 0;
+        for (size_t k = 1; k < count; ++k) {
+            const double gap = (middle(members[k]) - middle(members[k - 1])) / query[members[k]].d1;
+            if (gap > widest) widest = gap, cut = k;
+        }
+        uint32_t *split;
+        if (widest > 0.05) {
+            split = members + cut;
+        } else if (x1 == x0 && y1 == y0) {
+            split = members + count / 2;
+        } else {
+            const bool alongX = x1 - x0 >= y1 - y0;
+            const uint32_t mid = alongX ? (x0 + x1 + 1) / 2 : (y0 + y1 + 1) / 2;
+            split = std::partition(members, members + count, [&](uint32_t j) {
+                return (alongX ? (*px)[jobPlan[j]] : (*py)[jobPlan[j]]) < mid;
+            });
+        }
+        const size_t left = size_t(split - members);
+        if (left > 0 && left < count) {
+            Gather(members, left, out);
+            Gather(split, count - left, out);
+            return;
+        }
+    }
+    CollectCandidates(ctx.gather(), merged, &bounds, &buffer);
+    read += buffer.read;
+    for (size_t k = 0; k < count; ++k) {
+        const uint32_t j = members[k];
+        double v = 0;
+        out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params.estimator.lightStrata, &v, &out->stats[j],
+                                      Layered(j) ? &out->cells[j] : nullptr);
+        out->V[j] = v;
+    }
+}
+
+void TileGather::Widen() {
+    const Light &L = ctx.db.Header().light;
+    ShapeParams wide = ctx.params.shape;
+    for (double factor : {2.0, 4.0, 8.0}) {
+        if (shortOf.empty()) break;
+        wide.bandlimit = ctx.params.shape.bandlimit / factor;
+        trial.Reset(jobPlan.size());
+        for (uint32_t j : shortOf) {
+            FilterQuery q = JobQuery(j);
+            q.shape = ComputeFilterShape(q.d1, (*plans)[jobPlan[j]].footprint, q.d2min, q.d2max, L, wide);
+            Prepare(j, q);
+        }
+        trialJobs = shortOf;  // Gather reorders and compacts its members
+        Gather(trialJobs.data(), trialJobs.size(), &trial);
+        size_t still = 0;
+        for (uint32_t j : shortOf) {
+            const GatherStats &st = trial.stats[j];
+            result.stats[j].visited += st.visited;
+            if (trial.have[j] && st.inside > result.stats[j].inside) {
+                PixelResult &r = (*plans)[jobPlan[j]].r;
+                result.stats[j].inside = st.inside;
+                result.have[j] = true;
+                result.V[j] = trial.V[j];
+                if (Layered(j)) result.cells[j] = trial.cells[j];
+                const float scale = float(std::min(query[j].shape.primalScale[0], query[j].shape.primalScale[1]));
+                r.primalScale = Layered(j) ? std::min(r.primalScale, scale) : scale;
+                r.widened = std::max(r.widened, float(factor));
+            }
+            if (result.stats[j].inside < ctx.params.gather.minSamples) shortOf[still++] = j;
+        }
+        shortOf.resize(still);
+    }
+}
+
+}  // namespace slf
