@@ -143,17 +143,14 @@ double IrradianceQuadrature::Irradiance(Vec3 p, Vec3 nrm) const {
 
 
 LightStrata ComputeLightStrata(const Light &L) {
-    LightStrata bw{};
-    constexpr int kQ = 96;
-    for (int B = 1; B <= 4; ++B)
-        for (int i = 0; i < kQ; ++i)
-            for (int j = 0; j < kQ; ++j) {
-                const double y0 = ((i + 0.5) / kQ * 2 - 1) * L.halfExtent[0], y1 = ((j + 0.5) / kQ * 2 - 1) * L.halfExtent[1];
-                const int b0 = i * B / kQ, b1 = j * B / kQ;
-                bw.w[B - 1][b1 * B + b0] += L.Profile(y0, y1);
-                if (B == 1) bw.fine[(j * kFineStrata / kQ) * kFineStrata + i * kFineStrata / kQ] += L.Profile(y0, y1);
-            }
-    return bw;
+    LightStrata strata{};
+    constexpr int kQ = 96;  // quadrature points per axis, 4 per fine cell
+    for (int i = 0; i < kQ; ++i)
+        for (int j = 0; j < kQ; ++j) {
+            const double y0 = ((i + 0.5) / kQ * 2 - 1) * L.halfExtent[0], y1 = ((j + 0.5) / kQ * 2 - 1) * L.halfExtent[1];
+            strata.fine[(j * kFineStrata / kQ) * kFineStrata + i * kFineStrata / kQ] += L.Profile(y0, y1);
+        }
+    return strata;
 }
 
 }  // namespace slf

@@ -99,13 +99,13 @@ class IrradianceQuadrature {
     std::vector<double> weights_;  // radiance * profile * cell area
 };
 
-// Light weight of each cell of a B x B partition (B = 1..4) of the light's
-// bounding box, and of the fine partition (kFineStrata per side): the
-// profile's integral over cell and light (midpoint rule on 96 x 96 points).
-// The light partitions reconstruct post-stratifies its filters' samples over.
+// Light weight of each cell of the fine partition of the light's bounding
+// box (kFineStrata per side): the profile's integral over cell and light
+// (midpoint rule on 96 x 96 points). The partition reconstruct
+// post-stratifies its filters' samples over (coarser levels are sums of
+// 2 x 2 of these).
 constexpr int kFineStrata = 24;  // light cells per axis of the fine partition
 struct LightStrata {
-    double w[4][16];  // [B - 1][cell]
     double fine[kFineStrata * kFineStrata];
 };
 LightStrata ComputeLightStrata(const Light &light);

@@ -93,7 +93,7 @@ void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
 }  // namespace
 
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery &q, double keep,
-                    int lightStrata, double *V, GatherStats *stats, FilterCells *cells) {
+                    const EstimatorParams &params, double *V, GatherStats *stats, FilterCells *cells) {
     const Light &L = ctx.db.Header().light;
     const FilterShape &f = q.shape;
     // Float: lateral coordinates are relative to the light's centre, so
@@ -147,38 +147,7 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     for (int i = 0; i < kFine * kFine; ++i) out->w[i] = acc[i][0], out->wv[i] = acc[i][1];
     out->inside = inside;
     if (inside == 0) return false;
-    return PostStratify(ctx, *out, lightStrata, V);
-}
-
-bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightStrata, double *V) {
-    // Post-stratify over the light: the weighted visibility of each cell of a
-    // B x B partition of the light, combined with the cells' light weights.
-    // Where samples cover the light unevenly (holes in the receivers, image
-    // borders, large shears) this removes the bias toward the covered part.
-    constexpr int kFine = kFineStrata;
-    if (cells.inside == 0) return false;
-    const int B = std::clamp(int(std::sqrt(double(cells.inside) / 8.0)), 1, std::clamp(lightStrata, 1, 4));
-    const int per = kFine / B;
-    double num = 0, den = 0;
-    for (int c1 = 0; c1 < B; ++c1)
-        for (int c0 = 0; c0 < B; ++c0) {
-            double w = 0, wv = 0;
-            for (int j = 0; j < per; ++j)
-                for (int i = 0; i < per; ++i) {
-                    const int f = (c1 * per + j) * kFine + c0 * per + i;
-                    w += cells.w[f];
-                    wv += cells.wv[f];
-                }
-            if (!(w > 0)) continue;
-            const double lightWeight = ctx.strata.w[B - 1][c1 * B + c0];
-            num += lightWeight * wv / w;
-            den += lightWeight;
-        }
-    if (!(den > 0)) return false;
-    // Each stratum's ratio lies in [0, 1] and the light weights are
-    // positive, so V does too: no clamp (tests check the range).
-    *V = num / den;
-    return true;
+    return PostStratify(ctx, *out, params, V);
 }
 
 namespace {
@@ -213,14 +182,17 @@ inline void Refine(const double *w, const double *wv, const double *parentW, con
 }
 }  // namespace
 
-bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V) {
+bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, const EstimatorParams &params,
+                   double *V) {
     constexpr int kFine = kFineStrata;
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
     // 6 x 6, 3 x 3, the whole light. A fine cell takes each layer's
-    // transmittance from the finest cell around it holding at least
-    // minPerCell samples (counted as weight over the layer's mean weight).
+    // transmittance from the finest cell around it, no finer than
+    // params.lightStrata, holding at least params.cellSamples samples
+    // (counted as weight over the layer's mean weight).
     static_assert(kFine == 24, "the nested partitions halve 24 three times");
     if (count <= 0 || count > 8) return false;
+    const int finest = params.lightStrata;
     // Per fine cell, the products over layers of the chosen sums: V's
     // product of ratios is productV / productW.
     double productW[kFine * kFine], productV[kFine * kFine];
@@ -241,18 +213,32 @@ bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int coun
         double w1 = 0, v1 = 0;
         for (int i = 0; i < 9; ++i) w1 += w3[i], v1 += v3[i];
         if (!(w1 > 0)) return false;
-        const double enough = minPerCell * w1 / double(c.inside);
+        const double enough = params.cellSamples * w1 / double(c.inside);
+        // The finest level used: no finer than params.lightStrata and, for a
+        // filter on its own, with three times cellSamples samples per cell
+        // on average (finer, each cell's ratio is mostly its few samples:
+        // noise; twice: foliage 1 spp 0.0141, three times 0.0140). Depth layers use every level: their product needs
+        // the finest cells (measured, README "Convergence": the OBJ mesh of
+        // tests/e2e at 4 spp 0.0136 unlimited, 0.0196 limited). A level
+        // above it always takes its parent's.
+        int layerFinest = finest;
+        if (count == 1) {
+            layerFinest = 1;
+            for (int side : {3, 6, 12, 24})
+                if (side <= finest && double(c.inside) >= 3 * params.cellSamples * side * side) layerFinest = side;
+        }
+        auto enoughAt = [&](int side) { return side <= layerFinest ? enough : INFINITY; };
         // Each level's sums, its own where they hold enough samples, else
         // its parent's.
         double W3[9], V3[9], W6[36], V6[36], W12[144], V12[144], W24[576], V24[576];
         for (int i = 0; i < 9; ++i) {
-            const bool own = w3[i] >= enough;
+            const bool own = w3[i] >= enoughAt(3);
             W3[i] = own ? w3[i] : w1;
             V3[i] = own ? v3[i] : v1;
         }
-        Refine(w6, v6, W3, V3, 6, enough, W6, V6);
-        Refine(w12, v12, W6, V6, 12, enough, W12, V12);
-        Refine(c.w, c.wv, W12, V12, 24, enough, W24, V24);
+        Refine(w6, v6, W3, V3, 6, enoughAt(6), W6, V6);
+        Refine(w12, v12, W6, V6, 12, enoughAt(12), W12, V12);
+        Refine(c.w, c.wv, W12, V12, 24, enoughAt(24), W24, V24);
         for (int f = 0; f < kFine * kFine; ++f) productW[f] *= W24[f], productV[f] *= V24[f];
     }
     double num = 0, den = 0;
@@ -266,9 +252,13 @@ bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int coun
     return true;
 }
 
+bool PostStratify(const GatherContext &ctx, const FilterCells &cells, const EstimatorParams &params, double *V) {
+    return CombineLayers(ctx, &cells, 1, params, V);
+}
+
 bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2min,
                     double d2max,
-                    const FilterShape &shape, int lightStrata, double *V, GatherStats *stats) {
+                    const FilterShape &shape, const EstimatorParams &params, double *V, GatherStats *stats) {
     FilterQuery q;
     q.x0[0] = x0[0];
     q.x0[1] = x0[1];
@@ -279,7 +269,7 @@ bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, dou
     q.shape = shape;
     CandidateBuffer c;
     CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &c);
-    return EvaluateFilter(ctx, c, q, 1.0, lightStrata, V, stats);
+    return EvaluateFilter(ctx, c, q, 1.0, params, V, stats);
 }
 
 }  // namespace slf

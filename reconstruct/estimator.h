@@ -16,9 +16,20 @@ struct EstimatorParams {
     // their plane (planesplat.h); false: every filter weighs every candidate
     // (EvaluateFilter), the reference.
     bool planeTables = true;
-    // Post-stratification of the gathered samples over the light: up to this
-    // many strata per axis (1 = plain weighted mean).
-    int lightStrata = 4;
+    // Post-stratification of a filter's samples over the light: its V is the
+    // light-weighted mean, over the cells of the finest partition of the
+    // light (lightStrata x lightStrata: 24, 12, 6, 3 or 1, a plain weighted
+    // mean), of each cell's weighted visibility, where a cell holding fewer
+    // than cellSamples samples takes the one of the nested cell around it
+    // (CombineLayers). The sheared samples cover the light unevenly (their
+    // light coordinate y' = y + s dx falls off the light more often near its
+    // rim), and this removes the bias toward the well-covered part as finely
+    // as the samples allow, so the bias falls as the rays grow. Measured
+    // against the exact V of the parallel plane (tests/analytic, 16 spp):
+    // RMSE 0.0069 with the former fixed 4 x 4 strata, 0.0025 nested
+    // (Monte Carlo at 1024 rays: 0.0021).
+    int lightStrata = 24;
+    double cellSamples = 1;
 };
 
 struct GatherStats {
@@ -39,13 +50,12 @@ struct FilterCells {
     uint64_t inside;
 };
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates, const FilterQuery &q, double keep,
-                    int lightStrata, double *V, GatherStats *stats, FilterCells *cells = nullptr);
+                    const EstimatorParams &params, double *V, GatherStats *stats, FilterCells *cells = nullptr);
 
-// V from one filter's sums per fine light cell: the weighted visibility of
-// each cell of a B x B partition of the light (B up to lightStrata, fewer
-// where few samples: sqrt(inside / 8)), combined with the cells' light
-// weights. False if no stratum had weight.
-bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightStrata, double *V);
+// V from one filter's sums per fine light cell, post-stratified over the
+// light (EstimatorParams::lightStrata): CombineLayers of one layer. False if
+// no cell had weight.
+bool PostStratify(const GatherContext &ctx, const FilterCells &cells, const EstimatorParams &params, double *V);
 
 // V of a receiver from its depth layers' filters (each FilterQuery with the
 // layer's bounds: blocked before it, left out; past it, visible): per
@@ -55,14 +65,16 @@ bool PostStratify(const GatherContext &ctx, const FilterCells &cells, int lightS
 // within a stratum, so the strata are as fine as each layer's samples allow:
 // per cell of the fine partition of the light (24 x 24), each layer's
 // transmittance comes from the finest of the nested 24, 12, 6, 3 and 1
-// cells per side around it that holds minPerCell of its samples. False if a layer
-// had no sample.
-bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, double minPerCell, double *V);
+// cells per side around it that holds params.cellSamples of its samples, no
+// finer than params.lightStrata (and, for one filter, than three times
+// cellSamples samples per cell on average). False if a layer had no sample.
+bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, const EstimatorParams &params,
+                   double *V);
 
 // One filter on its own, every record: ComputeVisitRanges, CollectCandidates
 // and EvaluateFilter.
 bool GatherFiltered(const GatherContext &ctx, const double x0[2], double d1, double ownTolerance, double d2min,
                     double d2max,
-                    const FilterShape &shape, int lightStrata, double *V, GatherStats *stats);
+                    const FilterShape &shape, const EstimatorParams &params, double *V, GatherStats *stats);
 
 }  // namespace slf

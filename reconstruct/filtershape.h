@@ -79,8 +79,6 @@ struct LayerParams {
     // A gap between layers is at least this fraction of the wedge's range
     // of inverse slopes.
     double minGap = 0.25;
-    // CombineLayers' fewest samples per light cell of a layer.
-    double cellSamples = 1;
 };
 
 // One layer of a receiver's occluders: a depth range.

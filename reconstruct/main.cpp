@@ -99,17 +99,20 @@ int ParseOptions(int argc, char **argv, Options *o) {
                    "inverse slopes d2 / (d1 - d2)")
         ->capture_default_str()
         ->check(CLI::Range(0.0, 1.0));
-    app.add_option("--layer-cell-samples", params.layers.cellSamples,
-                   "With depth layers: per cell of a 24 x 24 partition of the light, each layer's\n"
-                   "transmittance comes from the finest of the nested 24, 12, 6, 3 and 1 cells per side\n"
-                   "around it that holds this many of its samples (finer: less of the bias of\n"
-                   "multiplying means; coarser: less noise)")
+    app.add_option("--light-strata", params.estimator.lightStrata,
+                   "Post-stratify each filter's samples over the light: V is the light-weighted\n"
+                   "mean over the cells of an N x N partition of the light (N = 24, 12, 6, 3, or 1:\n"
+                   "the plain weighted mean) of each cell's visibility, a cell with too few samples\n"
+                   "taking the nested cell around it (--cell-samples); the partition is no finer\n"
+                   "than three times --cell-samples samples per cell on average. With depth layers, per\n"
+                   "cell the product of the layers' transmittances")
+        ->capture_default_str();
+    app.add_option("--cell-samples", params.estimator.cellSamples,
+                   "Fewest samples a light cell of the post-stratification holds for its own\n"
+                   "visibility (else the nested cell around it: finer, less bias; coarser, less\n"
+                   "noise)")
         ->capture_default_str()
         ->check(CLI::Range(0.5, 1e6));
-    app.add_option("--light-strata", params.estimator.lightStrata,
-                   "Post-stratify each filter's samples over the light in up to N x N\n"
-                   "cells (1..4; 1 = plain weighted mean)")
-        ->capture_default_str();
     std::string &estimator = o->estimator;
     app.add_option("--estimator", estimator,
                    "How filters at their width cap on a thin layer are evaluated: table (a\n"
@@ -134,7 +137,9 @@ int ParseOptions(int argc, char **argv, Options *o) {
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
     params.estimator.planeTables = estimator == "table";
     params.localBounds = bounds == "local";
-    if (params.estimator.lightStrata < 1 || params.estimator.lightStrata > 4) return usage("--light-strata must be within [1, 4]");
+    if (!(params.estimator.lightStrata == 1 || params.estimator.lightStrata == 3 || params.estimator.lightStrata == 6 ||
+          params.estimator.lightStrata == 12 || params.estimator.lightStrata == 24))
+        return usage("--light-strata must be 1, 3, 6, 12 or 24");
     if (bandlimit != "auto") {
         char *end = nullptr;
         params.shape.bandlimit = std::strtod(bandlimit.c_str(), &end);
@@ -181,7 +186,7 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
         flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
-        used.layers.maxLayers, used.layers.minGap, used.layers.cellSamples, o.detect.radius, o.detect.threshold,
+        used.layers.maxLayers, used.layers.minGap, used.estimator.cellSamples, o.detect.radius, o.detect.threshold,
         o.detect.minRays, o.detect.zScore);
 }
 

@@ -88,7 +88,7 @@ std::vector<TileGather::PlanResult> TileGather::ByPlan() const {
             r.have = result.have[j];
             r.V = result.V[j];
         } else {
-            r.have = CombineLayers(ctx.gather(), &result.cells[j], int(end - j), ctx.params.layers.cellSamples, &r.V);
+            r.have = CombineLayers(ctx.gather(), &result.cells[j], int(end - j), ctx.params.estimator, &r.V);
         }
         j = end;
     }
@@ -121,7 +121,7 @@ size_t TileGather::ServeFromPlanes(uint32_t *members, size_t count, TileGather::
         FilterCells &cells = Layered(j) ? out->cells[j] : local;
         EvaluatePlaneSplat(ctx.gather(), ctx.planes.planes[size_t(plane[j])], query[j], &cells);
         double v = 0;
-        out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.estimator.lightStrata, &v);
+        out->have[j] = PostStratify(ctx.gather(), cells, ctx.params.estimator, &v);
         out->V[j] = v;
         out->stats[j].inside += cells.inside;
         ++tableFilters;
@@ -183,7 +183,7 @@ void TileGather::Gather(uint32_t *members, size_t count, TileGather::Results *ou
     for (size_t k = 0; k < count; ++k) {
         const uint32_t j = members[k];
         double v = 0;
-        out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params.estimator.lightStrata, &v, &out->stats[j],
+        out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params.estimator, &v, &out->stats[j],
                                       Layered(j) ? &out->cells[j] : nullptr);
         out->V[j] = v;
     }

@@ -42,9 +42,14 @@ e1=$(rmse "$tmp/exact.exr" "$tmp/v1.exr")
 e4=$(rmse "$tmp/exact.exr" "$tmp/v4.exr")
 e16=$(rmse "$tmp/exact.exr" "$tmp/v16.exr")
 echo "parallel plane, filter against the exact V: 1 spp $e1, 4 spp $e4, 16 spp $e16 (MC 16: $mc16)"
-check_below "parallel plane: filter at 1 spp against the exact V (measured 0.0233)" "$e1" 0.03
+check_below "parallel plane: filter at 1 spp against the exact V (measured 0.0239)" "$e1" 0.03
 check_below "parallel plane: filter at 1 spp beats Monte Carlo at 16" "$e1" "$mc16"
-# Measured: 0.0233, 0.0128, 0.0084 (ratios 0.55 and 0.65).
-check_below "parallel plane: error falls from 1 to 4 spp (to under 0.8 times)" "$e4" "$(awk -v e="$e1" 'BEGIN { print 0.8 * e }')"
-check_below "parallel plane: error falls from 4 to 16 spp (to under 0.8 times)" "$e16" "$(awk -v e="$e4" 'BEGIN { print 0.8 * e }')"
+# Measured: 0.0239, 0.0081, 0.0025 (ratios 0.34 and 0.31: the nested
+# post-stratification removes the light-coverage bias as the samples allow;
+# with fixed 4 x 4 strata the error stalled at 0.0128 and 0.0084).
+check_below "parallel plane: error falls from 1 to 4 spp (to under 0.5 times)" "$e4" "$(awk -v e="$e1" 'BEGIN { print 0.5 * e }')"
+check_below "parallel plane: error falls from 4 to 16 spp (to under 0.5 times)" "$e16" "$(awk -v e="$e4" 'BEGIN { print 0.5 * e }')"
+# At 16 spp the filter is within 1.5 times Monte Carlo at 1024 rays
+# (measured 1.23 times: 0.0025 against 0.0021).
+check_below "parallel plane: filter at 16 spp within 1.5 times Monte Carlo at 1024" "$e16" "$(awk -v e="$mc1024" 'BEGIN { print 1.5 * e }')"
 exit $fail

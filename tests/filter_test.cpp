@@ -330,8 +330,8 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
             CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &indexed);
             double vIndexed = -1, vAll = -1;
             GatherStats sIndexed, sAll;
-            const bool hIndexed = EvaluateFilter(ctx, indexed, q, 1.0, params.estimator.lightStrata, &vIndexed, &sIndexed);
-            const bool hAll = EvaluateFilter(ctx, everything, q, 1.0, params.estimator.lightStrata, &vAll, &sAll);
+            const bool hIndexed = EvaluateFilter(ctx, indexed, q, 1.0, params.estimator, &vIndexed, &sIndexed);
+            const bool hAll = EvaluateFilter(ctx, everything, q, 1.0, params.estimator, &vAll, &sAll);
             ASSERT_EQ(hIndexed, hAll) << "trial " << trial;
             ASSERT_EQ(sIndexed.inside, sAll.inside) << "trial " << trial << " d1 " << q.d1;
             if (hAll) {
@@ -540,7 +540,7 @@ TEST(FilterFlatland, ShearSignMatters) {
             shape.shear[0] *= shearScale;
             shape.shear[1] *= shearScale;
             double V = 0;
-            if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2min, h.d2max, shape, params.estimator.lightStrata, &V, nullptr)) V = 1;
+            if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2min, h.d2max, shape, params.estimator, &V, nullptr)) V = 1;
             const double d = V - f.ExactV(x0[0]);
             sum += d * d;
             ++n;
