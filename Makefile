@@ -81,6 +81,7 @@ $(BIN)/slf-png: $(BUILD)/tools/png.o $(TOOLS_LIB) $(FORMATS_LIB)
 	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -lpng
 
 # One test binary for all unit tests (gtest), like pbrt.
+tests-build: $(BIN)/unit_tests
 $(BIN)/unit_tests: $(call obj,$(TEST_SRC)) $(SAMPLE_LIB) $(BUILDDB_LIB) $(RECON_LIB) $(TOOLS_LIB) $(FORMATS_LIB)
 	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ -lgtest -lgtest_main $(LIBS_EMBREE) $(LIBS_COMMON) -lpng -lgmp
 
