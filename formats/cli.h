@@ -41,7 +41,7 @@ inline int ParseCommandLine(CLI::App &app, int argc, char **argv) {
 }
 
 // Parses "AxB" (also "AXB") with 1 <= A, B <= maxSide, digits only: the
-// form of every size option (--resolution, --grid, --light-cells).
+// form of every size option (sample --resolution).
 inline bool ParseSize(const std::string &s, uint32_t maxSide, uint32_t *a, uint32_t *b) {
     const size_t x = s.find_first_of("xX");
     if (x == std::string::npos || x == 0 || x + 1 == s.size()) return false;

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
 
 namespace slf {
 
@@ -26,5 +27,14 @@ inline Vec3 Cross(Vec3 a, Vec3 b) {
 inline double Length(Vec3 a) { return std::sqrt(Dot(a, a)); }
 inline Vec3 Normalize(Vec3 a) { return a / Length(a); }
 inline bool IsFinite(Vec3 a) { return std::isfinite(a.x) && std::isfinite(a.y) && std::isfinite(a.z); }
+
+// Cell of v along an axis of n equal cells over [vmin, vmax], clamped to the
+// axis (reconstruct's gather grid).
+inline uint32_t GridCell(double v, double vmin, double vmax, uint32_t n) {
+    double t = (v - vmin) / (vmax - vmin) * n;
+    if (!(t > 0)) return 0;  // also catches NaN
+    if (t >= n) return n - 1;
+    return uint32_t(t);
+}
 
 }  // namespace slf

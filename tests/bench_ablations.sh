@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Measures the reconstruction choices quoted in README.md ("Measurements"):
 # bandlimit, local against global bounds, post-stratification, per-pixel
-# weights, coverage correction, light cells. A benchmark: prints figures,
-# asserts nothing. Usage: bash tests/bench_ablations.sh [WxH]
+# weights, coverage correction, near-field rays in the gather. A benchmark:
+# prints figures, asserts nothing. Usage: bash tests/bench_ablations.sh [WxH]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RES=${1:-256x256}
@@ -32,10 +32,7 @@ for spp in 1 4; do
     run "coverage correction" $spp --coverage-correction
     run "frustum from filter support" $spp --frustum-from-support
 done
-# Index: the paper's 2D grid (1x1 light cells) against the default.
-bin/builddb $T/s1.bin -o $T/db1.raydb -q --light-cells 1x1
-run "2D grid over (v1, v2) only" 1
-# Near-field rays also in the grid (each pixel's rays still weighted as one):
+# Near-field rays also indexed (each pixel's rays still weighted as one):
 bin/sample $S --resolution $RES --spp 1 --receivers $T/r.exr --samples $T/s1.bin -q
 bin/builddb $T/s1.bin -o $T/db1.raydb -q --indexed-per-pixel 1000000
-run "near-field rays also in the grid" 1
+run "near-field rays also indexed" 1

@@ -151,6 +151,11 @@ expect "unknown option: slf-compare" 2 --err --no-such-option --no-output -- \
     "$BIN/slf-compare" "$IN/a.exr" "$IN/b.exr" --no-such-option
 expect "unknown option: slf-png" 2 --err --no-such-option --no-output -- \
     "$BIN/slf-png" "$IN/a.exr" "$O/a.png" --no-such-option
+# The grid options of the 1.0 database are gone (formats/RAYDB.md section 7).
+for opt in "--grid 4x4" "--cell-occupancy 3" "--light-cells 1x1" "--seed 2"; do
+    expect "removed option: builddb ${opt%% *}" 2 --err "${opt%% *}" --no-output -- \
+        "$BIN/builddb" "$IN/none.bin" -o "$O/db.raydb" $opt
+done
 # Alone: the unknown option is the mistake to report, not the missing arguments.
 for t in "${TOOLS[@]}"; do
     expect "unknown option alone: $t --no-such-option" 2 --err --no-such-option --no-output -- \
@@ -183,8 +188,6 @@ expect "contradiction: sample --mc without -o" 2 --err -o --no-output -- \
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --mc 4
 expect "contradiction: sample with neither --spp nor --mc" 2 --err --spp --no-output -- \
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --samples "$O/s.bin"
-expect "contradiction: builddb --grid with --cell-occupancy" 2 --err --grid --err --cell-occupancy --no-output -- \
-    "$BIN/builddb" "$IN/none.bin" -o "$O/db.raydb" --grid 4x4 --cell-occupancy 3
 expect "contradiction: reconstruct --bandlimit 0" 2 --err --bandlimit --no-output -- \
     "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --bandlimit 0
 expect "contradiction: slf-png --channel with --rgb" 2 --err --rgb --no-output -- \
@@ -328,6 +331,9 @@ expect "bad input: reconstruct on a sample file as database" 1 --err "$IN/s16.bi
     --no-output -- "$BIN/reconstruct" "$IN/s16.bin" --receivers "$IN/r16.exr" -o "$O/v.exr"
 expect "bad input: reconstruct on a truncated database" 1 --err "$IN/truncated.raydb" --no-output -- \
     "$BIN/reconstruct" "$IN/truncated.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr"
+expect "bad input: reconstruct on a format 1.0 database" 1 --err tests/data/tiny-v1.raydb \
+    --err "format 1.0 (with the grid index that 2.0 dropped)" --err "rebuild it with builddb" --no-output -- \
+    "$BIN/reconstruct" tests/data/tiny-v1.raydb --receivers "$IN/r16.exr" -o "$O/v.exr"
 expect "bad input: reconstruct with a non-EXR receivers file" 1 --err "$IN/s16.bin" --no-output -- \
     "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/s16.bin" -o "$O/v.exr"
 expect "bad input: reconstruct with a V image as receivers" 1 --err "$IN/v16.exr" --no-output -- \

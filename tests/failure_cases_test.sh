@@ -78,7 +78,7 @@ check "grids: probes found" test "${probes:-0}" -gt 100
 check "grids: at most 65% of pixels suspect (measured 0.27)" less_than "$suspectFraction" 0.65
 
 # Without probes, at 16 rays per pixel, every pixel has 16 rays of its own,
-# all in the grid: none is a probe, so detection flags and routes nothing
+# all indexed: none is a probe, so detection flags and routes nothing
 # (issue 9: it used to turn every pixel into a probe and route squares of
 # pixels to their own 16-ray estimates).
 d="$tmp/grids16"

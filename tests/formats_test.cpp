@@ -3,7 +3,8 @@
 // (formats/SAMPLES.md, formats/RAYDB.md, formats/RECEIVERS.md).
 //
 // Run from the repository root: bin/unit_tests --gtest_filter='Formats*'
-// (or set SLF_TEST_DATA to the folder holding tiny.slfs and tiny.raydb).
+// (or set SLF_TEST_DATA to the folder holding tiny.slfs, tiny.raydb and
+// tiny-v1.raydb).
 // Temporary files go to a fresh mkdtemp folder under $TMPDIR or /tmp.
 #include <gtest/gtest.h>
 
@@ -199,17 +200,6 @@ void ExpectSameRecord(const slf::SampleRecord &a, const slf::SampleRecord &b, si
     EXPECT_TRUE(SameBits(a.d2, b.d2)) << "record " << i << " d2 " << a.d2 << " vs " << b.d2;
 }
 
-// The cell a ray record belongs in (formats/RAYDB.md section 3), written out
-// here rather than through RayDbHeader::Cell: v cells over the grid bounds,
-// light cells over the light's bounding box [-halfExtent, +halfExtent].
-uint64_t RecordCell(const slf::RayDbHeader &h, const slf::RayRecord &r) {
-    const uint64_t c1 = slf::GridCell(r.v1, h.v1min, h.v1max, h.gridN1);
-    const uint64_t c2 = slf::GridCell(r.v2, h.v2min, h.v2max, h.gridN2);
-    const uint64_t l1 = slf::GridCell(r.y1, -h.light.halfExtent[0], h.light.halfExtent[0], h.lightN1);
-    const uint64_t l2 = slf::GridCell(r.y2, -h.light.halfExtent[1], h.light.halfExtent[1], h.lightN2);
-    return ((l2 * h.lightN1 + l1) * h.gridN2 + c2) * h.gridN1 + c1;
-}
-
 // Byte offsets (formats/SAMPLES.md).
 constexpr size_t kLight = 40;                 // light block in both headers
 constexpr size_t kRecord0 = 176;              // first sample record
@@ -223,11 +213,10 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
     EXPECT_EQ(slf::kSampleHeaderSize, 176u);
     EXPECT_EQ(slf::kSampleRecordSize, 28u);
     EXPECT_EQ(slf::kLightBlockSize, 136u);
-    EXPECT_EQ(slf::kRayDbHeaderSize, 288u);
+    EXPECT_EQ(slf::kRayDbVersionMajor, 2);
+    EXPECT_EQ(slf::kRayDbVersionMinor, 0);
+    EXPECT_EQ(slf::kRayDbHeaderSize, 232u);
     EXPECT_EQ(slf::kRayDbRecordSize, 24u);
-    EXPECT_EQ(slf::kRayDbMaxGridSide, 16384u);
-    EXPECT_EQ(slf::kRayDbMaxLightCells, 64u);
-    EXPECT_EQ(slf::kRayDbMaxCells, uint64_t(1) << 28);
     EXPECT_EQ(sizeof(slf::RayRecord), 24u);
     const uint8_t sampleMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x53, 0x0d, 0x0a, 0x1a};
     const uint8_t dbMagic[8] = {0x89, 0x53, 0x4c, 0x46, 0x44, 0x0d, 0x0a, 0x1a};
@@ -240,38 +229,16 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
 
 TEST(FormatsLayout, DefaultLightIsValid) { EXPECT_EQ(Light().Validate(), ""); }
 
-// Cell(c1, c2, l1, l2) = ((l2 * lightN1 + l1) * gridN2 + c2) * gridN1 + c1
-// (formats/RAYDB.md section 3): v1 fastest, then v2, then y1, then y2.
-TEST(FormatsLayout, CellIndexOrder) {
-    slf::RayDbHeader h;
-    h.gridN1 = 3;
-    h.gridN2 = 2;
-    h.lightN1 = 2;
-    h.lightN2 = 4;
-    EXPECT_EQ(h.CellCount(), 48u);
-    EXPECT_EQ(h.Cell(0, 0, 0, 0), 0u);
-    EXPECT_EQ(h.Cell(1, 0, 0, 0), 1u);
-    EXPECT_EQ(h.Cell(2, 0, 0, 0), 2u);
-    EXPECT_EQ(h.Cell(0, 1, 0, 0), 3u);
-    EXPECT_EQ(h.Cell(0, 0, 1, 0), 6u);
-    EXPECT_EQ(h.Cell(0, 0, 0, 1), 12u);
-    EXPECT_EQ(h.Cell(2, 1, 1, 3), 47u);
-    std::set<uint64_t> all;
-    for (uint32_t l2 = 0; l2 < 4; ++l2)
-        for (uint32_t l1 = 0; l1 < 2; ++l1)
-            for (uint32_t c2 = 0; c2 < 2; ++c2)
-                for (uint32_t c1 = 0; c1 < 3; ++c1) all.insert(h.Cell(c1, c2, l1, l2));
-    EXPECT_EQ(all.size(), 48u);
-    EXPECT_EQ(*all.rbegin(), 47u);
-    // One light cell: the paper's 2D grid, c = c2 * gridN1 + c1.
-    h.lightN1 = h.lightN2 = 1;
-    EXPECT_EQ(h.CellCount(), 6u);
-    EXPECT_EQ(h.Cell(2, 1, 0, 0), 5u);
-    // The largest grid the reader accepts does not overflow.
-    h.gridN1 = h.gridN2 = slf::kRayDbMaxGridSide;
-    h.lightN1 = h.lightN2 = slf::kRayDbMaxLightCells;
-    EXPECT_EQ(h.CellCount(), uint64_t(1) << 40);
-    EXPECT_EQ(h.Cell(16383, 16383, 63, 63), (uint64_t(1) << 40) - 1);
+// The clamped cell of a coordinate (formats/vec.h), which reconstruct's
+// gather grid uses.
+TEST(FormatsLayout, GridCellClamps) {
+    EXPECT_EQ(slf::GridCell(-5, 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(std::nan(""), 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(0.0, 0, 1, 4), 0u);
+    EXPECT_EQ(slf::GridCell(0.25, 0, 1, 4), 1u);
+    EXPECT_EQ(slf::GridCell(0.99, 0, 1, 4), 3u);
+    EXPECT_EQ(slf::GridCell(1.0, 0, 1, 4), 3u);
+    EXPECT_EQ(slf::GridCell(7.0, 0, 1, 4), 3u);
 }
 
 // ---------------------------------------------------------------------------
@@ -333,48 +300,21 @@ TEST(FormatsTinySamples, WriterReproducesTheCommittedBytes) {
 }
 
 // ---------------------------------------------------------------------------
-// tests/data/tiny.raydb (bin/builddb tiny.slfs --grid 2x1; 3 samples give
-// one light cell, so its grid is the paper's 2D grid over (v1, v2)).
+// tests/data/tiny.raydb (bin/builddb tiny.slfs --indexed-per-pixel 1): pixel
+// 0 cast samples 0 and 1, pixel 1 sample 2; K = 1 makes sample 1 own-only,
+// so the records are samples 0, 2 (indexed), then 1.
 
 TEST(FormatsTinyRayDb, LoadsAndChecks) {
     auto db = slf::RayDatabase::Load(TinyRayDb());
     const slf::RayDbHeader &h = db->Header();
-    EXPECT_EQ(db->FileSize(), 588u);
+    EXPECT_EQ(db->FileSize(), 460u);
     EXPECT_EQ(h.width, 2u);
     EXPECT_EQ(h.height, 1u);
     EXPECT_EQ(h.count, 3u);
+    EXPECT_EQ(h.indexedCount, 2u);
     ExpectSameLight(h.light, TinyLight());
     EXPECT_EQ(h.d2min, 1.5);
     EXPECT_EQ(h.d2max, 2.5);
-    EXPECT_EQ(h.gridN1, 2u);
-    EXPECT_EQ(h.gridN2, 1u);
-    EXPECT_EQ(h.lightN1, 1u);
-    EXPECT_EQ(h.lightN2, 1u);
-    EXPECT_EQ(h.CellCount(), 2u);
-    // Pixel 0 has 2 rays, pixel 1 has 1: the default K is the median count
-    // (the upper one, 2), so every ray is in the grid and none is own-only.
-    EXPECT_EQ(h.indexedCount, 3u);
-    // Grid bounds enclose every v strictly: v1 in [1/32, 3/16], v2 in [1/16, 3/16].
-    EXPECT_LT(h.v1min, 0.03125);
-    EXPECT_GT(h.v1min, 0.03);
-    EXPECT_GT(h.v1max, 0.1875);
-    EXPECT_LT(h.v1max, 0.19);
-    EXPECT_LT(h.v2min, 0.0625);
-    EXPECT_GT(h.v2max, 0.1875);
-    // Cell table: cell 0 holds the v1 = 1/32 ray, cell 1 the other two.
-    EXPECT_EQ(db->CellBegin(0), 0u);
-    EXPECT_EQ(db->CellEnd(0), 1u);
-    EXPECT_EQ(db->CellBegin(1), 1u);
-    EXPECT_EQ(db->CellEnd(1), 3u);
-    for (uint32_t c = 0; c < 2; ++c)
-        for (uint64_t i = db->CellBegin(c); i < db->CellEnd(c); ++i) {
-            const slf::RayRecord &r = db->Records()[i];
-            EXPECT_EQ(slf::GridCell(r.v1, h.v1min, h.v1max, h.gridN1) +
-                          h.gridN1 * slf::GridCell(r.v2, h.v2min, h.v2max, h.gridN2),
-                      c)
-                << "record " << i;
-            EXPECT_EQ(RecordCell(h, r), c) << "record " << i;
-        }
     // d2 bounds: attained, and every occluded record inside them.
     std::set<float> occluded;
     for (uint64_t i = 0; i < h.count; ++i) {
@@ -388,81 +328,78 @@ TEST(FormatsTinyRayDb, LoadsAndChecks) {
         }
     }
     EXPECT_EQ(occluded, (std::set<float>{1.5f, 2.5f}));
-    // Own index: a permutation of the records; pixel 0 cast samples 0 and 1,
-    // pixel 1 sample 2, in sample-file order; each record carries the 4D
-    // coordinates of its sample.
-    ASSERT_EQ(db->OwnEnd(0) - db->OwnBegin(0), 2);
-    ASSERT_EQ(db->OwnEnd(1) - db->OwnBegin(1), 1);
-    std::set<uint32_t> seen;
-    const int sampleOf[2][2] = {{0, 1}, {2, -1}};
-    for (uint32_t p = 0; p < 2; ++p) {
-        int k = 0;
-        for (const uint32_t *it = db->OwnBegin(p); it != db->OwnEnd(p); ++it, ++k) {
-            ASSERT_LT(*it, 3u);
-            seen.insert(*it);
-            const slf::SampleRecord &s = kTinyRecords[sampleOf[p][k]];
-            const slf::RayRecord &r = db->Records()[*it];
-            EXPECT_EQ(r.v1, float(slf::RayV(s.x1, s.y1, s.d1)));
-            EXPECT_EQ(r.v2, float(slf::RayV(s.x2, s.y2, s.d1)));
-            EXPECT_EQ(r.y1, s.y1);
-            EXPECT_EQ(r.y2, s.y2);
-            EXPECT_EQ(r.d2, s.d2);
-            EXPECT_EQ(r.d1, s.d1);
-        }
+    // Record k is sample sampleOf[k], with the 4D coordinates of that sample.
+    const int sampleOf[3] = {0, 2, 1};
+    for (int k = 0; k < 3; ++k) {
+        const slf::SampleRecord &s = kTinyRecords[sampleOf[k]];
+        const slf::RayRecord &r = db->Records()[k];
+        EXPECT_EQ(r.v1, float(slf::RayV(s.x1, s.y1, s.d1))) << "record " << k;
+        EXPECT_EQ(r.v2, float(slf::RayV(s.x2, s.y2, s.d1))) << "record " << k;
+        EXPECT_EQ(r.y1, s.y1) << "record " << k;
+        EXPECT_EQ(r.y2, s.y2) << "record " << k;
+        EXPECT_EQ(r.d2, s.d2) << "record " << k;
+        EXPECT_EQ(r.d1, s.d1) << "record " << k;
     }
-    EXPECT_EQ(seen.size(), 3u);
+    // Own lists in sample-file order: pixel 0 its indexed record 0, then its
+    // own-only record 2; pixel 1 record 1.
+    EXPECT_EQ(std::vector<uint32_t>(db->OwnBegin(0), db->OwnEnd(0)), (std::vector<uint32_t>{0, 2}));
+    EXPECT_EQ(std::vector<uint32_t>(db->OwnBegin(1), db->OwnEnd(1)), (std::vector<uint32_t>{1}));
 }
 
 TEST(FormatsTinyRayDb, RawHeaderBytes) {
     std::vector<uint8_t> b = ReadBytes(TinyRayDb());
-    ASSERT_EQ(b.size(), 588u);
+    ASSERT_EQ(b.size(), 460u);
     EXPECT_EQ(std::memcmp(b.data(), slf::kRayDbMagic, 8), 0);
-    EXPECT_EQ(GetAt<uint16_t>(b, 8), 1);
+    EXPECT_EQ(GetAt<uint16_t>(b, 8), 2);
     EXPECT_EQ(GetAt<uint16_t>(b, 10), 0);
-    EXPECT_EQ(GetAt<uint32_t>(b, 12), 288u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 12), 232u);
     EXPECT_EQ(GetAt<uint32_t>(b, 16), 2u);   // width
     EXPECT_EQ(GetAt<uint32_t>(b, 20), 1u);   // height
     EXPECT_EQ(GetAt<uint64_t>(b, 24), 3u);   // count
-    EXPECT_EQ(GetAt<uint32_t>(b, 32), 24u);
-    EXPECT_EQ(GetAt<uint32_t>(b, 36), 0u);
-    EXPECT_EQ(GetAt<double>(b, 176), 1.5);   // d2min
-    EXPECT_EQ(GetAt<double>(b, 184), 2.5);   // d2max
-    EXPECT_EQ(GetAt<uint32_t>(b, 192), 2u);  // gridN1
-    EXPECT_EQ(GetAt<uint32_t>(b, 196), 1u);  // gridN2
-    EXPECT_EQ(GetAt<uint32_t>(b, 200), 1u);  // lightN1
-    EXPECT_EQ(GetAt<uint32_t>(b, 204), 1u);  // lightN2
-    auto db = slf::RayDatabase::Load(TinyRayDb());
-    EXPECT_EQ(GetAt<double>(b, 208), db->Header().v1min);
-    EXPECT_EQ(GetAt<double>(b, 216), db->Header().v1max);
-    EXPECT_EQ(GetAt<double>(b, 224), db->Header().v2min);
-    EXPECT_EQ(GetAt<double>(b, 232), db->Header().v2max);
-    EXPECT_EQ(db->Header().v1min, 0.031249812499);  // the values RAYDB.md section 8 prints
-    EXPECT_EQ(db->Header().v1max, 0.187500187501);
-    EXPECT_EQ(db->Header().v2min, 0.062499812499);
-    EXPECT_EQ(db->Header().v2max, 0.187500187501);
+    EXPECT_EQ(GetAt<uint32_t>(b, 32), 24u);  // record size
+    EXPECT_EQ(GetAt<uint32_t>(b, 36), 0u);   // flags
     // The light block is byte-identical to the sample file's.
     std::vector<uint8_t> s = ReadBytes(TinySamples());
     EXPECT_EQ(std::memcmp(b.data() + kLight, s.data() + kLight, 136), 0);
+    EXPECT_EQ(GetAt<double>(b, 176), 1.5);   // d2min
+    EXPECT_EQ(GetAt<double>(b, 184), 2.5);   // d2max
+    EXPECT_EQ(GetAt<uint64_t>(b, 192), 2u);  // indexed count
     // Section offsets follow from the counts (64-byte aligned).
-    EXPECT_EQ(GetAt<uint64_t>(b, 240), 320u);  // cells: align64(288)
-    EXPECT_EQ(GetAt<uint64_t>(b, 248), 384u);  // records: align64(320 + 3 * 8)
-    EXPECT_EQ(GetAt<uint64_t>(b, 256), 512u);  // pixels: align64(384 + 3 * 24)
-    EXPECT_EQ(GetAt<uint64_t>(b, 264), 576u);  // own: align64(512 + 3 * 8)
-    EXPECT_EQ(GetAt<uint64_t>(b, 272), 588u);  // file size: 576 + 3 * 4
-    EXPECT_EQ(GetAt<uint64_t>(b, 280), 3u);    // indexed count: all 3 in the grid
-    // The tables: cells {0, 1, 3}, pixels {0, 2, 3}, own {0, 1, 2}.
-    EXPECT_EQ(GetAt<uint64_t>(b, 320), 0u);
-    EXPECT_EQ(GetAt<uint64_t>(b, 328), 1u);
-    EXPECT_EQ(GetAt<uint64_t>(b, 336), 3u);
-    EXPECT_EQ(GetAt<uint64_t>(b, 512), 0u);
-    EXPECT_EQ(GetAt<uint64_t>(b, 520), 2u);
-    EXPECT_EQ(GetAt<uint64_t>(b, 528), 3u);
-    for (uint32_t i = 0; i < 3; ++i) EXPECT_EQ(GetAt<uint32_t>(b, 576 + 4 * i), i);
+    EXPECT_EQ(GetAt<uint64_t>(b, 200), 256u);  // records: align64(232)
+    EXPECT_EQ(GetAt<uint64_t>(b, 208), 384u);  // pixels: align64(256 + 3 * 24)
+    EXPECT_EQ(GetAt<uint64_t>(b, 216), 448u);  // own: align64(384 + 3 * 8)
+    EXPECT_EQ(GetAt<uint64_t>(b, 224), 460u);  // file size: 448 + 3 * 4
+    // Records: samples 0, 2, 1 (their d2: -1, 1.5, 2.5).
+    EXPECT_EQ(GetAt<float>(b, 256 + 16), -1.0f);
+    EXPECT_EQ(GetAt<float>(b, 280 + 16), 1.5f);
+    EXPECT_EQ(GetAt<float>(b, 304 + 16), 2.5f);
+    // The tables: pixels {0, 2, 3}, own {0, 2, 1}.
+    EXPECT_EQ(GetAt<uint64_t>(b, 384), 0u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 392), 2u);
+    EXPECT_EQ(GetAt<uint64_t>(b, 400), 3u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 448), 0u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 452), 2u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 456), 1u);
     // Padding is zero.
-    for (size_t i = 288; i < 320; ++i) EXPECT_EQ(b[i], 0) << i;
-    for (size_t i = 344; i < 384; ++i) EXPECT_EQ(b[i], 0) << i;
-    for (size_t i = 456; i < 512; ++i) EXPECT_EQ(b[i], 0) << i;
-    for (size_t i = 536; i < 576; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 232; i < 256; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 328; i < 384; ++i) EXPECT_EQ(b[i], 0) << i;
+    for (size_t i = 408; i < 448; ++i) EXPECT_EQ(b[i], 0) << i;
+}
+
+TEST(FormatsTinyRayDb, TheOldFormatIsRefusedWithHowToRebuild) {
+    // tests/data/tiny-v1.raydb: the 1.0 tiny.raydb (with the grid index),
+    // kept to check the message a 1.x database gets.
+    const std::string v1 = DataDir() + "/tiny-v1.raydb";
+    const std::vector<uint8_t> b = ReadBytes(v1);
+    ASSERT_EQ(b.size(), 588u);
+    ASSERT_EQ(GetAt<uint16_t>(b, 8), 1);
+    EXPECT_SLF_ERROR(slf::RayDatabase::Load(v1),
+                     v1 + ": offset 0x8: ray database format 1.0 (with the grid index that 2.0 dropped); "
+                          "rebuild it with builddb from its sample file");
+    // Named by its version alone: a 1.x header of any size, even cut short.
+    std::vector<uint8_t> cut(b.begin(), b.begin() + 12);
+    PutAt<uint16_t>(cut, 10, 7);
+    EXPECT_SLF_ERROR(slf::RayDatabase::FromBytes(cut, "db"), "db: offset 0x8: ray database format 1.7 (with the grid");
 }
 
 // ---------------------------------------------------------------------------
@@ -797,25 +734,17 @@ slf::RayDbContent HandMadeDb() {
     h.width = 3;
     h.height = 2;
     h.light = RectUniformLight();
-    h.gridN1 = 2;
-    h.gridN2 = 2;
-    h.v1min = -1;
-    h.v1max = 1;
-    h.v2min = -2;
-    h.v2max = 2;
     h.d2min = 0.5;
     h.d2max = 3;
-    // Cells: 0 = (v1 < 0, v2 < 0), 1 = (v1 >= 0, v2 < 0), 2, 3 likewise for v2 >= 0.
     db.records = {
-        {-0.5f, -1.0f, 0.1f, 0.0f, -1.0f, 2.0f},   // cell 0
-        {-0.25f, -0.5f, 0.2f, 0.1f, 0.5f, 1.0f},   // cell 0
-        {0.5f, 1.5f, -0.7f, 0.1f, 3.0f, 3.0f},     // cell 3
-        {0.75f, 0.25f, 0.0f, -0.125f, -1.0f, 9.0f},  // cell 3
-        {0.1f, 0.1f, 0.3f, 0.05f, 1.25f, 4.0f},    // cell 3
+        {-0.5f, -1.0f, 0.1f, 0.0f, -1.0f, 2.0f},
+        {-0.25f, -0.5f, 0.2f, 0.1f, 0.5f, 1.0f},
+        {0.5f, 1.5f, -0.7f, 0.1f, 3.0f, 3.0f},
+        {0.75f, 0.25f, 0.0f, -0.125f, -1.0f, 9.0f},
+        {0.1f, 0.1f, 0.3f, 0.05f, 1.25f, 4.0f},
     };
     h.count = db.records.size();
-    h.indexedCount = h.count;  // every record in the grid
-    db.cellStart = {0, 2, 2, 2, 5};
+    h.indexedCount = h.count;  // every record indexed
     // Pixels 0..5: pixel 1 cast records 4 and 0, pixel 4 records 1, 2, 3.
     db.pixelStart = {0, 0, 2, 2, 2, 5, 5};
     db.ownIndex = {4, 0, 1, 2, 3};
@@ -831,20 +760,8 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
     ExpectSameLight(g.light, w.light);
     EXPECT_EQ(g.d2min, w.d2min);
     EXPECT_EQ(g.d2max, w.d2max);
-    EXPECT_EQ(g.gridN1, w.gridN1);
-    EXPECT_EQ(g.gridN2, w.gridN2);
-    EXPECT_EQ(g.lightN1, w.lightN1);
-    EXPECT_EQ(g.lightN2, w.lightN2);
-    EXPECT_EQ(g.v1min, w.v1min);
-    EXPECT_EQ(g.v1max, w.v1max);
-    EXPECT_EQ(g.v2min, w.v2min);
-    EXPECT_EQ(g.v2max, w.v2max);
     if (w.count) {
         EXPECT_EQ(std::memcmp(got.Records(), want.records.data(), w.count * sizeof(slf::RayRecord)), 0);
-    }
-    for (uint64_t c = 0; c + 1 < want.cellStart.size(); ++c) {
-        EXPECT_EQ(got.CellBegin(c), want.cellStart[c]);
-        EXPECT_EQ(got.CellEnd(c), want.cellStart[c + 1]);
     }
     for (uint32_t p = 0; p + 1 < want.pixelStart.size(); ++p) {
         std::vector<uint32_t> own(got.OwnBegin(p), got.OwnEnd(p));
@@ -857,20 +774,17 @@ void ExpectSameDb(const slf::RayDatabase &got, const slf::RayDbContent &want) {
 TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     slf::RayDbContent db = HandMadeDb();
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
-    // 288 -> cells 320 (5 x 8) -> records 384 (5 x 24 = 120) -> pixels 512
-    // (7 x 8) -> own 576 (5 x 4) -> 596.
-    EXPECT_EQ(bytes.size(), 596u);
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 200), 1u);  // lightN1: one light cell
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 204), 1u);  // lightN2
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 384u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 512u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 576u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 272), 596u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 280), 5u);  // indexedCount
+    // 232 -> records 256 (5 x 24 = 120) -> pixels 384 (7 x 8) -> own 448
+    // (5 x 4) -> 468.
+    EXPECT_EQ(bytes.size(), 468u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 192), 5u);  // indexedCount
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 200), 256u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 208), 384u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 216), 448u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 224), 468u);
     auto got = slf::RayDatabase::FromBytes(bytes, "hand-made");
     ExpectSameDb(*got, db);
-    EXPECT_EQ(got->FileSize(), 596u);
+    EXPECT_EQ(got->FileSize(), 468u);
 
     TempDir dir;
     slf::WriteRayDatabase(dir / "h.raydb", db);
@@ -879,43 +793,14 @@ TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     ExpectSameDb(*loaded, db);
 }
 
-// 2x2 light cells, each with a 3x2 v grid: 24 cells. Records are placed by
-// a counting sort on RecordCell; after the round trip every record must lie
-// in the cell its (v1, v2, y1, y2) give.
-TEST(FormatsRayDb, RoundTripWithLightCells) {
+// Many random records and pixels, some pixels without rays: the encoding
+// keeps every byte of every section, whatever the order.
+TEST(FormatsRayDb, RoundTripManyRecords) {
     slf::RayDbContent db;
     slf::RayDbHeader &h = db.header;
-    h.width = 4;
-    h.height = 3;
+    h.width = 7;
+    h.height = 5;
     h.light = RectUniformLight();  // y1 in [-0.75, 0.75], y2 in [-0.125, 0.125]
-    h.gridN1 = 3;
-    h.gridN2 = 2;
-    h.lightN1 = 2;
-    h.lightN2 = 2;
-    h.v1min = -1;
-    h.v1max = 1;
-    h.v2min = -2;
-    h.v2max = 2;
-    ASSERT_EQ(h.CellCount(), 24u);
-
-    // Hand-placed records with their cells worked out by hand:
-    // ((l2 * 2 + l1) * 2 + c2) * 3 + c1.
-    struct Placed {
-        slf::RayRecord r;
-        uint64_t cell;
-    };
-    const Placed placed[] = {
-        {{-0.9f, -1.9f, -0.5f, -0.1f, -1.0f, 2.0f}, 0},   // c (0, 0), l (0, 0)
-        {{0.9f, 1.9f, 0.5f, 0.1f, 1.0f, 2.0f}, 23},       // c (2, 1), l (1, 1)
-        {{0.0f, -1.0f, 0.25f, -0.05f, -1.0f, 3.0f}, 7},   // c (1, 0), l (1, 0)
-        {{-0.5f, 1.0f, -0.3f, 0.06f, 0.5f, 1.0f}, 15},    // c (0, 1), l (0, 1)
-        {{0.2f, 0.0f, 0.0f, 0.0f, -1.0f, 1.0f}, 22},      // y = 0 is in the upper light cells
-        {{-5.0f, 9.0f, -0.75f, 0.125f, 0.25f, 4.0f}, 15},  // clamped: v and y on or past the edges
-    };
-    for (const Placed &p : placed) {
-        EXPECT_EQ(RecordCell(h, p.r), p.cell) << p.r.v1 << " " << p.r.v2 << " " << p.r.y1 << " " << p.r.y2;
-        db.records.push_back(p.r);
-    }
     uint64_t state = 777;
     auto rnd = [&] {  // [0, 1)
         state = state * 6364136223846793005ull + 1442695040888963407ull;
@@ -923,7 +808,7 @@ TEST(FormatsRayDb, RoundTripWithLightCells) {
     };
     for (int i = 0; i < 600; ++i) {
         slf::RayRecord r;
-        r.v1 = float(rnd() * 2.4 - 1.2);  // a little past the grid bounds
+        r.v1 = float(rnd() * 2.4 - 1.2);
         r.v2 = float(rnd() * 4.8 - 2.4);
         r.y1 = float((rnd() * 2 - 1) * 0.75);
         r.y2 = float((rnd() * 2 - 1) * 0.125);
@@ -932,27 +817,15 @@ TEST(FormatsRayDb, RoundTripWithLightCells) {
         db.records.push_back(r);
     }
     h.count = db.records.size();
-    h.indexedCount = h.count;
-    h.d2min = h.d2max = -1;
+    h.indexedCount = 451;
     for (const slf::RayRecord &r : db.records)
         if (r.d2 >= 0) {
             h.d2min = h.d2min < 0 ? r.d2 : std::min<double>(h.d2min, r.d2);
             h.d2max = std::max<double>(h.d2max, r.d2);
         }
-
-    // Counting sort by cell (stable); pixels assigned at random.
-    std::vector<slf::RayRecord> unsorted = db.records;
-    db.cellStart.assign(h.CellCount() + 1, 0);
-    for (const slf::RayRecord &r : unsorted) ++db.cellStart[RecordCell(h, r) + 1];
-    for (uint64_t c = 0; c < h.CellCount(); ++c) db.cellStart[c + 1] += db.cellStart[c];
-    std::vector<uint64_t> fill(db.cellStart.begin(), db.cellStart.end() - 1), sortedPos(unsorted.size());
-    for (size_t i = 0; i < unsorted.size(); ++i) {
-        sortedPos[i] = fill[RecordCell(h, unsorted[i])]++;
-        db.records[sortedPos[i]] = unsorted[i];
-    }
     const uint32_t pixels = h.width * h.height;
     std::vector<std::vector<uint32_t>> byPixel(pixels);
-    for (size_t i = 0; i < unsorted.size(); ++i) byPixel[uint32_t(rnd() * pixels)].push_back(uint32_t(sortedPos[i]));
+    for (uint32_t i = 0; i < h.count; ++i) byPixel[uint32_t(rnd() * (pixels - 3))].push_back(i);  // 3 without rays
     db.pixelStart.assign(1, 0);
     for (const auto &own : byPixel) {
         db.ownIndex.insert(db.ownIndex.end(), own.begin(), own.end());
@@ -960,55 +833,19 @@ TEST(FormatsRayDb, RoundTripWithLightCells) {
     }
 
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 192), 3u);
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 196), 2u);
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 200), 2u);
-    EXPECT_EQ(GetAt<uint32_t>(bytes, 204), 2u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 576u);  // align64(320 + 25 x 8)
+    // records 256 + 600 x 24 = 14656 -> pixels 14656 (36 x 8 = 288) -> own
+    // 14976 (600 x 4) -> 17376.
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 200), 256u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 208), 14656u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 216), 14976u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 224), 17376u);
+    EXPECT_EQ(bytes.size(), 17376u);
     TempDir dir;
-    slf::WriteRayDatabase(dir / "l.raydb", db);
-    EXPECT_EQ(ReadBytes(dir / "l.raydb"), bytes);
-    auto got = slf::RayDatabase::Load(dir / "l.raydb");
+    slf::WriteRayDatabase(dir / "m.raydb", db);
+    EXPECT_EQ(ReadBytes(dir / "m.raydb"), bytes);
+    auto got = slf::RayDatabase::Load(dir / "m.raydb");
     ExpectSameDb(*got, db);
-    const slf::RayDbHeader &g = got->Header();
-    ASSERT_EQ(g.CellCount(), 24u);
-    ASSERT_EQ(got->CellEnd(23), h.count);
-
-    // Every record lies in the cell its (v, y) give; all 24 cells are used.
-    for (uint64_t c = 0; c < g.CellCount(); ++c) {
-        EXPECT_LT(got->CellBegin(c), got->CellEnd(c)) << "cell " << c << " is empty";
-        for (uint64_t i = got->CellBegin(c); i < got->CellEnd(c); ++i) {
-            const slf::RayRecord &r = got->Records()[i];
-            EXPECT_EQ(RecordCell(g, r), c) << "record " << i;
-            EXPECT_EQ(g.Cell(slf::GridCell(r.v1, g.v1min, g.v1max, g.gridN1),
-                             slf::GridCell(r.v2, g.v2min, g.v2max, g.gridN2),
-                             slf::GridCell(r.y1, -g.light.halfExtent[0], g.light.halfExtent[0], g.lightN1),
-                             slf::GridCell(r.y2, -g.light.halfExtent[1], g.light.halfExtent[1], g.lightN2)),
-                      c)
-                << "record " << i;
-        }
-    }
-    // The hand-placed records are found in their cells.
-    for (const Placed &p : placed) {
-        bool found = false;
-        for (uint64_t i = got->CellBegin(p.cell); i < got->CellEnd(p.cell); ++i)
-            found |= std::memcmp(&got->Records()[i], &p.r, sizeof p.r) == 0;
-        EXPECT_TRUE(found) << "cell " << p.cell;
-    }
-    // A v1 row within one light cell is one contiguous run of records.
-    for (uint32_t l2 = 0; l2 < 2; ++l2)
-        for (uint32_t l1 = 0; l1 < 2; ++l1)
-            for (uint32_t c2 = 0; c2 < 2; ++c2)
-                for (uint64_t i = got->CellBegin(g.Cell(0, c2, l1, l2)); i < got->CellEnd(g.Cell(2, c2, l1, l2)); ++i) {
-                    const slf::RayRecord &r = got->Records()[i];
-                    EXPECT_EQ(slf::GridCell(r.v2, g.v2min, g.v2max, 2), c2) << "record " << i;
-                    EXPECT_EQ(slf::GridCell(r.y1, -0.75, 0.75, 2), l1) << "record " << i;
-                    EXPECT_EQ(slf::GridCell(r.y2, -0.125, 0.125, 2), l2) << "record " << i;
-                }
-    // The own index still names each record's casting pixel.
-    for (uint32_t p = 0; p < pixels; ++p)
-        EXPECT_EQ(std::vector<uint32_t>(got->OwnBegin(p), got->OwnEnd(p)), byPixel[p]) << "pixel " << p;
+    for (uint32_t p = pixels - 3; p < pixels; ++p) EXPECT_EQ(got->OwnBegin(p), got->OwnEnd(p)) << "pixel " << p;
 }
 
 TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
@@ -1018,9 +855,13 @@ TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
     db.header.light = TinyLight();
     db.header.count = 0;
     db.header.indexedCount = 0;
-    db.cellStart = {0, 0};  // 1x1 grid
     db.pixelStart.assign(17, 0);
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    // No records: the pixel table at 256, and the (empty) own index still
+    // at align64(256 + 17 x 8), where the file ends.
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 208), 256u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 216), 448u);
+    EXPECT_EQ(bytes.size(), 448u);
     auto got = slf::RayDatabase::FromBytes(bytes, "empty");
     ExpectSameDb(*got, db);
     EXPECT_EQ(got->Header().d2min, -1);
@@ -1029,7 +870,6 @@ TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
     // Only unoccluded rays: bounds stay -1.
     db.records = {{0.5f, 0.5f, 0, 0, -1, 1}};
     db.header.count = db.header.indexedCount = 1;
-    db.cellStart = {0, 1};
     db.pixelStart.assign(17, 1);
     db.pixelStart[0] = 0;
     db.ownIndex = {0};
@@ -1037,44 +877,37 @@ TEST(FormatsRayDb, RoundTripEmptyAndUnoccluded) {
 }
 
 // Own-only records (formats/RAYDB.md section 3): 10 rays from a 2x2 image,
-// each pixel's first K = 2 in the grid, the rest kept only for the pixel's
-// own estimate. In sample-file order (as the sampler writes them: a pixel's
+// each pixel's first K = 2 indexed, the rest kept only for the pixel's own
+// estimate. In sample-file order (as the sampler writes them: a pixel's
 // share of the stratified set, then its extra near-field rays):
-//   s0 s1 | s2 s3 s4   pixel 0: 2 in the grid, 3 own-only
-//   s5 s6              pixel 1: 2 in the grid
+//   s0 s1 | s2 s3 s4   pixel 0: 2 indexed, 3 own-only
+//   s5 s6              pixel 1: 2 indexed
 //                      pixel 2: no rays
-//   s7 s8 | s9         pixel 3: 2 in the grid, 1 own-only
-// The 6 indexed rays are sorted by cell (a 2x1 v grid; the order within a
-// cell stands for the shuffle), the 4 own-only ones follow in file order.
+//   s7 s8 | s9         pixel 3: 2 indexed, 1 own-only
+// The 6 indexed rays come first in file order, the 4 own-only ones follow
+// in file order.
 TEST(FormatsRayDb, RoundTripWithOwnOnlyRecords) {
     slf::RayDbContent db;
     slf::RayDbHeader &h = db.header;
     h.width = 2;
     h.height = 2;
     h.light = RectUniformLight();
-    h.gridN1 = 2;
-    h.gridN2 = 1;
-    h.v1min = -1;
-    h.v1max = 1;
-    h.v2min = -1;
-    h.v2max = 1;
     struct Sample {
         uint32_t pixel;
         slf::RayRecord r;
-        bool indexed;
         uint32_t position;  // index in the record array
     };
     const Sample samples[10] = {
-        {0, {-0.5f, 0.0f, 0.1f, 0.0f, -1.0f, 2.0f}, true, 1},     // cell 0
-        {0, {0.5f, 0.1f, -0.2f, 0.05f, 1.0f, 2.0f}, true, 3},     // cell 1
-        {0, {-0.6f, 0.2f, 0.3f, -0.05f, 0.5f, 2.0f}, false, 6},
-        {0, {0.6f, -0.2f, -0.4f, 0.1f, -1.0f, 2.0f}, false, 7},
-        {0, {0.1f, 0.3f, 0.5f, -0.1f, 1.5f, 2.0f}, false, 8},
-        {1, {-0.25f, 0.0f, 0.0f, 0.0f, 2.5f, 3.0f}, true, 2},     // cell 0
-        {1, {0.25f, -0.5f, 0.7f, 0.12f, -1.0f, 3.0f}, true, 5},   // cell 1
-        {3, {0.75f, 0.5f, -0.7f, -0.12f, 0.75f, 1.0f}, true, 4},  // cell 1
-        {3, {-0.75f, -0.5f, 0.2f, 0.0f, -1.0f, 1.0f}, true, 0},   // cell 0
-        {3, {0.9f, 0.9f, 0.0f, 0.1f, 0.25f, 1.0f}, false, 9},
+        {0, {-0.5f, 0.0f, 0.1f, 0.0f, -1.0f, 2.0f}, 0},
+        {0, {0.5f, 0.1f, -0.2f, 0.05f, 1.0f, 2.0f}, 1},
+        {0, {-0.6f, 0.2f, 0.3f, -0.05f, 0.5f, 2.0f}, 6},
+        {0, {0.6f, -0.2f, -0.4f, 0.1f, -1.0f, 2.0f}, 7},
+        {0, {0.1f, 0.3f, 0.5f, -0.1f, 1.5f, 2.0f}, 8},
+        {1, {-0.25f, 0.0f, 0.0f, 0.0f, 2.5f, 3.0f}, 2},
+        {1, {0.25f, -0.5f, 0.7f, 0.12f, -1.0f, 3.0f}, 3},
+        {3, {0.75f, 0.5f, -0.7f, -0.12f, 0.75f, 1.0f}, 4},
+        {3, {-0.75f, -0.5f, 0.2f, 0.0f, -1.0f, 1.0f}, 5},
+        {3, {0.9f, 0.9f, 0.0f, 0.1f, 0.25f, 1.0f}, 9},
     };
     h.count = 10;
     h.indexedCount = 6;
@@ -1082,7 +915,6 @@ TEST(FormatsRayDb, RoundTripWithOwnOnlyRecords) {
     h.d2max = 2.5;
     db.records.resize(10);
     for (const Sample &s : samples) db.records[s.position] = s.r;
-    db.cellStart = {0, 3, 6};
     // Own index: every record, own-only ones included, grouped by pixel in
     // file order.
     db.pixelStart = {0, 5, 7, 7, 10};
@@ -1090,21 +922,19 @@ TEST(FormatsRayDb, RoundTripWithOwnOnlyRecords) {
     for (uint32_t p = 0; p < 4; ++p)
         for (const Sample &s : samples)
             if (s.pixel == p) db.ownIndex.push_back(s.position);
-    ASSERT_EQ(db.ownIndex, (std::vector<uint32_t>{1, 3, 6, 7, 8, 2, 5, 4, 0, 9}));
+    ASSERT_EQ(db.ownIndex, (std::vector<uint32_t>{0, 1, 6, 7, 8, 2, 3, 4, 5, 9}));
 
     std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
-    // 288 -> cells 320 (3 x 8) -> records 384 (10 x 24 = 240) -> pixels 640
-    // (5 x 8) -> own 704 (10 x 4) -> 744.
-    EXPECT_EQ(bytes.size(), 744u);
+    // 232 -> records 256 (10 x 24 = 240) -> pixels 512 (5 x 8) -> own 576
+    // (10 x 4) -> 616.
+    EXPECT_EQ(bytes.size(), 616u);
     EXPECT_EQ(GetAt<uint64_t>(bytes, 24), 10u);   // count
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 240), 320u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 248), 384u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 256), 640u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 264), 704u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 272), 744u);
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 280), 6u);   // indexedCount
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 320 + 16), 6u);  // the cell table ends at it
-    EXPECT_EQ(GetAt<uint64_t>(bytes, 640 + 32), 10u);  // the pixel table at the count
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 192), 6u);   // indexedCount
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 200), 256u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 208), 512u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 216), 576u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 224), 616u);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 512 + 32), 10u);  // the pixel table ends at the count
     TempDir dir;
     slf::WriteRayDatabase(dir / "o.raydb", db);
     EXPECT_EQ(ReadBytes(dir / "o.raydb"), bytes);
@@ -1112,49 +942,38 @@ TEST(FormatsRayDb, RoundTripWithOwnOnlyRecords) {
         ExpectSameDb(*got, db);
         const slf::RayDbHeader &g = got->Header();
         EXPECT_EQ(g.indexedCount, 6u);
-        EXPECT_EQ(got->CellEnd(g.CellCount() - 1), g.indexedCount);
-        // The grid holds exactly the indexed rays, each in its cell.
-        std::multiset<uint32_t> inGrid;
-        for (uint64_t c = 0; c < g.CellCount(); ++c)
-            for (uint64_t i = got->CellBegin(c); i < got->CellEnd(c); ++i) {
-                EXPECT_LT(i, g.indexedCount);
-                EXPECT_EQ(RecordCell(g, got->Records()[i]), c) << "record " << i;
-                inGrid.insert(uint32_t(i));
-            }
-        EXPECT_EQ(inGrid.size(), 6u);
-        // The own-only rays follow in file order: s2, s3, s4, s9.
-        const int ownOnly[4] = {2, 3, 4, 9};
-        for (int k = 0; k < 4; ++k)
-            EXPECT_EQ(std::memcmp(&got->Records()[6 + k], &samples[ownOnly[k]].r, sizeof(slf::RayRecord)), 0)
-                << "record " << 6 + k;
-        // The own index still covers every record, own-only ones included;
-        // each pixel lists its grid rays first, then its own-only ones.
+        // Indexed rays in file order (s0 s1 s5 s6 s7 s8), then own-only
+        // ones (s2 s3 s4 s9).
+        const int fileOrder[10] = {0, 1, 5, 6, 7, 8, 2, 3, 4, 9};
+        for (int k = 0; k < 10; ++k)
+            EXPECT_EQ(std::memcmp(&got->Records()[k], &samples[fileOrder[k]].r, sizeof(slf::RayRecord)), 0)
+                << "record " << k;
+        // The own index covers every record, own-only ones included; each
+        // pixel lists its indexed rays first, then its own-only ones.
         std::set<uint32_t> covered;
-        const uint32_t inGridPerPixel[4] = {2, 2, 0, 2}, ownOnlyPerPixel[4] = {3, 0, 0, 1};
+        const uint32_t indexedPerPixel[4] = {2, 2, 0, 2}, ownOnlyPerPixel[4] = {3, 0, 0, 1};
         for (uint32_t p = 0; p < 4; ++p) {
-            uint32_t grid = 0, own = 0;
+            uint32_t indexed = 0, own = 0;
             for (const uint32_t *it = got->OwnBegin(p); it != got->OwnEnd(p); ++it) {
                 covered.insert(*it);
                 if (*it < g.indexedCount) {
-                    EXPECT_EQ(own, 0u) << "pixel " << p << ": a grid ray after an own-only one";
-                    ++grid;
+                    EXPECT_EQ(own, 0u) << "pixel " << p << ": an indexed ray after an own-only one";
+                    ++indexed;
                 } else {
                     ++own;
                 }
             }
-            EXPECT_EQ(grid, inGridPerPixel[p]) << "pixel " << p;
+            EXPECT_EQ(indexed, indexedPerPixel[p]) << "pixel " << p;
             EXPECT_EQ(own, ownOnlyPerPixel[p]) << "pixel " << p;
         }
         EXPECT_EQ(covered.size(), 10u);
         EXPECT_EQ(*covered.rbegin(), 9u);
     }
 
-    // Nothing in the grid: every record own-only, the cell table all zeros.
+    // Nothing indexed: every record own-only.
     db.header.indexedCount = 0;
-    db.cellStart = {0, 0, 0};
     auto none = slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "none indexed");
     ExpectSameDb(*none, db);
-    EXPECT_EQ(none->CellEnd(1), 0u);
     EXPECT_EQ(none->OwnEnd(3) - none->OwnBegin(0), 10);
 }
 
@@ -1163,34 +982,22 @@ TEST(FormatsRayDb, EncoderRefusesInconsistentContent) {
     db.ownIndex.pop_back();
     EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
     db = HandMadeDb();
-    db.cellStart.push_back(5);
+    db.pixelStart.push_back(5);
     EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
     db = HandMadeDb();
-    db.header.indexedCount = 4;  // the cell table ends at 5
+    db.records.pop_back();
     EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
     db = HandMadeDb();
     db.header.indexedCount = 6;  // more than the 5 records
-    db.cellStart.back() = 6;
     EXPECT_SLF_ERROR(slf::EncodeRayDatabase(db), "do not match the header counts");
     db = HandMadeDb();
     db.header.indexedCount = 2;  // consistent: records 2..4 become own-only
-    db.cellStart = {0, 2, 2, 2, 2};
     EXPECT_NO_THROW(slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "hand-made"));
 }
 
-TEST(FormatsRayDb, GridCellClamps) {
-    EXPECT_EQ(slf::GridCell(-5, 0, 1, 4), 0u);
-    EXPECT_EQ(slf::GridCell(std::nan(""), 0, 1, 4), 0u);
-    EXPECT_EQ(slf::GridCell(0.0, 0, 1, 4), 0u);
-    EXPECT_EQ(slf::GridCell(0.25, 0, 1, 4), 1u);
-    EXPECT_EQ(slf::GridCell(0.99, 0, 1, 4), 3u);
-    EXPECT_EQ(slf::GridCell(1.0, 0, 1, 4), 3u);
-    EXPECT_EQ(slf::GridCell(7.0, 0, 1, 4), 3u);
-}
-
 // ---------------------------------------------------------------------------
-// Ray database rejections (on tiny.raydb: cells at 320, records at 384,
-// pixels at 512, own index at 576, 588 bytes).
+// Ray database rejections (on tiny.raydb: records at 256, pixels at 384,
+// own index at 448, 460 bytes).
 
 class FormatsRayDbReject : public ::testing::Test {
   protected:
@@ -1199,29 +1006,36 @@ class FormatsRayDbReject : public ::testing::Test {
         EXPECT_SLF_ERROR(slf::RayDatabase::FromBytes(bytes, "db"), phrase);
     }
     std::vector<uint8_t> tiny;
-    static constexpr size_t kCells = 320, kRecords = 384, kPixels = 512, kOwn = 576;
+    static constexpr size_t kRecords = 256, kPixels = 384, kOwn = 448;
 };
 
 TEST_F(FormatsRayDbReject, TinyIsAccepted) { EXPECT_NO_THROW(slf::RayDatabase::FromBytes(tiny, "db")); }
 
 TEST_F(FormatsRayDbReject, EmptyMagicVersionHeaderSize) {
-    Expect({}, "empty file (expected a ray database)");
+    Expect({}, "db: empty file (expected a ray database)");
     Expect(ReadBytes(TinySamples()), "not a ray database (wrong magic number");
     std::vector<uint8_t> b = tiny;
-    PutAt<uint16_t>(b, 8, 2);
-    Expect(b, "format version 2.0; this build reads 1.x");
+    PutAt<uint16_t>(b, 8, 3);
+    Expect(b, "db: offset 0x8: format version 3.0; this build reads 2.x");
+    b = tiny;
+    PutAt<uint16_t>(b, 8, 0);
+    Expect(b, "offset 0x8: format version 0.0; this build reads 2.x");
+    b = tiny;
+    PutAt<uint16_t>(b, 8, 1);  // a 1.x file: the rebuild message, whatever follows
+    Expect(b, "db: offset 0x8: ray database format 1.0 (with the grid index that 2.0 dropped); rebuild it with "
+              "builddb from its sample file");
+    b = tiny;
+    PutAt<uint16_t>(b, 10, 9);  // any minor is accepted
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(b, "db"));
     b = tiny;
     PutAt<uint32_t>(b, 12, 176);
-    Expect(b, "offset 0xc: header size 176; version 1.0 has 288");
+    Expect(b, "offset 0xc: header size 176; version 2.0 has 232");
     b = tiny;
-    PutAt<uint32_t>(b, 12, 272);  // the header size before light cells were added
-    Expect(b, "header size 272; version 1.0 has 288");
-    b = tiny;
-    PutAt<uint32_t>(b, 12, 280);  // the header size before indexedCount was added
-    Expect(b, "offset 0xc: header size 280; version 1.0 has 288");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "truncated header (200 of 288 bytes)");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 280), "offset 0x118: truncated header (280 of 288 bytes)");
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 287), "offset 0x11f: truncated header (287 of 288 bytes)");
+    PutAt<uint32_t>(b, 12, 288);  // 1.0's header size
+    Expect(b, "offset 0xc: header size 288; version 2.0 has 232");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 10), "file ends early");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 200), "offset 0xc8: truncated header (200 of 232 bytes)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 231), "offset 0xe7: truncated header (231 of 232 bytes)");
 }
 
 TEST_F(FormatsRayDbReject, EveryTruncationThrows) {
@@ -1229,34 +1043,62 @@ TEST_F(FormatsRayDbReject, EveryTruncationThrows) {
         EXPECT_THROW(slf::RayDatabase::FromBytes(std::vector<uint8_t>(tiny.begin(), tiny.begin() + n), "db"),
                      slf::Error)
             << "truncated to " << n << " bytes";
-    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 587), "file is 587 bytes; header counts (3 samples) need 588 (truncated)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 459),
+           "db: offset 0x1cb: file is 459 bytes; header counts (3 samples) need 460 (truncated)");
+    Expect(std::vector<uint8_t>(tiny.begin(), tiny.begin() + 232),
+           "offset 0xe8: file is 232 bytes; header counts (3 samples) need 460 (truncated)");
 }
 
 TEST_F(FormatsRayDbReject, TrailingGarbage) {
     std::vector<uint8_t> b = tiny;
     b.push_back(0);
-    Expect(b, "file is 589 bytes; header counts (3 samples) need 588");
+    Expect(b, "offset 0x1cc: file is 461 bytes; header counts (3 samples) need 460");
 }
 
 TEST_F(FormatsRayDbReject, HeaderFields) {
     std::vector<uint8_t> b = tiny;
     PutAt<uint32_t>(b, 20, 0);
-    Expect(b, "image size 2x0 out of range");
+    Expect(b, "offset 0x10: image size 2x0 out of range");
     b = tiny;
     PutAt<uint64_t>(b, 24, uint64_t(1) << 32);
-    Expect(b, "exceeds the format limit 2^32 - 1");
+    Expect(b, "offset 0x18: sample count 4294967296 exceeds the format limit 2^32 - 1");
     b = tiny;
-    PutAt<uint64_t>(b, 24, 4);  // offsets still agree, the file size does not
-    Expect(b, "file size 588, but the counts give 592");
+    PutAt<uint64_t>(b, 24, 4);  // records and pixels still where they were, the own index not
+    Expect(b, "offset 0xe0: file size 460, but the counts give 464");
     b = tiny;
     PutAt<uint32_t>(b, 32, 28);
-    Expect(b, "record size 28; version 1 records are 24 bytes");
+    Expect(b, "offset 0x20: record size 28; version 2 records are 24 bytes");
     b = tiny;
     PutAt<uint32_t>(b, 36, 2);
-    Expect(b, "reserved flags 0x2 must be zero");
+    Expect(b, "offset 0x24: reserved flags 0x2 must be zero");
+    b = tiny;
+    PutAt<uint32_t>(b, 36, 0x80000000u);
+    Expect(b, "reserved flags 0x80000000 must be zero");
     b = tiny;
     PutAt<double>(b, kLight + 104, -1);
     Expect(b, "light size -1");
+}
+
+// A count near the limit describes a file of about 100 GB: the reader
+// refuses it from the header alone, before touching (or allocating) more.
+TEST_F(FormatsRayDbReject, HugeCountsAreRefusedFromTheHeader) {
+    const uint64_t n = (uint64_t(1) << 32) - 1;
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint64_t>(b, 24, n);
+    const uint64_t pixels = (256 + 24 * n + 63) / 64 * 64, own = (pixels + 24 + 63) / 64 * 64, size = own + 4 * n;
+    Expect(b, "offset 0xd0: pixel table offset 384, but the counts give " + std::to_string(pixels));
+    // With offsets that agree, it is the file's size that is wrong.
+    PutAt<uint64_t>(b, 208, pixels);
+    PutAt<uint64_t>(b, 216, own);
+    PutAt<uint64_t>(b, 224, size);
+    Expect(b, "offset 0x1cc: file is 460 bytes; header counts (4294967295 samples) need " + std::to_string(size) +
+                  " (truncated)");
+    // The largest image, likewise.
+    b = tiny;
+    PutAt<uint32_t>(b, 16, 8192);
+    PutAt<uint32_t>(b, 20, 8192);
+    Expect(b, "offset 0xd8: own-index offset 448, but the counts give " +
+                  std::to_string((384 + 8 * ((uint64_t(1) << 26) + 1) + 63) / 64 * 64));
 }
 
 TEST_F(FormatsRayDbReject, DepthBounds) {
@@ -1266,179 +1108,99 @@ TEST_F(FormatsRayDbReject, DepthBounds) {
         PutAt<double>(b, 184, hi);
         return b;
     };
-    Expect(with(-0.5, 2.5), "depth bounds [-0.5, 2.5] invalid");
+    Expect(with(-0.5, 2.5), "offset 0xb0: depth bounds [-0.5, 2.5] invalid");
     Expect(with(2.5, 1.5), "depth bounds [2.5, 1.5] invalid");
     Expect(with(-1, 2.5), "depth bounds");
     Expect(with(1.5, std::numeric_limits<double>::infinity()), "depth bounds");
     Expect(with(1.5, std::nan("")), "depth bounds");
-    // Valid bounds that a record lies outside.
-    Expect(with(1.5, 2.0), "record 1: d2 = 2.5 lies outside the header's depth bounds [1.5, 2]");
-    Expect(with(2.0, 2.5), "record 2: d2 = 1.5 lies outside the header's depth bounds [2, 2.5]");
+    // Valid bounds that a record lies outside (records 1 and 2 are samples
+    // 2 and 1: d2 = 1.5 and 2.5).
+    Expect(with(1.5, 2.0), "offset 0x130: record 2: d2 = 2.5 lies outside the header's depth bounds [1.5, 2]");
+    Expect(with(2.0, 2.5), "offset 0x118: record 1: d2 = 1.5 lies outside the header's depth bounds [2, 2.5]");
     Expect(with(-1, -1), "lies outside the header's depth bounds [-1, -1]");
-}
-
-TEST_F(FormatsRayDbReject, GridSizeAndBounds) {
-    std::vector<uint8_t> b = tiny;
-    PutAt<uint32_t>(b, 192, 0);
-    Expect(b, "offset 0xc0: grid size 0x1 out of range (1..16384 per side)");
-    b = tiny;
-    PutAt<uint32_t>(b, 196, 16385);
-    Expect(b, "offset 0xc0: grid size 2x16385 out of range");
-    b = tiny;
-    PutAt<double>(b, 216, GetAt<double>(b, 208));  // v1max = v1min
-    Expect(b, "offset 0xd0: grid bounds must be finite with max > min");
-    b = tiny;
-    PutAt<double>(b, 208, GetAt<double>(b, 216) + 1);  // v1min > v1max
-    Expect(b, "offset 0xd0: grid bounds must be finite with max > min");
-    b = tiny;
-    PutAt<double>(b, 224, -std::numeric_limits<double>::infinity());  // v2min
-    Expect(b, "offset 0xd0: grid bounds must be finite");
-    b = tiny;
-    PutAt<double>(b, 232, std::nan(""));  // v2max
-    Expect(b, "offset 0xd0: grid bounds must be finite");
-    b = tiny;
-    PutAt<uint32_t>(b, 192, 8);  // 8 cells: the table grows to 72 bytes, records move
-    Expect(b, "offset 0xf8: records offset 384, but the counts give 448");
-}
-
-TEST_F(FormatsRayDbReject, LightCellsOutOfRange) {
-    auto with = [&](uint32_t m1, uint32_t m2) {
-        std::vector<uint8_t> b = tiny;
-        PutAt<uint32_t>(b, 200, m1);
-        PutAt<uint32_t>(b, 204, m2);
-        return b;
-    };
-    Expect(with(0, 1), "db: offset 0xc8: light cells 0x1 out of range (1..64 per side)");
-    Expect(with(1, 0), "offset 0xc8: light cells 1x0 out of range (1..64 per side)");
-    Expect(with(65, 1), "offset 0xc8: light cells 65x1 out of range (1..64 per side)");
-    Expect(with(1, 0xffffffffu), "offset 0xc8: light cells 1x4294967295 out of range");
-    // In range, the light cells multiply the cell count: 2 x 1 x 2 x 3 = 12
-    // cells, a cell table of 104 bytes, so the records move to 448.
-    Expect(with(2, 3), "offset 0xf8: records offset 384, but the counts give 448");
-    Expect(with(64, 64), "records offset 384, but the counts give");
-    // The grid size is checked first.
-    std::vector<uint8_t> b = with(0, 0);
-    PutAt<uint32_t>(b, 192, 0);
-    Expect(b, "offset 0xc0: grid size 0x1 out of range");
-    // And the light cells before the grid bounds.
-    b = with(0, 0);
-    PutAt<double>(b, 216, GetAt<double>(b, 208));
-    Expect(b, "offset 0xc8: light cells 0x0 out of range");
-}
-
-TEST_F(FormatsRayDbReject, TooManyCells) {
-    auto with = [&](uint32_t n1, uint32_t n2, uint32_t m1, uint32_t m2) {
-        std::vector<uint8_t> b = tiny;
-        PutAt<uint32_t>(b, 192, n1);
-        PutAt<uint32_t>(b, 196, n2);
-        PutAt<uint32_t>(b, 200, m1);
-        PutAt<uint32_t>(b, 204, m2);
-        return b;
-    };
-    // 2^29 cells, each side in range.
-    Expect(with(16384, 16384, 2, 1), "db: offset 0xc0: 536870912 grid cells exceed the limit 268435456");
-    Expect(with(16384, 16384, 64, 64), "offset 0xc0: 1099511627776 grid cells exceed the limit 268435456");
-    Expect(with(4096, 4096, 4, 5), "offset 0xc0: 335544320 grid cells exceed the limit");
-    Expect(with(1, 1, 64, 64), "records offset 384");  // 4096 cells: fine
-    // Exactly 2^28 cells is allowed: the check passes and the (then huge)
-    // cell table moves the records to align64(320 + 8 (2^28 + 1)).
-    const uint64_t records = ((320 + 8 * ((uint64_t(1) << 28) + 1)) + 63) / 64 * 64;
-    Expect(with(16384, 16384, 1, 1), "offset 0xf8: records offset 384, but the counts give " + std::to_string(records));
-    Expect(with(16384, 1024, 4, 4), "records offset 384, but the counts give " + std::to_string(records));
-    // Out-of-range sides are reported as such, not as too many cells.
-    Expect(with(16384, 16384, 65, 1), "offset 0xc8: light cells 65x1 out of range");
-}
-
-TEST_F(FormatsRayDbReject, SectionOffsets) {
-    const char *what[5] = {"cell table offset", "records offset", "pixel table offset", "own-index offset",
-                           "file size"};
-    const char *at[5] = {"offset 0xf0: ", "offset 0xf8: ", "offset 0x100: ", "offset 0x108: ", "offset 0x110: "};
-    for (int i = 0; i < 5; ++i) {
-        std::vector<uint8_t> b = tiny;
-        const uint64_t good = GetAt<uint64_t>(b, 240 + 8 * i);
-        PutAt<uint64_t>(b, 240 + 8 * i, good + 64);
-        Expect(b, std::string(at[i]) + what[i] + " " + std::to_string(good + 64) + ", but the counts give " +
-                      std::to_string(good));
-    }
-}
-
-TEST_F(FormatsRayDbReject, CorruptCellTable) {
-    auto with = [&](uint64_t a, uint64_t b1, uint64_t c) {
-        std::vector<uint8_t> b = tiny;
-        PutAt<uint64_t>(b, kCells, a);
-        PutAt<uint64_t>(b, kCells + 8, b1);
-        PutAt<uint64_t>(b, kCells + 16, c);
-        return b;
-    };
-    Expect(with(0, 2, 1), "cell table entry 2 (1) is out of order");
-    Expect(with(0, 4, 3), "cell table entry 1 (4) is out of order or exceeds 3");
-    Expect(with(1, 1, 3), "cell table must start at 0");
-    Expect(with(0, 1, 2), "offset 0x150: cell table must end at the indexed count");
-    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(0, 0, 3), "db"));  // empty cell 0: consistent
 }
 
 TEST_F(FormatsRayDbReject, IndexedCountExceedsTheSampleCount) {
     auto with = [&](uint64_t indexed) {
         std::vector<uint8_t> b = tiny;
-        PutAt<uint64_t>(b, 280, indexed);
+        PutAt<uint64_t>(b, 192, indexed);
         return b;
     };
-    Expect(with(4), "db: offset 0x118: indexed count 4 exceeds the sample count 3");
-    Expect(with(~uint64_t(0)), "offset 0x118: indexed count 18446744073709551615 exceeds the sample count 3");
-    // Checked after the section offsets, before the file size.
+    Expect(with(4), "db: offset 0xc0: indexed count 4 exceeds the sample count 3");
+    Expect(with(~uint64_t(0)), "offset 0xc0: indexed count 18446744073709551615 exceeds the sample count 3");
+    // Checked before the section offsets and the file size.
     std::vector<uint8_t> b = with(4);
-    PutAt<uint64_t>(b, 248, 448);
-    Expect(b, "offset 0xf8: records offset 448, but the counts give 384");
-    b = with(4);
+    PutAt<uint64_t>(b, 200, 320);
     b.push_back(0);
-    Expect(b, "offset 0x118: indexed count 4 exceeds the sample count 3");
-    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(3), "db"));
+    Expect(b, "offset 0xc0: indexed count 4 exceeds the sample count 3");
+    // Anything from 0 (every record own-only) to the count is valid.
+    for (uint64_t i = 0; i <= 3; ++i) {
+        auto db = slf::RayDatabase::FromBytes(with(i), "db");
+        EXPECT_EQ(db->Header().indexedCount, i);
+    }
 }
 
-// The cell table ends at indexedCount, the pixel table still at the count.
-TEST_F(FormatsRayDbReject, CellTableMustEndAtTheIndexedCount) {
-    auto with = [&](uint64_t indexed, uint64_t c1, uint64_t c2) {
+TEST_F(FormatsRayDbReject, SectionOffsets) {
+    const char *what[4] = {"records offset", "pixel table offset", "own-index offset", "file size"};
+    const char *at[4] = {"offset 0xc8: ", "offset 0xd0: ", "offset 0xd8: ", "offset 0xe0: "};
+    for (int i = 0; i < 4; ++i) {
         std::vector<uint8_t> b = tiny;
-        PutAt<uint64_t>(b, 280, indexed);
-        PutAt<uint64_t>(b, kCells + 8, c1);
-        PutAt<uint64_t>(b, kCells + 16, c2);
-        return b;
-    };
-    // tiny's table {0, 1, 3} with indexedCount 2: the last entry exceeds it.
-    Expect(with(2, 1, 3), "db: offset 0x150: cell table entry 2 (3) is out of order or exceeds 2");
-    Expect(with(2, 3, 2), "offset 0x148: cell table entry 1 (3) is out of order or exceeds 2");
-    // Ending below it.
-    Expect(with(3, 1, 2), "offset 0x150: cell table must end at the indexed count");
-    Expect(with(2, 1, 1), "offset 0x150: cell table must end at the indexed count");
-    Expect(with(1, 0, 0), "offset 0x150: cell table must end at the indexed count");
-    // Ending at the indexed count, below the sample count: record 2 (pixel
-    // 1's only ray) becomes own-only, and the own index still lists it.
-    auto db = slf::RayDatabase::FromBytes(with(2, 1, 2), "db");
-    EXPECT_EQ(db->Header().indexedCount, 2u);
-    EXPECT_EQ(db->CellEnd(1), 2u);
-    ASSERT_EQ(db->OwnEnd(1) - db->OwnBegin(1), 1);
-    EXPECT_EQ(*db->OwnBegin(1), 2u);
-    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(with(0, 0, 0), "db"));  // nothing in the grid
-    // The pixel table must still end at the sample count, not the indexed one.
-    std::vector<uint8_t> b = with(2, 1, 2);
-    PutAt<uint64_t>(b, kPixels + 16, 2);
-    Expect(b, "offset 0x210: pixel table must end at the sample count");
+        const uint64_t good = GetAt<uint64_t>(b, 200 + 8 * i);
+        PutAt<uint64_t>(b, 200 + 8 * i, good + 64);
+        Expect(b, std::string(at[i]) + what[i] + " " + std::to_string(good + 64) + ", but the counts give " +
+                      std::to_string(good));
+        PutAt<uint64_t>(b, 200 + 8 * i, 0);
+        Expect(b, std::string(at[i]) + what[i] + " 0, but the counts give " + std::to_string(good));
+    }
+}
+
+// Every byte is specified: the padding before each section must be zero.
+TEST_F(FormatsRayDbReject, NonzeroPadding) {
+    const struct {
+        size_t begin, end;
+        const char *before;
+    } gaps[3] = {{232, 256, "the records"}, {328, 384, "the pixel table"}, {408, 448, "the own index"}};
+    for (const auto &g : gaps)
+        for (size_t i : {g.begin, g.end - 1}) {
+            std::vector<uint8_t> b = tiny;
+            b[i] = 0x5a;
+            char hex[16];
+            snprintf(hex, sizeof hex, "0x%zx", i);
+            Expect(b, std::string("db: offset ") + hex + ": padding before " + g.before + " must be zero (found 0x5a)");
+        }
+    // The first nonzero byte is named.
+    std::vector<uint8_t> b = tiny;
+    b[240] = 1;
+    b[400 + 8] = 2;
+    Expect(b, "offset 0xf0: padding before the records must be zero (found 0x01)");
 }
 
 TEST_F(FormatsRayDbReject, CorruptPixelTable) {
     std::vector<uint8_t> b = tiny;
     PutAt<uint64_t>(b, kPixels + 8, 4);
-    Expect(b, "pixel table entry 1 (4) is out of order or exceeds 3");
+    Expect(b, "offset 0x188: pixel table entry 1 (4) is out of order or exceeds 3");
     b = tiny;
     PutAt<uint64_t>(b, kPixels + 16, 1);
-    Expect(b, "pixel table entry 2 (1) is out of order");
+    Expect(b, "offset 0x190: pixel table entry 2 (1) is out of order");
+    b = tiny;
+    PutAt<uint64_t>(b, kPixels, 1);
+    Expect(b, "offset 0x180: pixel table must start at 0");
+    b = tiny;
+    PutAt<uint64_t>(b, kPixels + 16, 2);
+    Expect(b, "offset 0x190: pixel table must end at the sample count");
+    b = tiny;
+    PutAt<uint64_t>(b, kPixels + 8, ~uint64_t(0));
+    Expect(b, "pixel table entry 1 (18446744073709551615) is out of order or exceeds 3");
+    b = tiny;
+    PutAt<uint64_t>(b, kPixels + 8, 0);  // pixel 0 without rays: consistent
+    EXPECT_NO_THROW(slf::RayDatabase::FromBytes(b, "db"));
 }
 
 TEST_F(FormatsRayDbReject, OwnIndexOutOfRange) {
     for (uint32_t v : {3u, 0xffffffffu}) {
         std::vector<uint8_t> b = tiny;
         PutAt<uint32_t>(b, kOwn + 4 * 2, v);
-        Expect(b, "own-index entry 2 (" + std::to_string(v) + ") exceeds the sample count");
+        Expect(b, "offset 0x1c8: own-index entry 2 (" + std::to_string(v) + ") exceeds the sample count");
     }
 }
 
@@ -1453,13 +1215,27 @@ TEST_F(FormatsRayDbReject, BadRecords) {
         }
     std::vector<uint8_t> b = tiny;
     PutAt<float>(b, kRecords + 20, 0.0f);  // record 0: d1 = 0
-    Expect(b, "record 0: receiver depth d1 = 0 must be > 0");
+    Expect(b, "offset 0x100: record 0: receiver depth d1 = 0 must be > 0");
     b = tiny;
     PutAt<float>(b, kRecords + 24 + 16, 4.5f);  // record 1: d2 > d1 = 4
     Expect(b, "record 1: d2 = 4.5 must be -1 or within [0, d1]");
     b = tiny;
     PutAt<float>(b, kRecords + 16, -0.5f);  // record 0: negative, not -1
     Expect(b, "record 0: d2 = -0.5 must be -1 or within [0, d1]");
+    // The own-only record is checked like the others.
+    b = tiny;
+    PutAt<float>(b, kRecords + 48 + 20, -4.0f);
+    Expect(b, "record 2: receiver depth d1 = -4 must be > 0");
+}
+
+TEST_F(FormatsRayDbReject, MessagesNameTheFile) {
+    TempDir dir;
+    std::vector<uint8_t> b = tiny;
+    PutAt<uint32_t>(b, 36, 1);
+    WriteBytes(dir / "bad.raydb", b);
+    EXPECT_SLF_ERROR(slf::RayDatabase::Load(dir / "bad.raydb"),
+                     dir / "bad.raydb" + ": offset 0x24: reserved flags 0x1 must be zero");
+    EXPECT_SLF_ERROR(slf::RayDatabase::Load(dir / "missing.raydb"), "missing.raydb");
 }
 
 // ---------------------------------------------------------------------------

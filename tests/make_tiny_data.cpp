@@ -7,7 +7,7 @@
 //   g++ -std=c++17 -Iformats $(pkg-config --cflags OpenEXR) tests/make_tiny_data.cpp \
 //       build/libslfformats.a $(pkg-config --libs OpenEXR) -o /tmp/mk
 //   /tmp/mk tests/data/tiny.slfs
-//   bin/builddb tests/data/tiny.slfs -o tests/data/tiny.raydb --grid 2x1
+//   bin/builddb tests/data/tiny.slfs -o tests/data/tiny.raydb --indexed-per-pixel 1
 //
 // If you change a value here, regenerate both files and update the dumps in
 // formats/SAMPLES.md and formats/RAYDB.md and the expectations in

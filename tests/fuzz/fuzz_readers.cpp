@@ -38,8 +38,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
         // Walk every table the loader vouched for.
         const slf::RayDbHeader &h = db->Header();
         uint64_t sum = 0;
-        for (uint64_t c = 0; c < h.CellCount(); ++c)
-            for (uint64_t i = db->CellBegin(c); i < db->CellEnd(c); ++i) sum += uint64_t(db->Records()[i].d1 > 0);
+        for (uint64_t i = 0; i < h.count; ++i) sum += uint64_t(db->Records()[i].d1 > 0);
         for (uint64_t p = 0; p < uint64_t(h.width) * h.height; ++p)
             for (const uint32_t *it = db->OwnBegin(uint32_t(p)); it != db->OwnEnd(uint32_t(p)); ++it)
                 sum += uint64_t(db->Records()[*it].d2 >= 0);

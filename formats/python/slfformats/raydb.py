@@ -1,8 +1,9 @@
-"""The ray database (.raydb) header, format 1.0: formats/RAYDB.md 2, 3.
+"""The ray database (.raydb) header, format 2.0: formats/RAYDB.md 2, 3.
 
-Reads and validates the 288-byte header and the section layout it implies
-(RayDatabase::Parse, up to the tables), and maps the records as a numpy
-array when asked. The tables are not validated here: bin/reconstruct does.
+Reads and validates the 232-byte header, the section layout it implies and
+the padding after it (RayDatabase::Parse, up to the tables), and maps the
+records as a numpy array when asked. The tables and the records are not
+validated here: bin/reconstruct does.
 """
 
 import math
@@ -17,12 +18,9 @@ from .light import Light, decode_light_block
 from .samples import check_image_size, check_preamble
 
 MAGIC = bytes([0x89, 0x53, 0x4C, 0x46, 0x44, 0x0D, 0x0A, 0x1A])
-VERSION = (1, 0)
-HEADER_SIZE = 288
+VERSION = (2, 0)
+HEADER_SIZE = 232
 RECORD_SIZE = 24
-MAX_GRID_SIDE = 16384
-MAX_LIGHT_CELLS = 64
-MAX_CELLS = 1 << 28
 
 RAY_DTYPE = np.dtype([("v1", "<f4"), ("v2", "<f4"), ("y1", "<f4"), ("y2", "<f4"), ("d2", "<f4"), ("d1", "<f4")])
 assert RAY_DTYPE.itemsize == RECORD_SIZE
@@ -40,34 +38,25 @@ class RayDbHeader:
     light: Light
     d2min: float
     d2max: float
-    grid: tuple         # (gridN1, gridN2)
-    light_cells: tuple  # (lightN1, lightN2)
-    v1_bounds: tuple
-    v2_bounds: tuple
-    cells_offset: int
+    indexed_count: int
     records_offset: int
     pixels_offset: int
     own_offset: int
     file_size: int
-    indexed_count: int
     minor: int = 0
-
-    @property
-    def cell_count(self):
-        return self.grid[0] * self.grid[1] * self.light_cells[0] * self.light_cells[1]
 
     @property
     def has_occluder(self):
         return not (self.d2min == -1 and self.d2max == -1)
 
 
-def place_sections(cells, records, pixels):
-    """Offsets of the sections from the counts alone (RAYDB.md 3)."""
-    c = align64(HEADER_SIZE)
-    r = align64(c + 8 * (cells + 1))
+def place_sections(records, pixels):
+    """Offsets of the sections and the file size, from the counts alone
+    (RAYDB.md 3)."""
+    r = align64(HEADER_SIZE)
     p = align64(r + RECORD_SIZE * records)
     o = align64(p + 8 * (pixels + 1))
-    return c, r, p, o, o + 4 * records
+    return r, p, o, o + 4 * records
 
 
 def read_raydb_header(path):
@@ -77,14 +66,20 @@ def read_raydb_header(path):
     size = regular_file_size(path)
     if size is None:
         raise FormatError(f"{name}: a ray database must be a regular file (it is mapped into memory)")
-    head = read_input(path, HEADER_SIZE)
+    records_offset = align64(HEADER_SIZE)
+    head = read_input(path, records_offset)
+    if len(head) >= 12 and head[:8] == MAGIC:
+        major, minor = struct.unpack_from("<HH", head, 8)
+        if major == 1:
+            fail_at(name, 8, "ray database format %u.%u (with the grid index that 2.0 dropped); rebuild it with "
+                    "builddb from its sample file" % (major, minor))
     minor = check_preamble(head, name, MAGIC, "a ray database", VERSION[0], HEADER_SIZE)
     width, height, count, record_size, flags = struct.unpack_from("<IIQII", head, 16)
     check_image_size(name, 16, width, height)
     if count >= 1 << 32:
         fail_at(name, 24, "sample count %d exceeds the format limit 2^32 - 1" % count)
     if record_size != RECORD_SIZE:
-        fail_at(name, 32, "record size %u; version 1 records are %u bytes" % (record_size, RECORD_SIZE))
+        fail_at(name, 32, "record size %u; version 2 records are %u bytes" % (record_size, RECORD_SIZE))
     if flags != 0:
         fail_at(name, 36, "reserved flags 0x%x must be zero" % flags)
     light = decode_light_block(head, 40, name)
@@ -92,33 +87,24 @@ def read_raydb_header(path):
     no_occluder = d2min == -1 and d2max == -1
     if not no_occluder and not (math.isfinite(d2min) and math.isfinite(d2max) and 0 <= d2min <= d2max):
         fail_at(name, 176, "depth bounds [%g, %g] invalid (need 0 <= d2min <= d2max, or both -1)" % (d2min, d2max))
-    g1, g2, l1, l2 = struct.unpack_from("<IIII", head, 192)
-    if not (1 <= g1 <= MAX_GRID_SIDE and 1 <= g2 <= MAX_GRID_SIDE):
-        fail_at(name, 192, "grid size %ux%u out of range (1..%u per side)" % (g1, g2, MAX_GRID_SIDE))
-    if not (1 <= l1 <= MAX_LIGHT_CELLS and 1 <= l2 <= MAX_LIGHT_CELLS):
-        fail_at(name, 200, "light cells %ux%u out of range (1..%u per side)" % (l1, l2, MAX_LIGHT_CELLS))
-    cells = g1 * g2 * l1 * l2
-    if cells > MAX_CELLS:
-        fail_at(name, 192, "%d grid cells exceed the limit %d" % (cells, MAX_CELLS))
-    v1min, v1max, v2min, v2max = struct.unpack_from("<dddd", head, 208)
-    if not all(math.isfinite(v) for v in (v1min, v1max, v2min, v2max)) or not (v1max > v1min and v2max > v2min):
-        fail_at(name, 208, "grid bounds must be finite with max > min")
-    expect = place_sections(cells, count, width * height)
+    (indexed,) = struct.unpack_from("<Q", head, 192)
+    if indexed > count:
+        fail_at(name, 192, "indexed count %d exceeds the sample count %d" % (indexed, count))
+    expect = place_sections(count, width * height)
     if expect[-1] >= 1 << 62:
         fail_at(name, 24, "header counts describe an impossibly large file")
-    stored = struct.unpack_from("<5Q", head, 240)
-    what = ("cell table offset", "records offset", "pixel table offset", "own-index offset", "file size")
-    for i in range(5):
+    stored = struct.unpack_from("<4Q", head, 200)
+    what = ("records offset", "pixel table offset", "own-index offset", "file size")
+    for i in range(4):
         if stored[i] != expect[i]:
-            fail_at(name, 240 + 8 * i, "%s %d, but the counts give %d" % (what[i], stored[i], expect[i]))
-    (indexed,) = struct.unpack_from("<Q", head, 280)
-    if indexed > count:
-        fail_at(name, 280, "indexed count %d exceeds the sample count %d" % (indexed, count))
+            fail_at(name, 200 + 8 * i, "%s %d, but the counts give %d" % (what[i], stored[i], expect[i]))
     if size != expect[-1]:
         fail_at(name, min(size, expect[-1]), "file is %d bytes; header counts (%d samples) need %d%s"
                 % (size, count, expect[-1], " (truncated)" if size < expect[-1] else ""))
-    return RayDbHeader(width, height, count, light, d2min, d2max, (g1, g2), (l1, l2), (v1min, v1max),
-                       (v2min, v2max), *expect, indexed, minor)
+    for i in range(HEADER_SIZE, records_offset):
+        if head[i] != 0:
+            fail_at(name, i, "padding before the records must be zero (found 0x%02x)" % head[i])
+    return RayDbHeader(width, height, count, light, d2min, d2max, indexed, *expect, minor)
 
 
 def map_records(path, header=None):
