@@ -26,7 +26,7 @@ struct ShapeParams {
 };
 
 // The default light bandlimit (ShapeParams::bandlimit = 0), from the rays
-// per pixel in the grid. A filter holds about spp (sigma1 / fp1)
+// per pixel in the database (indexed). A filter holds about spp (sigma1 / fp1)
 // (sigma2 / fp2) samples, sigma_k = D_k / (Omega ds) (METHOD.md section 8):
 // a higher Omega keeps more of the light's frequencies (less blur: the bias)
 // and fewer samples (more noise). With the squared bias falling as 1 / Omega

@@ -90,12 +90,12 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     const Light &L = h.light;
     const uint64_t N = h.indexedCount;
     if (N >= UINT32_MAX)
-        Fail("ray database: %llu records in the grid; reconstruct handles at most %u", (unsigned long long)N,
+        Fail("ray database: %llu indexed records; reconstruct handles at most %u", (unsigned long long)N,
              UINT32_MAX - 1);
     std::vector<float> sampleWeight(N, 1.0f);
     const uint64_t pixels = uint64_t(h.width) * h.height;
     for (uint64_t p = 0; p < pixels; ++p) {
-        uint64_t n = 0;  // the pixel's rays in the grid
+        uint64_t n = 0;  // the pixel's indexed rays
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < N;
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
             if (*it < N) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));

@@ -100,8 +100,8 @@ struct GatherContext {
     // many short runs of them (a cell holds a few records).
     struct Record {
         float v1, v2, y1, y2, d1, d2;
-        // 1 / (rays the record's pixel has in the grid): a pixel with more
-        // rays in the grid than its neighbours would otherwise weigh more
+        // 1 / (indexed rays of the record's pixel): a pixel with more
+        // indexed rays than its neighbours would otherwise weigh more
         // inside every filter that reaches it, biasing the estimate toward
         // that receiver; this weighs every pixel's rays as one.
         float w;

@@ -230,7 +230,7 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
             double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
             tLoad, st.seconds, tWrite);
     fprintf(stderr,
-            "reconstruct: %.3g rays per pixel in the grid; bandlimit %.4g; max radius %.4g px; min samples %llu; "
+            "reconstruct: %.3g indexed rays per pixel; bandlimit %.4g; max radius %.4g px; min samples %llu; "
             "max candidates %llu\n",
             st.raysPerPixel, st.params.shape.bandlimit, st.params.shape.maxRadiusPixels,
             (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates);

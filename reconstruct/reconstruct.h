@@ -24,7 +24,7 @@ struct ReconstructStats {
     uint64_t visited = 0, inside = 0, read = 0;
     // Filters evaluated from plane tables (planesplat.h), and the tables.
     uint64_t tableFilters = 0, tables = 0;
-    double raysPerPixel = 0;     // rays per receiver in the grid
+    double raysPerPixel = 0;     // indexed rays per receiver
     // The parameters used: the caller's with the automatic ones resolved.
     ReconstructParams params;
     GatherGrid grid;          // the gather index (GatherContext)
