@@ -27,20 +27,8 @@ struct Options {
     std::string bounds = "local", estimator = "table";
 };
 
-// Parses and checks the command line into *o: -1 to run, else the exit
-// status (help, or a usage error).
-int ParseOptions(int argc, char **argv, Options *o) {
-    CLI::App app{"usage: reconstruct DB.raydb|- --receivers R.exr -o V.exr|- [options]\n\n"
-        
-        "reconstruct: stage 3 of the shadow light field pipeline (Egan et al. 2011).\n"
-        "For every receiver pixel computes the sheared filter from the receiver depth d1\n"
-        "and the occluder depth range [d2min, d2max], gathers the ray database samples\n"
-        "inside it and writes the visible light fraction V, the shaded diffuse image\n"
-        "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
-        "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
-        "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
-        "the failure detection, bandlimit widening, depth layers) as OpenEXR.",
-        "reconstruct"};
+// Declares the options, bound to *o.
+void AddOptions(CLI::App &app, Options *o) {
     std::string &dbPath = o->dbPath, &rcPath = o->rcPath, &outPath = o->outPath;
     ReconstructParams &params = o->params;
     DetectParams &detect = o->detect;
@@ -133,10 +121,20 @@ int ParseOptions(int argc, char **argv, Options *o) {
         ->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
-    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
+}
+
+// Checks the parsed options and converts the automatic ones: -1, or the
+// usage error's exit status.
+int CheckOptions(CLI::App &app, Options *o) {
+    ReconstructParams &params = o->params;
+    DetectParams &detect = o->detect;
+    const std::string &bandlimit = o->bandlimit, &maxCandidates = o->maxCandidates, &maxRadius = o->maxRadius,
+                      &minSamples = o->minSamples;
+    const int64_t threads = o->threads;
+    const std::string &dbPath = o->dbPath, &rcPath = o->rcPath, &outPath = o->outPath;
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
-    params.estimator.planeTables = estimator == "table";
-    params.localBounds = bounds == "local";
+    params.estimator.planeTables = o->estimator == "table";
+    params.localBounds = o->bounds == "local";
     if (!(params.estimator.lightStrata == 1 || params.estimator.lightStrata == 3 || params.estimator.lightStrata == 6 ||
           params.estimator.lightStrata == 12 || params.estimator.lightStrata == 24))
         return usage("--light-strata must be 1, 3, 6, 12 or 24");
@@ -172,6 +170,25 @@ int ParseOptions(int argc, char **argv, Options *o) {
     if (rcPath == "-") return usage("--receivers must be a file");
     if (outPath != "-" && (outPath == dbPath || outPath == rcPath)) return usage("output would overwrite an input");
     return -1;
+}
+
+// Parses and checks the command line into *o: -1 to run, else the exit
+// status (help, or a usage error).
+int ParseOptions(int argc, char **argv, Options *o) {
+    CLI::App app{"usage: reconstruct DB.raydb|- --receivers R.exr -o V.exr|- [options]\n\n"
+        
+        "reconstruct: stage 3 of the shadow light field pipeline (Egan et al. 2011).\n"
+        "For every receiver pixel computes the sheared filter from the receiver depth d1\n"
+        "and the occluder depth range [d2min, d2max], gathers the ray database samples\n"
+        "inside it and writes the visible light fraction V, the shaded diffuse image\n"
+        "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
+        "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
+        "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
+        "the failure detection, bandlimit widening, depth layers) as OpenEXR.",
+        "reconstruct"};
+    AddOptions(app, o);
+    if (int status = ParseCommandLine(app, argc, argv); status >= 0) return status;
+    return CheckOptions(app, o);
 }
 
 // slf.method: every parameter that changes the image, the automatic ones

@@ -478,6 +478,29 @@ grep -qi "write failed\|File too large" "$TMP/err" || why+="message does not say
 [[ -z $(ls -A "$O") ]] || why+="left files behind: $(ls -A "$O" | tr '\n' ' '); "
 result "write error: sample on a full disk leaves neither output" "$why"
 
+# ---------------------------------------------------------------- slf.method
+# The output records every parameter that changes the image: each option
+# below gives another slf.method than the defaults. (The header's string
+# attributes are stored as plain bytes.)
+method() { tr -c '[:print:]' '\n' <"$1" | grep -m1 '^sheared filter'; }
+fresh_out
+"$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/default.exr" 2>"$TMP/err"
+default_method=$(method "$O/default.exr")
+why=""
+[[ $default_method == *"bandlimit "*"(auto)"* ]] || why+="defaults: no automatic bandlimit in '$default_method'; "
+for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--light-strata 6" \
+    "--cell-samples 2" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
+    "--layer-gap 0.5" "--estimator gather" "--detect-radius 4" "--detect-threshold 0.2"; do
+    # shellcheck disable=SC2086
+    "$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" $opt 2>"$TMP/err" ||
+        { why+="$opt: exit $?; "; continue; }
+    m=$(method "$O/v.exr")
+    [[ -n $m && $m != "$default_method" ]] || why+="$opt leaves slf.method '$m'; "
+done
+"$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --threads 1 2>"$TMP/err"
+[[ $(method "$O/v.exr") == "$default_method" ]] || why+="--threads changes slf.method; "
+result "slf.method: every option that changes the image is recorded" "$why"
+
 # ---------------------------------------------------------------- summary
 echo
 echo "cli_test: $PASSED passed, $FAILED failed"
