@@ -184,30 +184,58 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
     cells->inside = uint64_t(std::llround(count));
 }
 
-void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, PlaneTables *out) {
+double PlaneMaxThickness(double raysPerPixel) { return 0.02 / std::max(raysPerPixel, 1.0); }
+
+void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, double maxThickness,
+                      PlaneTables *out) {
     std::sort(hints.begin(), hints.end(), [](const PlaneKey &a, const PlaneKey &b) { return a.D < b.D; });
-    std::vector<std::pair<size_t, PlaneKey>> clusters;  // (hints, key)
-    std::vector<double> depths;
+    // Runs of the hints by plane depth, each run's layer the union of its
+    // hints' layers.
+    struct Run {
+        size_t members;
+        double sumD;
+        PlaneKey key;
+        std::vector<double> depths;
+    };
+    std::vector<Run> runs;
     for (size_t i = 0; i < hints.size();) {
         const PlaneKey &seed = hints[i];
+        Run run{0, 0, seed, {}};
         size_t end = i;
-        PlaneKey key = seed;
-        double sum = 0;
-        depths.clear();
         while (end < hints.size() && hints[end].D - seed.D <= kPlaneTolerance * seed.d1) {
-            key.d2min = std::min(key.d2min, hints[end].d2min);
-            key.d2max = std::max(key.d2max, hints[end].d2max);
-            sum += hints[end].D;
-            depths.push_back(hints[end].d1);
+            run.key.d2min = std::min(run.key.d2min, hints[end].d2min);
+            run.key.d2max = std::max(run.key.d2max, hints[end].d2max);
+            run.sumD += hints[end].D;
+            run.depths.push_back(hints[end].d1);
             ++end;
         }
-        const size_t members = end - i;
+        run.members = end - i;
         i = end;
-        std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
-        key.d1 = depths[depths.size() / 2];
-        key.D = sum / double(members);
-        if (members < kPlaneMinHints || key.d2max - key.d2min > kPlaneMaxThickness * key.d1) continue;
-        clusters.push_back({members, key});
+        // Runs whose layers overlap are one occluder (a bar's depth extent
+        // seen from different frustums): one table, with the whole layer.
+        // Apart, a table over part of the layer counts the samples blocked
+        // in the rest of it as visible (past its d2max), and those come
+        // from every direction through the plane (grids 512x512 4 spp: a
+        // bar's partial run kept, its main run left out, 0.0064 -> 0.0082).
+        if (!runs.empty() && run.key.d2min <= runs.back().key.d2max) {
+            Run &last = runs.back();
+            last.members += run.members;
+            last.sumD += run.sumD;
+            last.key.d2min = std::min(last.key.d2min, run.key.d2min);
+            last.key.d2max = std::max(last.key.d2max, run.key.d2max);
+            last.depths.insert(last.depths.end(), run.depths.begin(), run.depths.end());
+        } else {
+            runs.push_back(std::move(run));
+        }
+    }
+    std::vector<std::pair<size_t, PlaneKey>> clusters;  // (hints, key)
+    for (Run &run : runs) {
+        PlaneKey key = run.key;
+        std::nth_element(run.depths.begin(), run.depths.begin() + long(run.depths.size() / 2), run.depths.end());
+        key.d1 = run.depths[run.depths.size() / 2];
+        key.D = run.sumD / double(run.members);
+        const bool kept = run.members >= kPlaneMinHints && key.d2max - key.d2min <= maxThickness * key.d1;
+        if (kept) clusters.push_back({run.members, key});
     }
     // The most shared planes first, within the memory budget.
     std::stable_sort(clusters.begin(), clusters.end(), [](auto &a, auto &b) { return a.first > b.first; });

@@ -91,10 +91,19 @@ void EvaluatePlaneSplat(const GatherContext &ctx, const PlaneSplat &s, const Fil
 constexpr double kPlaneTolerance = 0.004;
 // A plane gets a table over the whole database when this many hinted
 // filters (each one of about `step` squared pixels) share it, and its
-// layer is at most this thick (a fraction of the receiver depth: a thin
-// layer, whose depth the filters' directions do not see).
+// layer is thin (PlaneMaxThickness).
 constexpr size_t kPlaneMinHints = 4;
-constexpr double kPlaneMaxThickness = 0.02;
+// The thickest layer a table serves, as a fraction of the receiver depth,
+// at n indexed rays per pixel: 0.02 / n. A table takes every direction
+// through its plane (a filter's box restricts them: the gather), so a layer
+// of some depth puts each sample in a light cell off by its depth times its
+// direction's difference: a bias that does not fall with the rays, traded
+// for the noise of the gather's fewer samples, which does. Measured on
+// grids at 512x512 (bars 0.01 d1 deep), table against gather: 1 spp
+// 0.01090 / 0.01137, 2 spp 0.00820 / 0.00824, 4 spp 0.00646 / 0.00615,
+// 16 spp 0.00522 / 0.00397; a plane without depth (tests/analytic) keeps
+// its table at any count (16 spp: 0.0025 against the exact V).
+double PlaneMaxThickness(double raysPerPixel);
 // The most cells all planes' tables may hold together (float pairs: 8 bytes
 // a cell).
 constexpr uint64_t kGlobalPlanesMaxCells = uint64_t(1) << 25;
@@ -112,11 +121,14 @@ struct PlaneTables {
 };
 
 // The planes the hinted filters share, each with a table over the whole
-// database: runs of the hints by plane depth. A plane's layer is the union
-// of its hints' layers: a sample blocked anywhere in it was blocked by the
-// layer (a filter's own bounds are those of the few hits in its frustum; a
-// table classifying by one filter's bounds left out the layer's hits just
-// beyond them, as if blocked before it).
-void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, PlaneTables *out);
+// database: runs of the hints by plane depth, merged where their layers
+// overlap. A plane's layer is the union of its hints' layers: a sample
+// blocked anywhere in it was blocked by the layer (a filter's own bounds
+// are those of the few hits in its frustum; a table classifying by one
+// filter's bounds left out the layer's hits just beyond them, as if blocked
+// before it). Only layers at most maxThickness times their receiver depth
+// thick get a table (PlaneMaxThickness).
+void BuildPlaneTables(const GatherContext &gather, std::vector<PlaneKey> hints, double maxThickness,
+                      PlaneTables *out);
 
 }  // namespace slf

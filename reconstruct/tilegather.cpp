@@ -29,7 +29,7 @@ void BuildGather(PixelContext *ctx) {
         }
     ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
     ctx->gatherHints = hints.size();
-    if (ctx->params.estimator.planeTables) BuildPlaneTables(ctx->gather(), std::move(planeHints), &ctx->planes);
+    if (ctx->params.estimator.planeTables) BuildPlaneTables(ctx->gather(), std::move(planeHints), PlaneMaxThickness(ctx->raysPerPixel), &ctx->planes);
 }
 
 

@@ -826,7 +826,10 @@ TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
         const Result g = RunFlatland(f, spp, gather), t = RunFlatland(f, spp, tables);
         printf("two layers, %g spp: gather %.4f, tables %.4f (%llu table filters)\n", spp, g.ours.rmse, t.ours.rmse,
                (unsigned long long)(t.stats.tableFilters));
-        EXPECT_GT(t.stats.tableFilters, 0u) << spp << " spp";
+        // Layers 0.05 deep (about 0.0125 of d1): tables at 1 spp, the
+        // gather above 1.6 (PlaneMaxThickness).
+        if (spp == 1) EXPECT_GT(t.stats.tableFilters, 0u);
+        if (spp == 16) EXPECT_EQ(t.stats.tableFilters, 0u);
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.81 (the gather 0.83)
         previous = t.ours.rmse;

@@ -126,7 +126,10 @@ compare() { "$BIN/slf-compare" "$1" "$2" --csv 2>/dev/null | cut -d, -f2 || true
 # 0.0254, horizon 0.0373, bandlimit 0.01 0.0215 (the base's two thin grids
 # give filters at their widest at either bandlimit), bandlimit 1000 0.101;
 # one filter over the wedge gave base 0.0445, tiny 0.0436, horizon 0.0755,
-# bandlimit 0.01 0.0696, 1000 0.160): loose enough for
+# bandlimit 0.01 0.0696, 1000 0.160; on 2026-12-17 with nested strata and
+# the grids' 0.01-deep bars gathered at 4 spp (PlaneMaxThickness), base
+# 0.0211, scale 1e-3 0.00023 and 1e4 0.00017: the gather's box edges, which
+# rounding moves across a sample, where the tables had none): loose enough for
 # another machine's float rounding, tight enough that a broken stage or
 # option fails (tests/mutants.sh shows which do).
 
@@ -140,7 +143,7 @@ run base
 check_below "base scene (two grids)" "$RMSE" 0.028
 cp "$tmp/base-ref.exr" "$tmp/base-ref0.exr"
 cp "$tmp/base.exr" "$tmp/base0.exr" 2>/dev/null || true
-for variant in "scale 1e-3:s=1e-3:0.0001" "scale 1e4:s=1e4:0.0001" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.005"; do
+for variant in "scale 1e-3:s=1e-3:0.0003" "scale 1e4:s=1e4:0.0003" "translated by 1e4:tx=1e4 ty=-2e4 tz=5e3:0.005"; do
     label=${variant%%:*}
     rest=${variant#*:}
     bound=${rest##*:}
