@@ -63,8 +63,8 @@ int main(int argc, char **argv) {
     app.add_option("--near-spp", nearSpp,
                    "Rays per pixel, in all, for near-field pixels (receiver depth below\n"
                    "--near-factor times the deepest occluder hit in its light frustum):\n"
-                   "reconstruct uses their own Monte Carlo estimate there. Default: 32 sqrt(spp)\n"
-                   "(at least 32), so that their error falls with --spp as the filtered pixels' does");
+                   "reconstruct uses their own Monte Carlo estimate there. Default: 64 sqrt(spp)\n"
+                   "(at least 64), so that their error falls with --spp as the filtered pixels' does");
     app.add_option("--near-factor", nearFactor,
                    "Near-field limit as a multiple of the deepest occluder depth d2max in\n"
                    "the receiver's frustum; keep it >= reconstruct's --blend")
@@ -95,7 +95,7 @@ int main(int argc, char **argv) {
     if (sparse && !(spp > 0 && spp <= 4096 && std::isfinite(spp))) return usage("--spp must be within (0, 4096]");
     if (monteCarlo && (mc < 1 || mc > (1 << 20))) return usage("--mc must be within [1, 1048576]");
     if (nearSpp < -1 || nearSpp > 65536) return usage("--near-spp must be within [0, 65536]");
-    if (sparse && nearSpp < 0) nearSpp = std::max<int64_t>(32, std::llround(32 * std::sqrt(spp)));
+    if (sparse && nearSpp < 0) nearSpp = std::max<int64_t>(64, std::llround(64 * std::sqrt(spp)));
     if (!(nearFactor >= 1 && nearFactor < 100)) return usage("--near-factor must be within [1, 100)");
     if (seed < 0 || seed > 0xffffffffLL) return usage("--seed must be within [0, 2^32)");
     if (probeSpacing < 0 || probeSpacing > 65536) return usage("--probe-spacing must be within [0, 65536]");

@@ -15,9 +15,9 @@ _M32 = np.uint64(0xFFFFFFFF)
 
 
 def default_near_spp(spp):
-    """bin/sample's default --near-spp: llround(32 sqrt(spp)), at least 32, so
+    """bin/sample's default --near-spp: llround(64 sqrt(spp)), at least 64, so
     near-field pixels' error falls with --spp as the filtered pixels' does."""
-    return max(32, int(math.floor(32 * math.sqrt(spp) + 0.5)))
+    return max(64, int(math.floor(64 * math.sqrt(spp) + 0.5)))
 
 
 def _u64(x):
