@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Measures the reconstruction choices quoted in README.md ("Measurements"):
 # bandlimit, local against global bounds, post-stratification, per-pixel
-# weights, coverage correction, near-field rays in the gather. A benchmark:
+# weights, near-field rays in the gather. A benchmark:
 # prints figures, asserts nothing. Usage: bash tests/bench_ablations.sh [WxH]
 set -euo pipefail
 cd "$(dirname "$0")/.."
