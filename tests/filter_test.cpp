@@ -828,8 +828,12 @@ TEST(FilterTables, TwoLayersAsAccurateAsTheGatherAndFalling) {
                (unsigned long long)(t.stats.tableFilters));
         // Layers 0.05 deep (about 0.0125 of d1): tables at 1 spp, the
         // gather above 1.6 (PlaneMaxThickness).
-        if (spp == 1) EXPECT_GT(t.stats.tableFilters, 0u);
-        if (spp == 16) EXPECT_EQ(t.stats.tableFilters, 0u);
+        if (spp == 1) {
+            EXPECT_GT(t.stats.tableFilters, 0u);
+        }
+        if (spp == 16) {
+            EXPECT_EQ(t.stats.tableFilters, 0u);
+        }
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse) << spp << " spp";
         EXPECT_LT(t.ours.rmse, 0.9 * previous) << spp << " spp";  // 4 -> 16: 0.81 (the gather 0.83)
         previous = t.ours.rmse;
