@@ -91,9 +91,9 @@ void AddOptions(CLI::App &app, Options *o) {
                    "Post-stratify each filter's samples over the light: V is the light-weighted\n"
                    "mean over the cells of an N x N partition of the light (N = 24, 12, 6, 3, or 1:\n"
                    "the plain weighted mean) of each cell's visibility, a cell with too few samples\n"
-                   "taking the nested cell around it (--cell-samples); the partition is no finer\n"
-                   "than three times --cell-samples samples per cell on average. With depth layers, per\n"
-                   "cell the product of the layers' transmittances")
+                   "taking the nested cell around it (--cell-samples); for one filter the partition\n"
+                   "is no finer than three times --cell-samples samples per cell on average. With\n"
+                   "depth layers, per cell the product of the layers' transmittances")
         ->capture_default_str();
     app.add_option("--cell-samples", params.estimator.cellSamples,
                    "Fewest samples a light cell of the post-stratification holds for its own\n"
@@ -104,10 +104,11 @@ void AddOptions(CLI::App &app, Options *o) {
     std::string &estimator = o->estimator;
     app.add_option("--estimator", estimator,
                    "How filters at their width cap on a thin layer are evaluated: table (a\n"
-                   "summed-area table of the samples' positions on the filter's plane, shared by\n"
-                   "a tile's filters of nearly the same plane: 625 lookups per filter, whatever the\n"
-                   "rays and the width) or gather (every filter weighs every candidate, as all\n"
-                   "other filters do: the reference, slower)")
+                   "summed-area table over the whole database of the samples' positions on the\n"
+                   "filter's plane, for the planes many filters share whose layer is at most\n"
+                   "0.02 / n of the receiver depth deep at n rays per pixel: 625 lookups per\n"
+                   "filter, whatever the rays and the width) or gather (every filter weighs every\n"
+                   "candidate, as all other filters do: the reference, slower)")
         ->check(CLI::IsMember({"table", "gather"}))
         ->capture_default_str();
     app.add_option("--detect-radius", detect.radius,
