@@ -164,10 +164,14 @@ test-interop: check-deps python-env
 # The whole suite once under AddressSanitizer and UndefinedBehaviorSanitizer,
 # in its own build and bin folders (run by .ci/run).
 SANITIZE := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
+# Under the sanitizers, the unit tests but the two slowest accuracy checks
+# (34 of the suite's 70 s there): they run the same gather, table and layer
+# code as the others at more rays, and `make test` runs them unsanitized.
+SANITIZE_SKIP := -FilterTables.TwoLayersAsAccurateAsTheGatherAndFalling:FilterFlatland.DepthLayersBeatOneWideWedge
 test-sanitize: check-deps
 	@$(MAKE) --no-print-directory BUILD=build-asan BIN=bin-asan OPT=-O1 EXTRA_CXXFLAGS="$(SANITIZE)" \
 		EXTRA_LDFLAGS="$(SANITIZE)" all bin-asan/unit_tests
-	UBSAN_OPTIONS=print_stacktrace=1 bin-asan/unit_tests
+	UBSAN_OPTIONS=print_stacktrace=1 bin-asan/unit_tests --gtest_filter=$(SANITIZE_SKIP)
 	BIN=bin-asan bash tests/cli_test.sh
 	BIN=bin-asan E2E_CONVERGENCE=0 bash tests/e2e_test.sh
 	BIN=bin-asan bash tests/hard_cases_test.sh
