@@ -22,7 +22,7 @@ LDFLAGS  += -pthread $(EXTRA_LDFLAGS)
 BUILD ?= build
 BIN   ?= bin
 
-FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp formats/depthbounds.cpp
+FORMATS_SRC := formats/io.cpp formats/light.cpp formats/samples.cpp formats/raydb.cpp formats/exr.cpp formats/depthbounds.cpp formats/consistency.cpp
 SAMPLE_SRC  := sample/scene.cpp sample/meshio.cpp sample/tracer.cpp sample/sequence.cpp
 BUILDDB_SRC := builddb/build.cpp
 RECON_SRC   := reconstruct/filtershape.cpp reconstruct/gatherindex.cpp reconstruct/estimator.cpp \
@@ -42,9 +42,9 @@ TOOLS_LIB   := $(BUILD)/libslftools.a
 LIBS_EMBREE := -lembree3 -ltbb
 LIBS_COMMON := $(EXR_LIBS) -ltbb
 
-PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png
+PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png $(BIN)/slf-check
 
-.PHONY: all demo report bench bench-depthbounds test test-sanitize test-python test-interop test-analytic test-mutants python-env fuzz fuzz-build check-deps clean tests-build
+.PHONY: all demo report bench bench-depthbounds test test-sanitize test-python test-outside test-interop test-analytic test-mutants python-env fuzz fuzz-build check-deps clean tests-build
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.cpp
@@ -81,6 +81,8 @@ $(BIN)/slf-compare: $(BUILD)/tools/compare.o $(TOOLS_LIB) $(FORMATS_LIB)
 	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -lpng
 $(BIN)/slf-png: $(BUILD)/tools/png.o $(TOOLS_LIB) $(FORMATS_LIB)
 	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON) -lpng
+$(BIN)/slf-check: $(BUILD)/tools/check.o $(FORMATS_LIB)
+	@mkdir -p $(BIN); $(CXX) $(LDFLAGS) $^ -o $@ $(LIBS_COMMON)
 
 # One test binary for all unit tests (gtest), like pbrt.
 tests-build: $(BIN)/unit_tests
@@ -128,7 +130,7 @@ test: check-deps
 	bash tests/hard_cases_test.sh
 	bash tests/failure_cases_test.sh
 	bash tests/invariance_test.sh
-	@$(MAKE) --no-print-directory test-python test-analytic test-interop
+	@$(MAKE) --no-print-directory test-python test-analytic test-outside test-interop
 
 # The parallel-plane scene against its exact convolution (a reference that
 # is not our tracer), for sample --mc and the filter.
@@ -157,6 +159,10 @@ test-python: check-deps python-env
 report: check-deps python-env
 	@$(MAKE) --no-print-directory all
 	$(PYENV)/bin/python tools/report/report.py --resolution $(if $(RESOLUTION),$(RESOLUTION),256x256)
+# Files from an outside writer with the mistakes writers make (issue 11).
+test-outside: check-deps python-env
+	@$(MAKE) --no-print-directory all
+	PYTHON=$(PYENV)/bin/python bash tests/outside_test.sh
 test-interop: check-deps python-env
 	@$(MAKE) --no-print-directory all
 	PYTHON=$(PYENV)/bin/python bash tests/interop_test.sh

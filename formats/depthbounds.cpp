@@ -8,7 +8,7 @@ namespace slf {
 std::vector<OccluderHit> OccluderHits(const std::vector<SampleRecord> &records) {
     std::vector<OccluderHit> hits;
     for (const SampleRecord &r : records) {
-        if (r.d2 < 0) continue;
+        if (!IsOccluderHit(r.d2, r.d1)) continue;
         // The ray leaves the light at y and reaches the receiver at x, d1.
         const double t = double(r.d2) / r.d1;
         hits.push_back({float(r.y1 + (r.x1 - r.y1) * t), float(r.y2 + (r.x2 - r.y2) * t), r.d2});
@@ -21,7 +21,7 @@ std::vector<OccluderHit> OccluderHits(const RayDatabase &db) {
     const RayDbHeader &h = db.Header();
     for (uint64_t i = 0; i < h.indexedCount; ++i) {
         const RayRecord &r = db.Records()[i];
-        if (r.d2 < 0) continue;
+        if (!IsOccluderHit(r.d2, r.d1)) continue;
         hits.push_back({float(RayCrossing(r.v1, r.y1, r.d2)), float(RayCrossing(r.v2, r.y2, r.d2)), r.d2});
     }
     return hits;

@@ -85,9 +85,22 @@ bool SameLight(const Light &a, const Light &b, double relTol) {
 }
 
 std::string Describe(const Light &l) {
-    return StringPrintf("%s %s light, centre (%g, %g, %g), normal (%g, %g, %g), half extents %g x %g, sigma %g",
-                        ToString(l.profile), ToString(l.shape), l.centre.x, l.centre.y, l.centre.z, l.n.x, l.n.y,
-                        l.n.z, l.halfExtent[0], l.halfExtent[1], l.sigma);
+    return StringPrintf("%s %s light, centre (%.9g, %.9g, %.9g), e1 (%.9g, %.9g, %.9g), e2 (%.9g, %.9g, %.9g), "
+                        "normal (%.9g, %.9g, %.9g), half extents %.9g x %.9g, sigma %.9g, radiance %.9g",
+                        ToString(l.profile), ToString(l.shape), l.centre.x, l.centre.y, l.centre.z, l.e1.x, l.e1.y,
+                        l.e1.z, l.e2.x, l.e2.y, l.e2.z, l.n.x, l.n.y, l.n.z, l.halfExtent[0], l.halfExtent[1],
+                        l.sigma, l.radiance);
+}
+
+std::string LightDifference(const Light &a, const Light &b, double relTol) {
+    if (SameLight(a, b, relTol)) return "";
+    Light rotated = b;
+    rotated.e1 = a.e1;
+    rotated.e2 = a.e2;
+    if (SameLight(a, rotated, relTol))
+        return "the same light in a different frame: e1 and e2 differ (the records' x1, x2, y1, y2 are measured "
+               "along e1 and e2, so both files must give the same axes)";
+    return "";
 }
 
 }  // namespace slf

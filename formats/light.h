@@ -69,6 +69,9 @@ Light ReadLightBlock(ByteReader &r);
 // database and a receivers file describe the same light).
 bool SameLight(const Light &a, const Light &b, double relTol = 1e-6);
 std::string Describe(const Light &light);
+// Empty if SameLight; else, where the lights differ only in their in-plane
+// axes, a sentence saying so (or empty if they differ otherwise).
+std::string LightDifference(const Light &a, const Light &b, double relTol = 1e-6);
 
 // Ray parameterization (METHOD.md section 1): v = (x - y) / d1.
 inline double RayV(double x, double y, double d1) { return (x - y) / d1; }

@@ -9,7 +9,7 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
         const RayRecord &r = db.Records()[*it];
         const double w = L.Profile(r.y1, r.y2);
         *total += w;
-        if (r.d2 < 0) *weighted += w;
+        if (!IsOccluderHit(r.d2, r.d1)) *weighted += w;
         ++*count;
     }
     return *count > before;

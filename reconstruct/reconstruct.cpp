@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cmath>
 
+#include "consistency.h"
 #include "nearfield.h"
 #include "progress.h"
 #include "tilegather.h"
@@ -20,9 +21,15 @@ void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::stri
     if (h.width != rc.width || h.height != rc.height)
         Fail("%s is for a %ux%u image but %s is %ux%u", dbName.c_str(), h.width, h.height, rcName.c_str(), rc.width,
              rc.height);
-    if (!SameLight(h.light, rc.light))
-        Fail("%s and %s describe different lights:\n  database:  %s\n  receivers: %s", dbName.c_str(),
-             rcName.c_str(), Describe(h.light).c_str(), Describe(rc.light).c_str());
+    if (!SameLight(h.light, rc.light)) {
+        const std::string why = LightDifference(h.light, rc.light);
+        Fail("%s and %s describe different lights%s%s:\n  database:  %s\n  receivers: %s", dbName.c_str(),
+             rcName.c_str(), why.empty() ? "" : ", ", why.c_str(), Describe(h.light).c_str(),
+             Describe(rc.light).c_str());
+    }
+    // What only the pair shows (formats/consistency.h): records cast from
+    // other receivers, footprints not in world units, misplaced hits.
+    CheckPair(RecordsOf(db, dbName), rc, rcName);
 }
 
 namespace {

@@ -219,7 +219,9 @@ SampleRecord TraceOne(const Tracer &tracer, const Light &L, const ReceiverPoint 
     rec.y1 = float(y1);
     rec.y2 = float(y2);
     // Depth is linear along the segment: the light point has depth 0.
-    rec.d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
+    // A hit at the receiver itself (ReachedReceiver) is written as unblocked.
+    const float d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
+    rec.d2 = ReachedReceiver(d2, rec.d1) ? kUnoccluded : d2;
     return rec;
 }
 }  // namespace

@@ -14,7 +14,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 BIN=${BIN:-bin}
 SCENE=tests/scenes/parallel.toml
-TOOLS=(sample builddb reconstruct slf-compare slf-png)
+TOOLS=(sample builddb reconstruct slf-compare slf-png slf-check)
 for t in "${TOOLS[@]}"; do
     if [[ ! -x $BIN/$t ]]; then
         echo "cli_test: $BIN/$t is missing; run 'make all' first" >&2
@@ -151,6 +151,8 @@ expect "unknown option: slf-compare" 2 --err --no-such-option --no-output -- \
     "$BIN/slf-compare" "$IN/a.exr" "$IN/b.exr" --no-such-option
 expect "unknown option: slf-png" 2 --err --no-such-option --no-output -- \
     "$BIN/slf-png" "$IN/a.exr" "$O/a.png" --no-such-option
+expect "unknown option: slf-check" 2 --err --no-such-option --no-output -- \
+    "$BIN/slf-check" "$IN/none.bin" "$IN/none.exr" --no-such-option
 # The grid options of the 1.0 database are gone (formats/RAYDB.md section 7).
 for opt in "--grid 4x4" "--cell-occupancy 3" "--light-cells 1x1" "--seed 2"; do
     expect "removed option: builddb ${opt%% *}" 2 --err "${opt%% *}" --no-output -- \
@@ -178,6 +180,8 @@ expect "missing arguments: slf-compare with one image" 2 --err required --no-out
     "$BIN/slf-compare" "$IN/a.exr"
 expect "missing arguments: slf-png without output" 2 --err required --no-output -- \
     "$BIN/slf-png" "$IN/a.exr"
+expect "missing arguments: slf-check without receivers" 2 --err required --no-output -- \
+    "$BIN/slf-check" "$IN/a.slfs"
 
 # ---------------------------------------------------------------- contradictory options
 expect "contradiction: sample --spp with --mc" 2 --err --spp --err --mc --no-output -- \
@@ -338,6 +342,14 @@ expect "bad input: reconstruct with a non-EXR receivers file" 1 --err "$IN/s16.b
     "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/s16.bin" -o "$O/v.exr"
 expect "bad input: reconstruct with a V image as receivers" 1 --err "$IN/v16.exr" --no-output -- \
     "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/v16.exr" -o "$O/v.exr"
+
+# ---------------------------------------------------------------- bad inputs: slf-check
+expect "bad input: slf-check on a nonexistent sample file" 1 --err "$IN/no-such.slfs" --no-output -- \
+    "$BIN/slf-check" "$IN/no-such.slfs" "$IN/r16.exr"
+expect "bad input: slf-check with a V image as receivers" 1 --err "$IN/v16.exr" --no-output -- \
+    "$BIN/slf-check" "$IN/s16.bin" "$IN/v16.exr"
+expect "bad input: slf-check with receivers of another size" 1 --err "is for a" --no-output -- \
+    "$BIN/slf-check" "$IN/s16.bin" "$IN/r24x16.exr"
 
 # ---------------------------------------------------------------- bad inputs: image tools
 expect "bad input: slf-png on a nonexistent file" 1 --err "$IN/no-such.exr" --no-output -- \

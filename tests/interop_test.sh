@@ -46,6 +46,8 @@ check() {
     shift
     if "$@"; then echo "PASS $name"; else echo "FAIL $name"; fail=1; fi
 }
+# slf-check, its report shown only when it fails.
+slf_check() { "$BIN/slf-check" "$@" >"$tmp/check.log" 2>&1 || { cat "$tmp/check.log"; return 1; }; }
 seconds() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.2f", b - a }'; }
 
 # run_case NAME LIGHT RES SPP: both pipelines on one twin scene.
@@ -68,6 +70,11 @@ run_case() {
         "$BIN/builddb" - -o "$d/mdb.raydb" -q
     local tsample; tsample=$(seconds "$t0")
     "$BIN/reconstruct" "$d/mdb.raydb" --receivers "$d/mr.exr" -o "$d/mv.exr" -q
+    # The validator for outside writers passes both samplers' files.
+    "$PY" "$ADAPTER" "$d/scene.xml" --receivers "$d/mr2.exr" --spp "$spp" --samples "$d/ms.slfs" -q
+    check "$name: slf-check passes bin/sample's files" slf_check "$d/s.slfs" "$d/r.exr"
+    check "$name: slf-check passes the Mitsuba adapter's files" slf_check "$d/ms.slfs" "$d/mr2.exr"
+    check "$name: slf-check passes the Mitsuba adapter's database" slf_check "$d/mdb.raydb" "$d/mr.exr"
 
     local ours mits mc16 refs recv
     ours=$(metric "$d/ref.exr" "$d/v.exr" 2)

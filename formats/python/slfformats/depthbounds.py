@@ -8,13 +8,14 @@ import math
 
 import numpy as np
 
-from .samples import UNOCCLUDED
+from .samples import occluder_hit_mask
 
 
 def occluder_hits(records):
     """(p0, p1, depth) float32 arrays: where each occluded ray of a sample
-    record array met its blocker, in the light frame (OccluderHits)."""
-    r = records[records["d2"] != np.float32(UNOCCLUDED)]
+    record array met its blocker, in the light frame (OccluderHits); rays
+    that reached their receiver (d2 within 1e-5 of d1) are no hit."""
+    r = records[occluder_hit_mask(records["d2"], records["d1"])]
     t = r["d2"].astype(np.float64) / r["d1"].astype(np.float64)
     y1, y2 = r["y1"].astype(np.float64), r["y2"].astype(np.float64)
     p0 = (y1 + (r["x1"].astype(np.float64) - y1) * t).astype(np.float32)
