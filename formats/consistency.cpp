@@ -456,9 +456,8 @@ std::vector<Finding> CheckStratification(const RecordSource &records, const Rece
     const bool shared = meanMax > 6;
     out.push_back({false, "stratification",
                    StringPrintf("%s: the first rays of the 16 pixels of a 4x4 block leave a 4x4 partition of the "
-                                "light with at most %.2f in one cell, on average over %llu blocks (1 to 2: "
-                                "stratified across pixels, as bin/sample's; about 3: independent per pixel; 16: "
-                                "every pixel the same points)%s",
+                                "light with at most %.2f in one cell, on average over %llu blocks (bin/sample's: "
+                                "about 2 at 1 spp, 3 at 4 spp; 16: every pixel the same points)%s",
                                 records.name.c_str(), meanMax, (unsigned long long)blocks,
                                 shared ? ". Warning: neighbouring pixels share light points, so the filters that "
                                          "average them keep their error; give each pixel its share of one "

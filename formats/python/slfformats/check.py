@@ -231,6 +231,41 @@ def check_hits(samples, rc, samples_name="samples", max_rays=1 << 17, max_hits=1
                                                         100 * CROSSING_MAX_VIOLATIONS))]
 
 
+def check_stratification(samples, rc, samples_name="samples"):
+    """How the first rays of the 16 pixels of each aligned 4 x 4 block spread
+    over a 4 x 4 partition of the light's bounding box: the mean, over blocks
+    whose pixels all cast rays, of the most crowded cell's count (a note;
+    a warning above 6, where pixels share light points)."""
+    r = samples.records
+    W, H = rc.width, rc.height
+    light = rc.light
+    first = np.full(W * H, -1, dtype=np.int64)
+    pix = r["pixel"].astype(np.int64)
+    c0 = np.clip(((r["y1"] / light.half_extent[0] + 1) * 2).astype(np.int64), 0, 3)
+    c1 = np.clip(((r["y2"] / light.half_extent[1] + 1) * 2).astype(np.int64), 0, 3)
+    pixels, at = np.unique(pix, return_index=True)  # each pixel's first record
+    first[pixels] = (c1 * 4 + c0)[at]
+    grid = first.reshape(H, W)[:H - H % 4, :W - W % 4]
+    if grid.size == 0:
+        return []
+    blocks = grid.reshape(H // 4, 4, W // 4, 4).transpose(0, 2, 1, 3).reshape(-1, 16)
+    blocks = blocks[(blocks >= 0).all(axis=1)]
+    if len(blocks) == 0:
+        return []
+    counts = np.zeros((len(blocks), 16), dtype=np.int64)
+    np.add.at(counts, (np.repeat(np.arange(len(blocks)), 16), blocks.ravel()), 1)
+    mean_max = float(counts.max(axis=1).mean())
+    shared = mean_max > 6
+    return [Finding(False, "stratification",
+                    "%s: the first rays of the 16 pixels of a 4x4 block leave a 4x4 partition of the light with at "
+                    "most %.2f in one cell, on average over %d blocks (bin/sample's: about 2 at 1 spp, 3 at 4 spp; "
+                    "16: every pixel the same points)%s"
+                    % (samples_name, mean_max, len(blocks),
+                       ". Warning: neighbouring pixels share light points, so the filters that average them keep "
+                       "their error; give each pixel its share of one stratified set (SAMPLES.md section 2.5)"
+                       if shared else ""))]
+
+
 def check_pair(samples, rc, samples_name="samples", rc_name="receivers"):
     """Every finding of the checks bin/reconstruct makes, in its order."""
     if (samples.width, samples.height) != (rc.width, rc.height):

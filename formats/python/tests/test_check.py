@@ -103,3 +103,16 @@ def test_reached_receiver_is_no_occluder_hit():
     d1 = np.float32([4, 4, 4, 4])
     d2 = np.float32([-1, 2, 4 * (1 - 2e-5), 4])
     assert list(slf.samples.occluder_hit_mask(d2, d1)) == [False, True, True, False]
+
+
+def test_stratification_agrees_with_slf_check(grids, tmp_path):
+    d, s, rc = grids
+    note = check.check_stratification(s, rc, "s.slfs")[0]
+    assert not note.error and "Warning" not in note.text
+    _, out = slf_check(d / "s.slfs", d / "r.exr")
+    line = [x for x in out.splitlines() if "stratification" in x][0]
+    assert note.text.split("(")[0].split("most ")[1] in line  # the same mean
+    shared = s.records.copy()
+    shared["y1"], shared["y2"] = s.records["y1"][0], s.records["y2"][0]
+    found = check.check_stratification(dataclasses.replace(s, records=shared), rc)[0]
+    assert "share light points" in found.text and not found.error
