@@ -57,10 +57,10 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
         r.v2 = float(v2);
         r.y1 = s.y1;
         r.y2 = s.y2;
-        // A ray that reached its receiver is stored as unblocked.
-        r.d2 = ReachedReceiver(s.d2, s.d1) ? kUnoccluded : s.d2;
+        r.d2 = s.d2;
         r.d1 = s.d1;
-        if (r.d2 >= 0) {
+        // A hit at the receiver's own depth is no occluder (SAMPLES.md 4).
+        if (IsOccluderHit(s.d2, s.d1)) {
             d2lo = std::min(d2lo, double(s.d2));
             d2hi = std::max(d2hi, double(s.d2));
         }

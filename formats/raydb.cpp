@@ -171,7 +171,10 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
         if (!(rec.d1 > 0)) r.FailAt(at, StringPrintf("record %llu: receiver depth d1 = %g must be > 0", (unsigned long long)i, rec.d1));
         if (rec.d2 != kUnoccluded && !(rec.d2 >= 0 && rec.d2 <= rec.d1 * 1.00001f))
             r.FailAt(at, StringPrintf("record %llu: d2 = %g must be -1 or within [0, d1]", (unsigned long long)i, rec.d2));
-        if (rec.d2 >= 0 && (rec.d2 < h.d2min * 0.99999 || rec.d2 > h.d2max * 1.00001 || noOccluder))
+        // A d2 at the record's own depth is no occluder hit, so no bound
+        // holds it (SAMPLES.md section 4).
+        if (IsOccluderHit(rec.d2, rec.d1) &&
+            (rec.d2 < h.d2min * 0.99999 || rec.d2 > h.d2max * 1.00001 || noOccluder))
             r.FailAt(at, StringPrintf("record %llu: d2 = %g lies outside the header's depth bounds [%g, %g]",
                                       (unsigned long long)i, rec.d2, h.d2min, h.d2max));
     }

@@ -18,13 +18,13 @@ constexpr uint32_t kSampleRecordSize = 28;
 // Writers store d2 = -1 for a ray that reached the light unblocked.
 constexpr float kUnoccluded = -1.0f;
 
-// A ray blocked within this fraction of d1 of its receiver reached the
-// receiver: the hit is the receiver's own surface, so the ray counts as
-// unblocked and its hit is no occluder (SAMPLES.md section 4). A writer that
-// traces to the surface without an offset, or writes d2 = d1 for an
-// unblocked ray, gets the same image as one that writes -1.
-constexpr float kReachedReceiverFraction = 1e-5f;
-inline bool ReachedReceiver(float d2, float d1) { return d2 >= d1 * (1 - kReachedReceiverFraction); }
+// A ray "blocked" at its receiver's own depth d1 (or past it, within the
+// readers' slack) reached the receiver: the hit is the receiver's own
+// surface, no occluder (SAMPLES.md section 4). A writer that writes d2 = d1
+// for an unblocked ray gets the same image as one that writes -1. Exact: a
+// hit even slightly before d1 can be a real surface (coincident geometry),
+// and bin/sample's own rays meet such surfaces 3e-6 d1 before a receiver.
+inline bool ReachedReceiver(float d2, float d1) { return d2 >= d1; }
 // Whether d2 is a hit on an occluder: blocked, before the receiver.
 inline bool IsOccluderHit(float d2, float d1) { return d2 >= 0 && !ReachedReceiver(d2, d1); }
 

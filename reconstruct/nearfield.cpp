@@ -9,6 +9,7 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
         const RayRecord &r = db.Records()[*it];
         const double w = L.Profile(r.y1, r.y2);
         *total += w;
+        // d2 = d1: the ray reached its receiver (SAMPLES.md section 4).
         if (!IsOccluderHit(r.d2, r.d1)) *weighted += w;
         ++*count;
     }

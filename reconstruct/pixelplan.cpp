@@ -1,5 +1,7 @@
 #include "pixelplan.h"
 
+#include "nearfield.h"
+
 #include <algorithm>
 #include <cmath>
 
@@ -49,8 +51,26 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
         occluderInRange = group ? ctx.boundsMap->Query(*group, q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi)
                                 : ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
     if (!occluderInRange) {
-        r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
-        r.blend = 1;
+        // No indexed hit in the frustum. Lit, unless the pixel's own rays
+        // (bin/sample's rays for receivers lit without evidence) met an
+        // occluder the shared rays missed: then their Monte Carlo estimate.
+        const float below = float(d1 * (1 - q.ownTolerance));
+        bool blocked = false;
+        for (const uint32_t *it = ctx.db.OwnBegin(uint32_t(i)); it != ctx.db.OwnEnd(uint32_t(i)); ++it) {
+            const RayRecord &rec = ctx.db.Records()[*it];
+            blocked |= IsOccluderHit(rec.d2, rec.d1) && rec.d2 < below;
+        }
+        double weighted = 0, total = 0;
+        uint32_t count = 0;
+        if (blocked && OwnEstimate(ctx.db, L, uint32_t(i), &weighted, &total, &count) && total > 0) {
+            r.V = weighted / total;
+            r.kind = PixelKind::NearField;
+            r.own = float(count);
+            r.blend = 0;
+        } else {
+            r.V = 1;  // no sampled occluder between the light and this receiver: exactly lit
+            r.blend = 1;
+        }
         plan.done = true;
         return plan;
     }

@@ -37,7 +37,6 @@ namespace {
 // estimate blended in, and the probe's own estimate for failure detection.
 PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uint32_t x, uint32_t y,
                         const PixelPlan &plan, bool haveFilter, double Vf, const GatherStats &one) {
-    const Light &L = ctx.db.Header().light;
     PixelResult r = plan.r;
     if (plan.done) return r;
     double t = 0;
@@ -66,7 +65,7 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
         uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays && HasExtraRays(ctx.db, pixel)) {
         double weighted = 0, total = 0;
         uint32_t count = 0;
-        OwnEstimate(ctx.db, L, pixel, &weighted, &total, &count);
+        OwnEstimate(ctx.db, ctx.db.Header().light, pixel, &weighted, &total, &count);
         r.own = float(count);
         if (total > 0) r.ownV = weighted / total;
     }

@@ -53,7 +53,7 @@ int main(int argc, char **argv) {
         "sample"};
     std::string scenePath, receiversPath, samplesPath, outPath, resolution, refinePath;
     double spp = -1, nearFactor = 1.1;
-    int64_t mc = -1, nearSpp = -1, seed = 1, threads = 0, probeSpacing = 0, probeSpp = 64;
+    int64_t mc = -1, nearSpp = -1, seed = 1, threads = 0, probeSpacing = 0, probeSpp = 64, evidenceSpp = 16;
     bool quiet = false;
     app.add_option("scene", scenePath, "Scene description (TOML, scenes/README.md)")->required();
     app.add_option("--resolution", resolution, "Image size WxH, overriding the scene's camera resolution");
@@ -65,6 +65,13 @@ int main(int argc, char **argv) {
                    "--near-factor times the deepest occluder hit in its light frustum):\n"
                    "reconstruct uses their own Monte Carlo estimate there. Default: 64 sqrt(spp)\n"
                    "(at least 64), so that their error falls with --spp as the filtered pixels' does");
+    app.add_option("--evidence-spp", evidenceSpp,
+                   "Rays per pixel, in all, for receivers declared lit without evidence: no hit\n"
+                   "of the shared rays in their light frustum, while a neighbouring pixel's ray\n"
+                   "was blocked (a small occluder the shared rays may have missed). If one of\n"
+                   "them is blocked, the pixel gets --near-spp rays and reconstruct uses their\n"
+                   "Monte Carlo estimate. 0: none")
+        ->capture_default_str();
     app.add_option("--near-factor", nearFactor,
                    "Near-field limit as a multiple of the deepest occluder depth d2max in\n"
                    "the receiver's frustum; keep it >= reconstruct's --blend")
@@ -95,6 +102,7 @@ int main(int argc, char **argv) {
     if (sparse && !(spp > 0 && spp <= 4096 && std::isfinite(spp))) return usage("--spp must be within (0, 4096]");
     if (monteCarlo && (mc < 1 || mc > (1 << 20))) return usage("--mc must be within [1, 1048576]");
     if (nearSpp < -1 || nearSpp > 65536) return usage("--near-spp must be within [0, 65536]");
+    if (evidenceSpp < 0 || evidenceSpp > 65536) return usage("--evidence-spp must be within [0, 65536]");
     if (sparse && nearSpp < 0) nearSpp = std::max<int64_t>(64, std::llround(64 * std::sqrt(spp)));
     if (!(nearFactor >= 1 && nearFactor < 100)) return usage("--near-factor must be within [1, 100)");
     if (seed < 0 || seed > 0xffffffffLL) return usage("--seed must be within [0, 2^32)");
@@ -134,6 +142,7 @@ int main(int argc, char **argv) {
             opt.spp = spp;
             opt.nearSpp = uint32_t(nearSpp);
             opt.nearFactor = nearFactor;
+            opt.evidenceSpp = uint32_t(evidenceSpp);
             opt.seed = uint32_t(seed);
             opt.probeSpacing = uint32_t(probeSpacing);
             opt.probeSpp = uint32_t(probeSpp);
@@ -175,9 +184,12 @@ int main(int argc, char **argv) {
             fprintf(stderr, "sample: %llu shadow rays in %.3f s (%.2f Mrays/s)", (unsigned long long)stats.shadowRays,
                     stats.seconds, stats.shadowRays / std::max(stats.seconds, 1e-9) / 1e6);
             if (sparse)
-                fprintf(stderr, ", of which %llu own rays for %llu near-field, %llu probe and %llu refined pixels",
+                fprintf(stderr,
+                        ", of which %llu own rays for %llu near-field, %llu probe, %llu refined and %llu "
+                        "lit-without-evidence pixels (%llu of them found blocked)",
                         (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels,
-                        (unsigned long long)stats.probePixels, (unsigned long long)stats.refinedPixels);
+                        (unsigned long long)stats.probePixels, (unsigned long long)stats.refinedPixels,
+                        (unsigned long long)stats.evidencePixels, (unsigned long long)stats.evidenceBlocked);
             fprintf(stderr, "; total %.3f s\n", Seconds(t0));
         }
     } catch (const std::exception &e) {

@@ -219,9 +219,7 @@ SampleRecord TraceOne(const Tracer &tracer, const Light &L, const ReceiverPoint 
     rec.y1 = float(y1);
     rec.y2 = float(y2);
     // Depth is linear along the segment: the light point has depth 0.
-    // A hit at the receiver itself (ReachedReceiver) is written as unblocked.
-    const float d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
-    rec.d2 = ReachedReceiver(d2, rec.d1) ? kUnoccluded : d2;
+    rec.d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
     return rec;
 }
 }  // namespace
@@ -270,7 +268,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     // pixels: a tile's frustums share almost all of their runs of the
     // bounds map (DepthBoundsMap::CollectGroupRuns; the same bounds as
     // alone). Foliage at 1024x1024, 1 spp: sample 12.8 -> 7.3 s.
-    std::vector<uint8_t> inNearField(size_t(W) * H, 0);
+    std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
     if (nearField) {
         std::vector<uint32_t> have(size_t(W) * H, 0);
         for (const auto &row : rows)
@@ -299,13 +297,29 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     for (size_t k = 0; k < group.size(); ++k) {
                         const DepthBoundsMap::Receiver &r = group[k];
                         double d2lo, d2hi;
-                        if (bounds.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &d2lo, &d2hi) &&
-                            r.d1 < opt.nearFactor * d2hi)
+                        if (!bounds.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &d2lo, &d2hi))
+                            emptyFrustum[pixels[k]] = 1;
+                        else if (r.d1 < opt.nearFactor * d2hi)
                             inNearField[pixels[k]] = 1;
                     }
                 }
         });
     }
+    // Lit without evidence (SparseOptions::evidenceSpp): the pixels whose
+    // shared rays met an occluder, for their neighbours' test.
+    std::vector<uint8_t> sharedBlocked(size_t(W) * H, 0);
+    const bool evidence = nearField && opt.evidenceSpp > 0;
+    if (evidence)
+        for (const auto &row : rows)
+            for (const SampleRecord &s : row)
+                if (IsOccluderHit(s.d2, s.d1)) sharedBlocked[s.pixel] = 1;
+    auto neighbourBlocked = [&](uint32_t x, uint32_t y) {
+        for (uint32_t yy = y > 0 ? y - 1 : 0; yy <= std::min(H - 1, y + 1); ++yy)
+            for (uint32_t xx = x > 0 ? x - 1 : 0; xx <= std::min(W - 1, x + 1); ++xx)
+                if (sharedBlocked[size_t(yy) * W + xx]) return true;
+        return false;
+    };
+    std::atomic<uint64_t> evidencePixels{0}, evidenceBlocked{0};
     if (nearField || opt.probeSpacing > 0 || !opt.refine.empty()) {
         Progress progress("sample: near-field rays", H);
         const uint32_t S = opt.probeSpacing, half = S / 2;
@@ -333,13 +347,26 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         target = std::max(target, opt.nearSpp);
                         ++nearPixels;
                     }
+                    const bool unproven = evidence && emptyFrustum[i] && neighbourBlocked(x, y);
+                    if (unproven) {
+                        target = std::max(target, opt.evidenceSpp);
+                        ++evidencePixels;
+                    }
                     if (have[x] >= target) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
+                    bool blocked = false;
                     for (uint32_t j = have[x]; j < target; ++j) {
                         double u, v;
                         SobolPoint2D(j, seed, &u, &v);
                         rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
+                        blocked |= IsOccluderHit(rows[y].back().d2, rows[y].back().d1);
                         ++extra;
+                        // An occluder the shared rays missed: the near
+                        // field's rays, the same sequence continued.
+                        if (unproven && blocked && j + 1 == target && target < opt.nearSpp) {
+                            target = opt.nearSpp;
+                            ++evidenceBlocked;
+                        }
                     }
                 }
                 std::stable_sort(rows[y].begin(), rows[y].end(),
@@ -359,6 +386,8 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         stats->extraRays = extra;
         stats->probePixels = probePixels;
         stats->refinedPixels = refinedPixels;
+        stats->evidencePixels = evidencePixels;
+        stats->evidenceBlocked = evidenceBlocked;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     }
     return all;

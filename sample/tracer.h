@@ -52,6 +52,7 @@ class Tracer {
 
 struct SampleStats {
     uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0, probePixels = 0, refinedPixels = 0;
+    uint64_t evidencePixels = 0, evidenceBlocked = 0;  // lit without evidence; of them, found blocked
     double seconds = 0;
 };
 
@@ -59,6 +60,11 @@ struct SparseOptions {
     double spp = 1;           // rays per pixel, fractional allowed
     uint32_t nearSpp = 32;    // rays of their own for near-field pixels
     double nearFactor = 1.1;  // near field: d1 < nearFactor * d2max of the receiver's frustum
+    // Lit without evidence: a receiver whose light frustum holds no hit of
+    // the shared rays while a ray of a neighbouring pixel (3 x 3) was
+    // blocked gets evidenceSpp rays of its own; if one of them is blocked,
+    // nearSpp (a small occluder the shared rays missed). 0: none.
+    uint32_t evidenceSpp = 16;
     uint32_t seed = 1;
     // Probes (failure detection, reconstruct's --detect-radius): every
     // probeSpacing-th pixel along x and y (0: none) gets probeSpp rays of

@@ -174,26 +174,27 @@ TEST(Consistency, RecordsFarFromTheOriginWithinTolerance) {
     EXPECT_EQ(Errors(CheckRecordPositions(RecordsOf(f, "s.slfs"), rc, "r.exr")), "");
 }
 
-TEST(ReachedReceiver, IsNoOccluderAndStoredUnblocked) {
+TEST(ReachedReceiver, IsNoOccluderHit) {
     EXPECT_TRUE(ReachedReceiver(4.0f, 4.0f));
-    EXPECT_TRUE(ReachedReceiver(4.0f * (1 - 5e-6f), 4.0f));
-    EXPECT_FALSE(ReachedReceiver(4.0f * (1 - 2e-5f), 4.0f));
+    EXPECT_TRUE(ReachedReceiver(4.0f * (1 + 5e-6f), 4.0f));  // past d1, within the readers' slack
+    EXPECT_FALSE(ReachedReceiver(std::nextafter(4.0f, 0.0f), 4.0f));  // a surface just before it
     EXPECT_FALSE(IsOccluderHit(4.0f, 4.0f));
     EXPECT_FALSE(IsOccluderHit(-1.0f, 4.0f));
     EXPECT_TRUE(IsOccluderHit(2.0f, 4.0f));
-    // builddb stores such a ray as unblocked, out of the depth bounds.
+    // builddb keeps such a ray's d2 but leaves it out of the depth bounds,
+    // and so do the occluder hits of the bounds map.
     const Receivers rc = Ground();
     SampleFile f = Rays(rc);
     f.records[0].d2 = f.records[0].d1;
-    f.records[1].d2 = f.records[1].d1 * (1 - 1e-6f);
+    f.records[1].d2 = f.records[1].d1 * (1 + 1e-6f);
     const RayDbContent db = BuildRayDatabase(f, BuildOptions());
     EXPECT_FLOAT_EQ(float(db.header.d2max), float(kOccluderDepth));
-    size_t unblocked = 0, blocked = 0;
-    for (const RayRecord &r : db.records) (r.d2 < 0 ? unblocked : blocked) += 1;
-    size_t expectBlocked = 0;
-    for (const SampleRecord &s : f.records) expectBlocked += IsOccluderHit(s.d2, s.d1);
-    EXPECT_EQ(blocked, expectBlocked);
-    EXPECT_EQ(OccluderHits(f.records).size(), expectBlocked);
+    size_t expectHits = 0;
+    for (const SampleRecord &s : f.records) expectHits += IsOccluderHit(s.d2, s.d1);
+    EXPECT_EQ(OccluderHits(f.records).size(), expectHits);
+    size_t reached = 0;
+    for (const RayRecord &r : db.records) reached += r.d2 >= 0 && ReachedReceiver(r.d2, r.d1);
+    EXPECT_EQ(reached, 2u);
 }
 
 }  // namespace

@@ -59,7 +59,7 @@ int main(int argc, char **argv) {
                  "               (world units, not pixels)\n"
                  "  hits         rays crossing another ray's occluder hit are blocked there\n"
                  "               (d2 measured from the light)\n"
-                 "  reached      records with d2 at their receiver's depth (read as unblocked)\n"
+                 "  reached      records with d2 at their receiver's depth (no occluder hit)\n"
                  "  stratification  how neighbouring pixels' light points spread over the light\n"
                  "Prints one line per finding (ok, WARNING, ERROR) and a summary. Exit status: 0\n"
                  "when no check failed (warnings allowed), 1 when a file is unreadable or a\n"
@@ -150,10 +150,10 @@ int main(int argc, char **argv) {
                                              .c_str()
                                        : "")});
         tally.Add({false, "reached",
-                   reached ? StringPrintf("%llu records have d2 within %g of their d1: they reached their "
+                   reached ? StringPrintf("%llu records have d2 = d1: they reached their "
                                           "receiver and are read as unblocked, not as occluder hits "
                                           "(SAMPLES.md section 4)",
-                                          (unsigned long long)reached, double(kReachedReceiverFraction))
+                                          (unsigned long long)reached)
                            : std::string("no record has d2 at its receiver's depth")});
         std::vector<Finding> positions = CheckRecordPositions(records, rc, rcPath);
         if (positions.empty())

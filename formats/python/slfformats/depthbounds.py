@@ -14,7 +14,7 @@ from .samples import occluder_hit_mask
 def occluder_hits(records):
     """(p0, p1, depth) float32 arrays: where each occluded ray of a sample
     record array met its blocker, in the light frame (OccluderHits); rays
-    that reached their receiver (d2 within 1e-5 of d1) are no hit."""
+    that reached their receiver (d2 = d1) are no hit."""
     r = records[occluder_hit_mask(records["d2"], records["d1"])]
     t = r["d2"].astype(np.float64) / r["d1"].astype(np.float64)
     y1, y2 = r["y1"].astype(np.float64), r["y2"].astype(np.float64)
@@ -141,4 +141,21 @@ def near_field_pixels(light, records, receivers_depth, lateral, normals, footpri
         q = bounds.query((float(lateral[k, 0]), float(lateral[k, 1])), d1,
                          own_surface_tolerance(light, normals[k]), margin)
         out[k] = q is not None and d1 < near_factor * q[1]
+    return out
+
+
+def empty_frustum_pixels(light, records, receivers_depth, lateral, normals, footprint, candidates):
+    """Which of the candidate pixels have no hit of `records` in their light
+    frustum (the same query as near_field_pixels, per candidate). bin/sample
+    gives such a pixel rays of its own when a neighbouring pixel's shared ray
+    was blocked (sample --evidence-spp, SAMPLES.md 2.5 item 6)."""
+    bounds = DepthBoundsMap(light, occluder_hits(records))
+    out = np.ones(len(candidates), dtype=bool)
+    if bounds.count == 0:
+        return out
+    for k in range(len(candidates)):
+        d1 = float(receivers_depth[k])
+        margin = (pixel_frustum_margin(float(footprint[k, 0])), pixel_frustum_margin(float(footprint[k, 1])))
+        out[k] = bounds.query((float(lateral[k, 0]), float(lateral[k, 1])), d1,
+                              own_surface_tolerance(light, normals[k]), margin) is None
     return out

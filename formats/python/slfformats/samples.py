@@ -21,17 +21,13 @@ RECORD_SIZE = 28
 MAX_IMAGE_SIDE = 65536
 MAX_PIXELS = 1 << 26
 UNOCCLUDED = -1.0  # d2 of a ray that reached its receiver
-# A hit within this fraction of d1 of the receiver is the receiver's own
-# surface: the ray reached it (SAMPLES.md section 4, kReachedReceiverFraction).
-REACHED_RECEIVER_FRACTION = np.float32(1e-5)
-
-
 def occluder_hit_mask(d2, d1):
-    """True where d2 is a hit on an occluder: blocked, before the receiver
-    (IsOccluderHit, compared in float32 as bin/sample does)."""
+    """True where d2 is a hit on an occluder: blocked before the receiver's
+    depth d1 (IsOccluderHit; d2 >= d1 means the ray reached its receiver,
+    SAMPLES.md section 4)."""
     d2 = np.asarray(d2, dtype=np.float32)
     d1 = np.asarray(d1, dtype=np.float32)
-    return (d2 >= 0) & (d2 < d1 * (np.float32(1) - REACHED_RECEIVER_FRACTION))
+    return (d2 >= 0) & (d2 < d1)
 
 SAMPLE_DTYPE = np.dtype([("pixel", "<u4"), ("x1", "<f4"), ("x2", "<f4"), ("d1", "<f4"), ("y1", "<f4"),
                          ("y2", "<f4"), ("d2", "<f4")])

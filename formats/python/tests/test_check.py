@@ -101,7 +101,7 @@ def test_rotated_frame_named(grids):
 
 def test_reached_receiver_is_no_occluder_hit():
     d1 = np.float32([4, 4, 4, 4])
-    d2 = np.float32([-1, 2, 4 * (1 - 2e-5), 4])
+    d2 = np.float32([-1, 2, np.nextafter(np.float32(4), np.float32(0)), 4])
     assert list(slf.samples.occluder_hit_mask(d2, d1)) == [False, True, True, False]
 
 

@@ -68,9 +68,31 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     near = depthbounds.near_field_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
                                          rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand, 1.1)
     assert near.sum() > 0, "the scene should have near-field receivers"
+    # Lit without evidence (SAMPLES.md 2.5 item 6): an empty frustum beside
+    # a pixel whose shared rays were blocked gets 16 rays of its own, and
+    # near_spp if one of them is blocked.
+    empty = depthbounds.empty_frustum_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
+                                             rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand)
+    blocked = np.zeros(f.width * f.height, dtype=bool)
+    hit = slf.samples.occluder_hit_mask(r["d2"], r["d1"]) & shared_mask
+    blocked[r["pixel"][hit]] = True
+    grid = blocked.reshape(f.height, f.width)
+    padded = np.pad(grid, 1)
+    beside = np.zeros_like(grid)
+    for dy in range(3):
+        for dx in range(3):
+            beside |= padded[dy:dy + f.height, dx:dx + f.width]
+    evidence = empty & beside.reshape(-1)[cand] & ~near
+    assert evidence.sum() > 0, "the scene should have receivers lit without evidence"
+    own_blocked = np.zeros(f.width * f.height, dtype=bool)
+    own = ~shared_mask & slf.samples.occluder_hit_mask(r["d2"], r["d1"])
+    own_blocked[r["pixel"][own]] = True
+    ev = cand[evidence]
+    expect = np.where(own_blocked[ev], near_spp, np.maximum(have[ev], 16))
+    assert (total[ev] != expect).sum() <= max(2, ev.size // 100)
     # bin/sample computes the bounds from double positions, we from the file's
     # floats: allow a borderline pixel or two.
-    cpp_near = total[cand] == near_spp
+    cpp_near = (total[cand] == near_spp) & ~evidence
     assert (near != cpp_near).sum() <= max(2, cand.size // 1000)
     # The extra rays of a near-field pixel follow its own sequence.
     for p in cand[near & cpp_near][:50]:
