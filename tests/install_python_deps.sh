@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Creates the Python environment of the Python tests and the Mitsuba
 # adapter: a virtual environment with the project's formats package
-# (formats/python, editable), numpy, OpenEXR, pytest and matplotlib (the
-# report's plots); then Mitsuba 3.
+# (formats/python, editable), numpy, OpenEXR, pytest, matplotlib (the
+# report's plots), pyoidn and flip-evaluator (the report's denoised Monte
+# Carlo and FLIP); then Mitsuba 3.
 #
 #   bash tests/install_python_deps.sh VENV     # run by `make test`
 #
@@ -21,6 +22,9 @@ if [[ ! -x $VENV/bin/python ]]; then
 fi
 pip() { "$VENV/bin/python" -m pip --disable-pip-version-check -q "$@"; }
 pip install 'numpy>=1.21' 'OpenEXR>=3.2' pytest matplotlib
+# The report's peers and perceptual metric (issue 12): Intel Open Image
+# Denoise on the CPU, NVIDIA's FLIP.
+pip install 'pyoidn>=2.3' 'flip-evaluator>=1.6'
 pip install --no-deps -e formats/python
 rm -f "$VENV/.no-mitsuba"
 # Mitsuba's LLVM variant compiles with the system's libLLVM; Dr.Jit 1.x
@@ -30,5 +34,5 @@ if ! log=$(pip install 'mitsuba>=3.5' 2>&1); then
     printf 'pip could not install mitsuba:\n%s\n' "$log" | tail -5 >"$VENV/.no-mitsuba"
     echo "install_python_deps: $(head -1 "$VENV/.no-mitsuba")" >&2
 fi
-"$VENV/bin/python" -c 'import numpy, OpenEXR, matplotlib, slfformats'
+"$VENV/bin/python" -c 'import numpy, OpenEXR, matplotlib, slfformats, pyoidn, flip_evaluator'
 touch "$VENV/.ready"

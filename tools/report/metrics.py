@@ -24,6 +24,57 @@ def error_metrics(reference, test, mask):
     }
 
 
+def edge_mask(P, N, A, footprint, depth_jump=4.0, normal_dot=0.95):
+    """Receivers at geometric edges: a 4-neighbour with a receiver whose
+    normal differs (dot product below normal_dot) or whose position lies
+    more than depth_jump footprints away (a silhouette), or a neighbour
+    without a receiver. P, N (H, W, 3), A (H, W) bool, footprint (H, W, 2)."""
+    P = np.asarray(P, dtype=np.float64)
+    N = np.asarray(N, dtype=np.float64)
+    A = np.asarray(A, dtype=bool)
+    scale = depth_jump * np.asarray(footprint, dtype=np.float64).max(axis=-1)
+    edge = np.zeros(A.shape, dtype=bool)
+    H, W = A.shape
+    for dy, dx in ((0, 1), (1, 0)):
+        a = (slice(0, H - dy), slice(0, W - dx))
+        b = (slice(dy, H), slice(dx, W))
+        both = A[a] & A[b]
+        far = np.linalg.norm(P[a] - P[b], axis=-1) > np.maximum(scale[a], scale[b])
+        turned = (N[a] * N[b]).sum(-1) < normal_dot
+        jump = (both & (far | turned)) | (A[a] != A[b])
+        edge[a] |= jump
+        edge[b] |= jump
+    return edge & A
+
+
+def penumbra_mask(reference, mask, lo=0.02, hi=0.98):
+    """Receivers the reference sees partly lit: lo < V < hi."""
+    reference = np.asarray(reference, dtype=np.float64)
+    return np.asarray(mask, dtype=bool) & (reference > lo) & (reference < hi)
+
+
+def region_rmse(reference, test, region):
+    """RMSE over a region (nan if it is empty)."""
+    region = np.asarray(region, dtype=bool)
+    if not region.any():
+        return float("nan")
+    err = np.asarray(test, dtype=np.float64)[region] - np.asarray(reference, dtype=np.float64)[region]
+    return float(np.sqrt(np.mean(err * err)))
+
+
+def flip_mean(reference, test, mask):
+    """Mean FLIP (NVIDIA's perceptual difference, flip-evaluator; LDR, linear
+    input, 67 pixels per degree) of V shown as grey, over the receivers."""
+    import flip_evaluator
+    ref = np.repeat(np.clip(np.asarray(reference, dtype=np.float32), 0, 1)[..., None], 3, axis=-1)
+    tst = np.repeat(np.clip(np.asarray(test, dtype=np.float32), 0, 1)[..., None], 3, axis=-1)
+    err = flip_evaluator.evaluate(ref, tst, "LDR", inputsRGB=False, applyMagma=False, computeMeanError=False)[0]
+    err = np.asarray(err, dtype=np.float64)
+    if err.ndim == 3:
+        err = err[..., 0]
+    return float(err[np.asarray(mask, dtype=bool)].mean())
+
+
 def cache_key(scene_files, resolution, spp, seed, receivers_arrays, tool_bytes):
     """A key that changes with anything the reference depends on: the scene
     text and every mesh file it reads (scene_files: (name, bytes) pairs), the

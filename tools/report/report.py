@@ -3,12 +3,16 @@
 
 For each scene: a cached stratified Monte Carlo reference (--ref-spp rays
 per pixel, 2048 by default) at the scene's receivers; Monte Carlo at 1, 4,
-16, 64, 256 and 1024 rays per pixel; ours at 0.25, 0.5, 1, 2, 4 and 8 rays
+16, 64, 256 and 1024 rays per pixel; Monte Carlo at 4, 16 and 64 denoised by
+Intel Open Image Denoise (pyoidn, on the CPU, with the receivers' albedo and
+normal as clean auxiliary images), timed as Monte Carlo's time plus the
+denoiser's; ours at 0.25, 0.5, 1, 2, 4 and 8 rays
 per pixel, each reconstructed at light bandlimits 1, 4 and 16 (and at the
 default, auto, for the headline), and at 16 and 64 at the default for the
 error against rays per pixel. Every run's stage times (wall time of each
 process) and its error against the reference (RMSE, maximum, 99th
-percentile, fraction off by more than 0.05, of V) go to report/results.csv;
+percentile, fraction off by more than 0.05, RMSE at geometric edges and in
+penumbrae, mean FLIP, of V) go to report/results.csv;
 report/REPORT.md has the tables, report/*.png the pictures.
 
     python3 tools/report/report.py [--resolution 256x256] [--scenes a,b] [--out report]
@@ -30,7 +34,8 @@ ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "formats", "python"))
 sys.path.insert(0, HERE)
 import slfformats as slf  # noqa: E402
-from metrics import cache_key, error_metrics, interpolate_loglog, value_at_loglog  # noqa: E402
+from metrics import (cache_key, edge_mask, error_metrics, flip_mean, interpolate_loglog,  # noqa: E402
+                     penumbra_mask, region_rmse, value_at_loglog)
 
 SCENES = {  # name: (scene file, what it shows)
     "grids": ("scenes/grids.toml", "three grids of bars at different heights (paper Fig. 9)"),
@@ -43,6 +48,9 @@ SCENES = {  # name: (scene file, what it shows)
     "funnel": ("scenes/funnel.toml", "two tilted plates leaving a slot"),
 }
 MC_SPP = [1, 4, 16, 64, 256, 1024]
+# Monte Carlo denoised with Open Image Denoise (issue 12: what a user with
+# cheap rays would pick instead).
+OIDN_SPP = [4, 16, 64]
 OUR_SPP = [0.25, 0.5, 1, 2, 4, 8]
 BANDLIMITS = [1, 4, 16]
 # Ours at the default bandlimit only, for the error against rays per pixel
@@ -86,6 +94,32 @@ def parse_float(pattern, text, default=float("nan")):
     return float(m.group(1)) if m else default
 
 
+_OIDN_READY = False
+
+
+def oidn_denoise(V, rc):
+    """V denoised by Open Image Denoise's RT filter: the colour is V times
+    the receivers' albedo (what the filter is trained on: albedo times
+    irradiance), with that albedo and the normals as clean auxiliary
+    images; V is the result over the albedo. Returns (V, seconds of the
+    filter), the device's one-time start-up excluded (a warm-up call)."""
+    global _OIDN_READY
+    import pyoidn
+    if not _OIDN_READY:
+        pyoidn.denoise(np.full((16, 16, 3), 0.5, np.float32))
+        _OIDN_READY = True
+    A = (rc.A == 1)[..., None]
+    albedo = np.where(A, np.clip(rc.albedo, 0, 1), 0).astype(np.float32)
+    normal = np.where(A, rc.N, 0).astype(np.float32)
+    color = (np.asarray(V, np.float32)[..., None] * albedo).astype(np.float32)
+    t0 = time.perf_counter()
+    out = pyoidn.denoise(color, albedo, normal, clean_aux=True, hdr=False)
+    dt = time.perf_counter() - t0
+    a = albedo.mean(axis=-1)
+    Vd = np.where(a > 1e-3, np.asarray(out, np.float64).mean(axis=-1) / np.maximum(a, 1e-3), V)
+    return np.clip(Vd, 0, 1), dt
+
+
 class SceneReport:
     def __init__(self, name, args, log):
         self.name, self.args, self.log = name, args, log
@@ -106,6 +140,7 @@ class SceneReport:
         run([self.tool("sample"), self.path, "--resolution", a.resolution, "--receivers", rc_path, "--mc", 1,
              "-o", os.path.join(self.dir, "probe.exr"), "-q"], self.log)
         rc = slf.read_receivers(rc_path)
+        self.receivers = rc
         key = cache_key(scene_files(self.path), a.resolution, a.ref_spp, REF_SEED,
                         [rc.A, rc.P, rc.N, rc.albedo, rc.footprint], open(self.tool("sample"), "rb").read())
         cache_dir = os.path.join(a.out, "cache")
@@ -126,6 +161,9 @@ class SceneReport:
         a = self.args
         rc_path, ref, mask, self.cache_state = self.reference()
         self.mask, self.ref = mask, ref
+        rc = self.receivers
+        self.edges = edge_mask(rc.P, rc.N, mask, rc.footprint)
+        self.penumbra = penumbra_mask(ref, mask)
         self.images = {}
         for n in MC_SPP:
             out = os.path.join(self.dir, "mc%d.exr" % n)
@@ -135,6 +173,10 @@ class SceneReport:
             self.images[("mc", n)] = V
             self.add("monte carlo", n, None, dt, 0, 0, V, {
                 "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err) * 1e6})
+            if n in OIDN_SPP:
+                Vd, t_denoise = oidn_denoise(V, self.receivers)
+                self.images[("oidn", n)] = Vd
+                self.add("mc + oidn", n, None, dt, 0, t_denoise, Vd, {})
         for spp in OUR_SPP + [n for n in CONVERGENCE_SPP if n not in OUR_SPP]:
             s_path = os.path.join(self.dir, "s%g.slfs" % spp)
             db_path = os.path.join(self.dir, "db%g.raydb" % spp)
@@ -163,6 +205,9 @@ class SceneReport:
 
     def add(self, method, spp, bandlimit, t_sample, t_builddb, t_reconstruct, V, extra):
         m = error_metrics(self.ref, V, self.mask)
+        m["rmse_edge"] = region_rmse(self.ref, V, self.edges)
+        m["rmse_penumbra"] = region_rmse(self.ref, V, self.penumbra)
+        m["flip"] = flip_mean(self.ref, V, self.mask)
         finite = bool(np.all(np.isfinite(V)))
         row = {"scene": self.name, "method": method, "spp": spp, "bandlimit": "" if bandlimit is None else bandlimit,
                "t_sample": t_sample, "t_builddb": t_builddb, "t_reconstruct": t_reconstruct,
@@ -180,9 +225,17 @@ class SceneReport:
         t_equal, how = interpolate_loglog(times, errs, max(ours["rmse"], 1e-9))
         speedup = t_equal / ours["t_total"]
         mc_at_our_time = value_at_loglog(times, errs, ours["t_total"])
+        dn = [r for r in self.rows if r["method"] == "mc + oidn"]
+        dn_times = [max(r["t_total"], 1e-6) for r in dn]
+        dn_errs = [max(r["rmse"], 1e-9) for r in dn]
+        dn_equal, dn_how = interpolate_loglog(dn_times, dn_errs, max(ours["rmse"], 1e-9))
+        dn_at_our_time = value_at_loglog(dn_times, dn_errs, ours["t_total"])
         return {"scene": self.name, "ours_rmse": ours["rmse"], "ours_max": ours["max"], "ours_time": ours["t_total"],
                 "mc_time_equal_error": t_equal, "how": how, "speedup": speedup,
-                "mc_rmse_equal_time": mc_at_our_time, "error_ratio": mc_at_our_time / max(ours["rmse"], 1e-9)}
+                "mc_rmse_equal_time": mc_at_our_time, "error_ratio": mc_at_our_time / max(ours["rmse"], 1e-9),
+                "oidn_time_equal_error": dn_equal, "oidn_how": dn_how, "oidn_speedup": dn_equal / ours["t_total"],
+                "oidn_rmse_equal_time": dn_at_our_time,
+                "oidn_error_ratio": dn_at_our_time / max(ours["rmse"], 1e-9)}
 
 
 # ---- pictures ----
@@ -196,6 +249,11 @@ def plot_curves(sr, path):
     ax.loglog([m[0] for m in mc], [m[1] for m in mc], "o-k", label="Monte Carlo")
     for t, e, n in mc:
         ax.annotate("%d" % n, (t, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    dn = sorted((r["t_total"], r["rmse"], r["spp"]) for r in sr.rows if r["method"] == "mc + oidn")
+    if dn:
+        ax.loglog([m[0] for m in dn], [m[1] for m in dn], "o--", color="0.45", label="Monte Carlo + OIDN")
+        for t, e, n in dn:
+            ax.annotate("%d" % n, (t, e), fontsize=7, xytext=(3, -9), textcoords="offset points", color="0.45")
     for bl, style in zip(BANDLIMITS + [DEFAULT_BANDLIMIT], ["s-", "^-", "v-", "D-"]):
         pts = sorted((r["t_total"], r["rmse"], r["spp"]) for r in sr.rows if r["method"] == "ours" and
                      r["bandlimit"] == bl)
@@ -262,11 +320,16 @@ def image_strip(sr, headline, path):
     mc = [r for r in sr.rows if r["method"] == "monte carlo"]
     equal_time = min(mc, key=lambda r: abs(math.log(max(r["t_total"], 1e-6) / headline["ours_time"])))
     mcV = sr.images[("mc", equal_time["spp"])]
+    dn = [r for r in sr.rows if r["method"] == "mc + oidn"]
+    dn_time = min(dn, key=lambda r: abs(math.log(max(r["t_total"], 1e-6) / headline["ours_time"])))
+    dnV = sr.images[("oidn", dn_time["spp"])]
     panels = [("ours, 1 spp", to_rgb(sr.images["ours"], sr.mask)),
               ("Monte Carlo %d spp (equal time)" % equal_time["spp"], to_rgb(mcV, sr.mask)),
+              ("MC %d spp + OIDN (nearest time)" % dn_time["spp"], to_rgb(dnV, sr.mask)),
               ("reference %d spp" % sr.args.ref_spp, to_rgb(sr.ref, sr.mask)),
               ("|error| ours (0..0.2)", to_rgb(np.abs(sr.images["ours"] - sr.ref), sr.mask, "inferno", 0.2)),
-              ("|error| Monte Carlo (0..0.2)", to_rgb(np.abs(mcV - sr.ref), sr.mask, "inferno", 0.2))]
+              ("|error| Monte Carlo (0..0.2)", to_rgb(np.abs(mcV - sr.ref), sr.mask, "inferno", 0.2)),
+              ("|error| MC + OIDN (0..0.2)", to_rgb(np.abs(dnV - sr.ref), sr.mask, "inferno", 0.2))]
     d = sr.images["diag"]
     rng = np.where(d["diag.d2max"] >= 0, d["diag.d2max"] - d["diag.d2min"], 0)
     panels.append(("occluder depth range", to_rgb(rng, sr.mask, "viridis", max(float(rng.max()), 1e-9))))
@@ -300,7 +363,7 @@ def fmt(x, digits=4):
 def write_report(reports, heads, args, seconds, mp=None):
     out = args.out
     fields = ["scene", "method", "spp", "bandlimit", "t_sample", "t_builddb", "t_reconstruct", "t_total", "rmse",
-              "max", "p99", "frac05", "finite", "rays", "rays_per_s", "db_samples_per_s", "in_filter", "visited",
+              "max", "p99", "frac05", "rmse_edge", "rmse_penumbra", "flip", "finite", "rays", "rays_per_s", "db_samples_per_s", "in_filter", "visited",
               "inside_pct", "ns_per_visit", "records_read"]
     with open(os.path.join(out, "results.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
@@ -329,7 +392,18 @@ def write_report(reports, heads, args, seconds, mp=None):
             h["scene"], fmt(h["ours_rmse"]), fmt(h["ours_max"], 3), fmt(h["ours_time"], 3),
             fmt(h["mc_time_equal_error"], 3), note, fmt(h["speedup"], 3), fmt(h["mc_rmse_equal_time"]),
             fmt(h["error_ratio"], 3)))
-    L += ["", "A speedup below 1 or a ratio below 1 means Monte Carlo wins on that scene at this resolution.", ""]
+    L += ["", "A speedup below 1 or a ratio below 1 means Monte Carlo wins on that scene at this resolution.", "",
+          "Against Monte Carlo denoised by Open Image Denoise (4, 16 and 64 rays per pixel; its time is Monte "
+          "Carlo's plus the denoiser's, the denoiser's start-up excluded):", "",
+          "| scene | MC + OIDN time at our RMSE (s) | equal-error speedup | MC + OIDN RMSE at our time | "
+          "equal-time error ratio |", "|---|---|---|---|---|"]
+    for h in heads:
+        note = {"interpolated": "", "extrapolated": " (extrapolated)", None: " (at most: 4 spp + OIDN is already "
+                "as good)"}[h["oidn_how"]]
+        L.append("| %s | %s%s | %s | %s | %s |" % (
+            h["scene"], fmt(h["oidn_time_equal_error"], 3), note, fmt(h["oidn_speedup"], 3),
+            fmt(h["oidn_rmse_equal_time"]), fmt(h["oidn_error_ratio"], 3)))
+    L += [""]
     L += ["## Error against rays per pixel", "",
           "Ours at the default options (`--spp N` alone) against Monte Carlo with N rays per pixel. Ours traces "
           "more rays than N (near-field pixels' own rays), so its rays per pixel in all are given beside it. "
@@ -360,13 +434,19 @@ def write_report(reports, heads, args, seconds, mp=None):
             "![error against time](%s-curves.png)" % sr.name, "",
             "![error against rays per pixel](%s-convergence.png)" % sr.name, "",
             "![ours, Monte Carlo at equal time, reference, errors, diagnostics](%s-strip.png)" % sr.name, "",
+            "Edges: receivers whose 4-neighbour turns (normals' dot product below 0.95), jumps (more than 4 "
+            "footprints away) or is missing (%d pixels); penumbra: 0.02 < V < 0.98 in the reference (%d pixels); "
+            "FLIP: the mean of NVIDIA's perceptual difference of V shown as grey (flip-evaluator, LDR, 67 pixels "
+            "per degree) over the receivers. For MC + OIDN, the reconstruct column is the denoiser." % (
+                int(sr.edges.sum()), int(sr.penumbra.sum())), "",
             "| method | spp | bandlimit | sample (s) | builddb (s) | reconstruct (s) | total (s) | RMSE | max | "
-            "p99 | >0.05 |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "p99 | >0.05 | edges | penumbra | FLIP |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in sr.rows:
-            L.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+            L.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
                 r["method"], fmt(r["spp"]), fmt(r["bandlimit"]), fmt(r["t_sample"], 3), fmt(r["t_builddb"], 3),
                 fmt(r["t_reconstruct"], 3), fmt(r["t_total"], 3), fmt(r["rmse"]), fmt(r["max"], 3),
-                fmt(r["p99"], 3), fmt(r["frac05"], 3)))
+                fmt(r["p99"], 3), fmt(r["frac05"], 3), fmt(r["rmse_edge"]), fmt(r["rmse_penumbra"]),
+                fmt(r["flip"], 3)))
         ours1 = [r for r in sr.rows if r["method"] == "ours" and r["spp"] == 1 and r["bandlimit"] == DEFAULT_BANDLIMIT]
         mc = [r for r in sr.rows if r["method"] == "monte carlo"]
         if ours1:

@@ -13,7 +13,8 @@ import pytest
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, HERE)
-from metrics import cache_key, error_metrics, interpolate_loglog, pareto_front, value_at_loglog  # noqa: E402
+from metrics import (cache_key, edge_mask, error_metrics, flip_mean, interpolate_loglog,  # noqa: E402
+                     pareto_front, penumbra_mask, region_rmse, value_at_loglog)
 
 
 def test_error_metrics_by_hand():
@@ -29,6 +30,38 @@ def test_error_metrics_by_hand():
     assert m["p99"] == pytest.approx(0.1 + 0.98 * 0.2)
     with pytest.raises(ValueError):
         error_metrics(ref, test, np.zeros((2, 2), bool))
+
+
+def test_edge_and_penumbra_masks_by_hand():
+    # A 4x4 ground whose right column is a wall (normal turned) and whose
+    # pixel (0, 0) has no receiver.
+    A = np.ones((4, 4), bool)
+    A[0, 0] = False
+    P = np.zeros((4, 4, 3))
+    P[..., 0], P[..., 1] = np.meshgrid(np.arange(4.0), np.arange(4.0))
+    N = np.zeros((4, 4, 3))
+    N[..., 2] = 1
+    N[:, 3] = (1, 0, 0)
+    fp = np.ones((4, 4, 2))
+    e = edge_mask(P, N, A, fp)
+    assert e[:, 2].all() and e[:, 3].all()  # both sides of the turn
+    assert e[0, 1] and e[1, 0]  # beside the missing receiver
+    assert not e[0, 0]  # no receiver, no edge
+    assert not e[2, 1] and not e[3, 0]
+    ref = np.array([[0.0, 0.01, 0.5, 0.99]] * 4)
+    pen = penumbra_mask(ref, A)
+    assert pen[:, 2].all() and not pen[:, [0, 1, 3]].any()
+    assert region_rmse(ref, ref + 0.1, pen) == pytest.approx(0.1)
+    assert math.isnan(region_rmse(ref, ref, np.zeros((4, 4), bool)))
+
+
+def test_flip_is_zero_for_equal_images_and_grows_with_the_error():
+    rng = np.random.default_rng(1)
+    ref = rng.random((32, 32))
+    mask = np.ones((32, 32), bool)
+    assert flip_mean(ref, ref, mask) == 0
+    small, large = flip_mean(ref, np.clip(ref + 0.05, 0, 1), mask), flip_mean(ref, np.clip(ref + 0.3, 0, 1), mask)
+    assert 0 < small < large
 
 
 def test_cache_key_changes_with_what_the_reference_depends_on():
@@ -86,14 +119,16 @@ def test_tiny_report_runs_and_its_figures_are_finite(tmp_path):
               "parallel-strip.png", "grids-convergence.png", "parallel-convergence.png"):
         assert (out / f).stat().st_size > 0, f
     rows = list(csv.DictReader(open(out / "results.csv")))
-    # Monte Carlo 6 runs; ours 6 spp x 4 bandlimits, and 16 and 64 spp at the default.
-    assert len(rows) == 2 * (6 + 6 * 4 + 2)
+    # Monte Carlo 6 runs, 3 of them denoised; ours 6 spp x 4 bandlimits, and 16 and 64 spp at the default.
+    assert len(rows) == 2 * (6 + 3 + 6 * 4 + 2)
+    assert sum(r["method"] == "mc + oidn" for r in rows) == 2 * 3
     for r in rows:
         assert r["finite"] == "True"
-        for k in ("t_total", "rmse", "max", "p99", "frac05"):
+        for k in ("t_total", "rmse", "max", "p99", "frac05", "flip"):
             assert math.isfinite(float(r[k])) and float(r[k]) >= 0, (k, r)
     text = (out / "REPORT.md").read_text()
     assert "| grids |" in text and "| parallel |" in text
+    assert "Against Monte Carlo denoised by Open Image Denoise" in text
     # The error against rays per pixel: a row per --spp of CONVERGENCE_SPP and scene.
     conv = text.split("## Error against rays per pixel")[1].split("\n## ")[0]
     assert sum(line.startswith("| grids | ") for line in conv.splitlines()) == 4, conv
