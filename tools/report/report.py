@@ -229,6 +229,8 @@ class SceneReport:
         dn_times = [max(r["t_total"], 1e-6) for r in dn]
         dn_errs = [max(r["rmse"], 1e-9) for r in dn]
         dn_equal, dn_how = interpolate_loglog(dn_times, dn_errs, max(ours["rmse"], 1e-9))
+        if dn_how == "extrapolated" and dn_equal > 10 * max(dn_times):
+            dn_equal, dn_how = math.inf, "flat"  # its curve flattens above our error: never reached
         dn_at_our_time = value_at_loglog(dn_times, dn_errs, ours["t_total"])
         return {"scene": self.name, "ours_rmse": ours["rmse"], "ours_max": ours["max"], "ours_time": ours["t_total"],
                 "mc_time_equal_error": t_equal, "how": how, "speedup": speedup,
@@ -399,7 +401,7 @@ def write_report(reports, heads, args, seconds, mp=None):
           "equal-time error ratio |", "|---|---|---|---|---|"]
     for h in heads:
         note = {"interpolated": "", "extrapolated": " (extrapolated)", None: " (at most: 4 spp + OIDN is already "
-                "as good)"}[h["oidn_how"]]
+                "as good)", "flat": " (not reached: its error stops falling above ours)"}[h["oidn_how"]]
         L.append("| %s | %s%s | %s | %s | %s |" % (
             h["scene"], fmt(h["oidn_time_equal_error"], 3), note, fmt(h["oidn_speedup"], 3),
             fmt(h["oidn_rmse_equal_time"]), fmt(h["oidn_error_ratio"], 3)))
