@@ -68,8 +68,8 @@ std::vector<Finding> CheckFootprints(const Receivers &rc, const std::string &rcN
 // receiver, or hits otherwise misplaced, most crossing rays pass freely.
 // An error when more than kCrossingMaxViolations of at least
 // kCrossingMinPairs crossings pass freely. Measured on bin/sample's files
-// (512x512, 1 spp) 3-17% pass freely, tests/outside/writer.py 10%; with d2
-// measured from the receiver, 46-69% and 94%.
+// (512x512, 1 spp) 2.6-15.1% pass freely, tests/outside/writer.py 10.4%;
+// with d2 measured from the receiver, 44-54% and 94%.
 constexpr double kCrossingRadius = 0.1, kCrossingDepthSlack = 4;
 constexpr double kCrossingMaxViolations = 0.3;
 constexpr uint64_t kCrossingMinPairs = 200;
