@@ -22,6 +22,7 @@ struct Options {
     DetectParams detect;
     int64_t threads = 0;
     bool quiet = false;
+    bool pairChecks = true;  // formats/consistency.h before reconstructing
     // As given (auto or a value), for slf.method.
     std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "32";
     std::string bounds = "local", estimator = "table";
@@ -122,6 +123,12 @@ void AddOptions(CLI::App &app, Options *o) {
         ->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
+    app.add_flag("!--no-pair-checks", o->pairChecks,
+                 "Skip the checks of the database against the receivers (formats/SAMPLES.md\n"
+                 "section 4.1: records cast from their pixel's receiver, footprints in world\n"
+                 "units, occluder hits consistent with the rays that cross them), for a pair you\n"
+                 "know is right that a check misjudges (bin/slf-check shows what it found).\n"
+                 "The image is the same either way for a pair that passes");
 }
 
 // Checks the parsed options and converts the automatic ones: -1, or the
@@ -281,7 +288,7 @@ int main(int argc, char **argv) {
         auto t0 = std::chrono::steady_clock::now();
         std::unique_ptr<RayDatabase> db = RayDatabase::Load(o.dbPath);
         Receivers rc = ReadReceivers(o.rcPath);
-        CheckCompatible(*db, rc, DisplayName(o.dbPath, false), o.rcPath);
+        CheckCompatible(*db, rc, DisplayName(o.dbPath, false), o.rcPath, o.pairChecks);
         double tLoad = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         ReconstructStats st;
         ReconstructOutput r = Reconstruct(*db, rc, o.params, o.detect, &st);

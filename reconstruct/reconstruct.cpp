@@ -16,7 +16,7 @@
 namespace slf {
 
 void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::string &dbName,
-                     const std::string &rcName) {
+                     const std::string &rcName, bool pairChecks) {
     const RayDbHeader &h = db.Header();
     if (h.width != rc.width || h.height != rc.height)
         Fail("%s is for a %ux%u image but %s is %ux%u", dbName.c_str(), h.width, h.height, rcName.c_str(), rc.width,
@@ -29,7 +29,7 @@ void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::stri
     }
     // What only the pair shows (formats/consistency.h): records cast from
     // other receivers, footprints not in world units, misplaced hits.
-    CheckPair(RecordsOf(db, dbName), rc, rcName);
+    if (pairChecks) CheckPair(RecordsOf(db, dbName), rc, rcName);
 }
 
 namespace {

@@ -48,9 +48,9 @@ struct ReconstructOutput {
 };
 
 // Fails if the database and the receivers do not describe the same image
-// and light.
+// and light, or (pairChecks) fail the checks of formats/consistency.h.
 void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::string &dbName,
-                     const std::string &rcName);
+                     const std::string &rcName, bool pairChecks = true);
 
 ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const ReconstructParams &params,
                               const DetectParams &detect, ReconstructStats *stats);

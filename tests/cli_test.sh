@@ -509,8 +509,11 @@ for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--l
     m=$(method "$O/v.exr")
     [[ -n $m && $m != "$default_method" ]] || why+="$opt leaves slf.method '$m'; "
 done
-"$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --threads 1 2>"$TMP/err"
-[[ $(method "$O/v.exr") == "$default_method" ]] || why+="--threads changes slf.method; "
+for opt in "--threads 1" "--no-pair-checks"; do
+    # shellcheck disable=SC2086
+    "$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" $opt 2>"$TMP/err"
+    [[ $(method "$O/v.exr") == "$default_method" ]] || why+="$opt changes slf.method; "
+done
 result "slf.method: every option that changes the image is recorded" "$why"
 
 # ---------------------------------------------------------------- summary

@@ -70,6 +70,11 @@ refused d2-from-receiver "d2 is the depth of the hit nearest the light, measured
 refused footprint-in-pixels "look given in pixels"
 refused euclidean-d1 "d1 looks like the distance to the light's centre"
 refused rows-from-bottom "the pixel index looks counted from the bottom row"
+# The escape hatch for a pair a check misjudges: reconstruct --no-pair-checks
+# skips them (here on a pair that is wrong, so the image is too).
+check "reconstruct --no-pair-checks skips the pair checks" \
+    "$BIN/reconstruct" -q "$tmp/mirrored-records.raydb" --receivers "$tmp/mirrored-records.exr" \
+    -o "$tmp/v-skipped.exr" --no-pair-checks
 
 # d2 = d1 means the ray reached its receiver (SAMPLES.md section 4): the
 # same image as writing -1.
