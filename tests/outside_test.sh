@@ -16,12 +16,12 @@ PY=${PYTHON:-build/pyenv/bin/python}
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 fail=0
+source tests/lib.sh
 check() {
     local name=$1
     shift
     if "$@"; then echo "PASS $name"; else echo "FAIL $name"; fail=1; fi
 }
-less_than() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a + 0 == a && a < b) }'; }
 
 write() {  # write MISTAKE [extra writer options]
     local m=$1
@@ -56,7 +56,7 @@ check "correct files: the pipeline runs" pipeline none
 rmse=$("$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v-none.exr" --csv | cut -d, -f2)
 echo "correct outside files, 80x80 at 4 spp: rmse $rmse against the writer's 256-ray Monte Carlo"
 # Measured 0.048 (sphere silhouettes seen as receivers hold most of it).
-check "correct files: V within 0.06 of the writer's reference" less_than "$rmse" 0.06
+check_below "correct files: V within 0.06 of the writer's reference" "$rmse" 0.06
 
 # Refused, each with the message that names its mistake.
 for m in left-handed rotated-receiver-frame mirrored-records d2-from-receiver footprint-in-pixels euclidean-d1 \

@@ -52,9 +52,9 @@ def receiver_tolerance(light, P, footprint):
 
 
 def _in_light_frame(light, P):
-    c = np.asarray(light.centre, dtype=np.float64)
-    rel = P - c
-    return rel @ np.asarray(light.e1), rel @ np.asarray(light.e2), rel @ np.asarray(light.n)
+    """(x1, x2, d1) of world points P (..., 3): Light.lateral and Light.depth."""
+    lateral = light.lateral(P)
+    return lateral[..., 0], lateral[..., 1], light.depth(P)
 
 
 def check_positions(samples, rc, samples_name="samples", rc_name="receivers"):
