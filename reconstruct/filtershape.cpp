@@ -49,10 +49,11 @@ double AutoMaxRadius(double raysPerPixel) {
 }
 
 std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
-                                         int maxLayers, double minGap) {
+                                         int maxLayers, double minGap, double slabSlopes) {
     std::vector<DepthLayer> layers;
     if (intervals.empty()) return layers;
     auto s = [d1](double d2) { return d2 / (d1 - d2); };
+    auto depthOf = [d1](double sv) { return sv * d1 / (1 + sv); };  // inverse of s
     const double range = s(intervals.back().hi) - s(intervals.front().lo);
     // The gaps wide enough, widest first, up to maxLayers - 1 of them.
     std::vector<std::pair<double, size_t>> gaps;  // (width, index of the interval after it)
@@ -71,7 +72,28 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
         layers.push_back({intervals[first].lo, intervals[cut - 1].hi});
         first = cut;
     }
-    return layers;
+    // Slabs: a layer still wider in s than slabSlopes is cut into equal
+    // slabs of s, the widest layer's slabs first, while the count allows.
+    if (!(slabSlopes > 0) || int(layers.size()) >= maxLayers) return layers;
+    std::vector<int> pieces(layers.size(), 1);
+    auto slabWidth = [&](size_t l) { return (s(layers[l].hi) - s(layers[l].lo)) / pieces[l]; };
+    for (int total = int(layers.size()); total < maxLayers; ++total) {
+        size_t widest = 0;
+        for (size_t l = 1; l < layers.size(); ++l)
+            if (slabWidth(l) > slabWidth(widest)) widest = l;
+        if (!(slabWidth(widest) > slabSlopes)) break;
+        ++pieces[widest];
+    }
+    std::vector<DepthLayer> slabs;
+    for (size_t l = 0; l < layers.size(); ++l) {
+        const double s0 = s(layers[l].lo), s1 = s(layers[l].hi);
+        for (int k = 0; k < pieces[l]; ++k) {
+            const double lo = k == 0 ? layers[l].lo : depthOf(s0 + (s1 - s0) * k / pieces[l]);
+            const double hi = k == pieces[l] - 1 ? layers[l].hi : depthOf(s0 + (s1 - s0) * (k + 1) / pieces[l]);
+            slabs.push_back({lo, hi});
+        }
+    }
+    return slabs;
 }
 
 }  // namespace slf

@@ -70,6 +70,15 @@ struct FilterShape {
 FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
                                const ShapeParams &params);
 
+// LayerParams::slabs: off, on, or chosen from the rays per pixel.
+constexpr int kAutoSlabs = -1;
+// Slabs cost a filter each (trees at 512x512, 1 spp: reconstruct 1.2 ->
+// 2.2 s, error 0.0145 -> 0.0133; foliage 2.8 -> 5.0 s for 0.0118 -> 0.0117):
+// at one ray per pixel Monte Carlo buys more with that time. From 4 on the
+// error falls faster than the time grows (trees 4 spp 0.0087 -> 0.0065 for
+// 2.0 -> 3.4 s, 16 spp 0.0057 -> 0.0038; README "Slabs").
+constexpr double kAutoSlabsFromRays = 4;
+
 // Depth layers: a receiver whose occluders lie in depth intervals far apart
 // gets one filter per layer, each with the narrow wedge of its own layer,
 // and V is the product of the layers' transmittances per light cell
@@ -79,6 +88,12 @@ struct LayerParams {
     // A gap between layers is at least this fraction of the wedge's range
     // of inverse slopes.
     double minGap = 0.25;
+    // Slabs: a layer whose wedge keeps its filter below the width cap is cut
+    // into slabs of equal inverse-slope width, each with its own (wider)
+    // filter, while maxLayers allows: a continuous canopy is many thin
+    // layers, not one wide wedge. kAutoSlabs: on from kAutoSlabsFromRays
+    // indexed rays per pixel (PixelContext resolves it).
+    int slabs = kAutoSlabs;
 };
 
 // One layer of a receiver's occluders: a depth range.
@@ -89,9 +104,12 @@ struct DepthLayer {
 // DepthBoundsMap::QueryIntervals) into at most maxLayers layers, at the
 // widest gaps in inverse slope s = d2 / (d1 - d2) (what the filter's width
 // follows) that are at least minGap times the whole range of s. One layer,
-// the whole range, where no gap is that wide.
+// the whole range, where no gap is that wide. Then, while there are fewer
+// than maxLayers, the layer whose slabs are widest in s is cut into one
+// more slab of equal s width, as long as that width exceeds slabSlopes
+// (0: no slabs).
 std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
-                                         int maxLayers, double minGap);
+                                         int maxLayers, double minGap, double slabSlopes = 0);
 
 // One receiver's filter: what a gather needs to know about it.
 struct FilterQuery {

@@ -55,9 +55,13 @@ GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax
         return c;
     };
     if (hints.empty()) return make(lightCells ? lightCells : 8, 2);
-    // Modelled cost of one gather (measured on this machine, 2026-12: about
-    // 50 ns a run of contiguous cells, 2 ns a record read).
-    constexpr double kRunNs = 50, kRecordNs = 2;
+    // Modelled cost of one filter's gather: a run of contiguous cells costs
+    // about 50 ns, but a tile's filters share it (CollectCandidates), while
+    // every filter weighs every record read; 10 ns a run against 2 ns a
+    // record picks the light cells that measured fastest (512x512, trees
+    // 16 spp: 4 x 4 light cells, filter 10.3 -> 8.8 s; grids 1 spp: 2 x 2,
+    // 2.1 -> 1.4 s; foliage unchanged), where 50 picked 1 x 1 or 2 x 2.
+    constexpr double kRunNs = 10, kRecordNs = 2;
     double best = INFINITY;
     GatherGrid chosen = make(lightCells ? lightCells : 8, 2);
     for (uint32_t L : {1u, 2u, 4u, 8u}) {
@@ -69,15 +73,32 @@ GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax
             double cost = 0;
             for (const GatherHint &h : hints) {
                 if (!(h.d1 > 0)) continue;
-                double width[2];
+                // Per light cell, the p range ComputeVisitRanges visits: the
+                // box, cut to the records whose sheared light coordinate
+                // stays on the light.
+                double width[2][8], total[2] = {0, 0};
                 for (int k = 0; k < 2; ++k) {
-                    const double lightCell = 2 * light.halfExtent[k] / L;
-                    width[k] = std::min(span[k], 2 * h.halfWidth[k] * dRef / h.d1 +
-                                                     lightCell * std::fabs(dRef - h.d1) / h.d1);
+                    const double a = light.halfExtent[k], lightCell = 2 * a / L;
+                    for (uint32_t l = 0; l < L; ++l) {
+                        const double ylo = -a + l * lightCell, yhi = ylo + lightCell;
+                        double dxLo = -h.halfWidth[k], dxHi = h.halfWidth[k];
+                        if (h.shear[k] > 0) {
+                            dxLo = std::max(dxLo, (-a - yhi) / h.shear[k]);
+                            dxHi = std::min(dxHi, (a - ylo) / h.shear[k]);
+                        }
+                        width[k][l] = dxHi < dxLo ? -1
+                                                  : std::min(span[k], (dxHi - dxLo) * dRef / h.d1 +
+                                                                          lightCell * std::fabs(dRef - h.d1) / h.d1);
+                        if (width[k][l] >= 0) total[k] += width[k][l] + cell[k];
+                    }
                 }
-                const double rows = std::min(double(c.pN[1]), width[1] / cell[1] + 1);
-                const double read = density * (width[0] + cell[0]) * (width[1] + cell[1]);
-                cost += double(L) * L * (rows * kRunNs + read * kRecordNs);
+                // Light cells pair up: rows and records of each (l0, l1).
+                double rows = 0;
+                for (uint32_t l = 0; l < L; ++l)
+                    if (width[1][l] >= 0) rows += std::min(double(c.pN[1]), width[1][l] / cell[1] + 1);
+                double used0 = 0;
+                for (uint32_t l = 0; l < L; ++l) used0 += width[0][l] >= 0;
+                cost += used0 * rows * kRunNs + density * total[0] * total[1] * kRecordNs;
             }
             if (cost < best) best = cost, chosen = c;
         }

@@ -81,6 +81,7 @@ struct GatherGrid {
 struct GatherHint {
     double d1 = 1;
     double halfWidth[2] = {0, 0};
+    double shear[2] = {0, 0};  // the filter's (FilterShape::shear): with light cells, it skips records off the light
 };
 
 // Light cells per axis (1, 2, 4 or 8) and p cells per axis for records

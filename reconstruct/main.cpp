@@ -25,7 +25,7 @@ struct Options {
     bool pairChecks = true;  // formats/consistency.h before reconstructing
     // As given (auto or a value), for slf.method.
     std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "auto";
-    std::string bounds = "local", estimator = "table";
+    std::string bounds = "local", estimator = "table", slabs = "auto";
     std::string filter = "sheared", aaMu = "auto";
 };
 
@@ -102,13 +102,22 @@ void AddOptions(CLI::App &app, Options *o) {
         ->check(CLI::IsMember({"local", "global"}))
         ->capture_default_str();
     app.add_option("--depth-layers", params.layers.maxLayers,
-                   "Split a receiver's occluders into up to N depth layers where their depths have\n"
-                   "gaps (at least --layer-gap of the wedge's inverse-slope range): one sheared\n"
-                   "filter per layer, each with its own narrow wedge, and V the product of the\n"
-                   "layers' transmittances per light stratum (diag.layers). 1: one filter over the\n"
-                   "whole wedge, as the paper")
+                   "Split a receiver's occluders into up to N depth layers (1 to 8) where their\n"
+                   "depths have gaps (at least --layer-gap of the wedge's inverse-slope range), and\n"
+                   "into slabs where a layer is still wide (--layer-slabs): one sheared filter per\n"
+                   "layer, each with its own narrow wedge, and V the product of the layers'\n"
+                   "transmittances per light stratum (diag.layers). 1: one filter over the whole\n"
+                   "wedge, as the paper")
         ->capture_default_str()
-        ->check(CLI::Range(1, 4));
+        ->check(CLI::Range(1, 8));
+    app.add_option("--layer-slabs", o->slabs,
+                   "Also cut a layer whose wedge keeps its filter narrower than --max-radius into\n"
+                   "slabs of equal inverse-slope width (a canopy's continuous depths), each with\n"
+                   "its own wider filter, up to --depth-layers filters in all. auto: on from 4\n"
+                   "indexed rays per pixel (each slab is a filter's cost; at 1 ray Monte Carlo\n"
+                   "buys more with that time)")
+        ->check(CLI::IsMember({"auto", "on", "off"}))
+        ->capture_default_str();
     app.add_option("--layer-gap", params.layers.minGap,
                    "Smallest gap between depth layers, as a fraction of the wedge's range of\n"
                    "inverse slopes d2 / (d1 - d2)")
@@ -168,6 +177,7 @@ int CheckOptions(CLI::App &app, Options *o) {
     const std::string &dbPath = o->dbPath, &rcPath = o->rcPath, &outPath = o->outPath;
     auto usage = [&](const std::string &message) { return UsageError(app, message); };
     params.estimator.planeTables = o->estimator == "table";
+    params.layers.slabs = o->slabs == "auto" ? kAutoSlabs : o->slabs == "on";
     params.filter = o->filter == "axis-aligned" ? FilterKind::AxisAligned : FilterKind::Sheared;
     // CLI::Range lets NaN through.
     if (!(params.axisAligned.maxRays >= 1 && params.axisAligned.maxRays <= 65536))
@@ -251,12 +261,13 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
                             used.axisAligned.maxRays);
     return StringPrintf(
         "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
-        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g cell samples %g, "
+        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g slabs %s%s cell samples %g, "
         "detect radius %u threshold %g min rays %u z %g",
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
         flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
-        used.layers.maxLayers, used.layers.minGap, used.estimator.cellSamples, o.detect.radius, o.detect.threshold,
+        used.layers.maxLayers, used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
+        used.estimator.cellSamples, o.detect.radius, o.detect.threshold,
         o.detect.minRays, o.detect.zScore);
 }
 
@@ -314,9 +325,10 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
             tLoad, st.seconds, tWrite);
     fprintf(stderr,
             "reconstruct: %.3g indexed rays per pixel; bandlimit %.4g; max radius %.4g px; min samples %llu; "
-            "max candidates %llu\n",
+            "max candidates %llu; slabs %s\n",
             st.raysPerPixel, st.params.shape.bandlimit, st.params.shape.maxRadiusPixels,
-            (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates);
+            (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates,
+            st.params.layers.slabs > 0 ? "on" : "off");
     if (st.tables > 0)
         fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
                 (unsigned long long)st.tableFilters, (unsigned long long)st.tables);

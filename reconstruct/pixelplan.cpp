@@ -19,6 +19,7 @@ PixelContext::PixelContext(const RayDatabase &database, const Receivers &receive
         g.minSamples = AutoMinSamples(raysPerPixel, uint64_t(rc.width) * rc.height);
     if (!(s.bandlimit > 0)) s.bandlimit = AutoBandlimit(raysPerPixel);
     if (!(s.maxRadiusPixels > 0)) s.maxRadiusPixels = AutoMaxRadius(raysPerPixel);
+    if (params.layers.slabs == kAutoSlabs) params.layers.slabs = raysPerPixel >= kAutoSlabsFromRays;
     if (params.localBounds && anyOccluder)
         boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
 }
@@ -93,8 +94,17 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
         thread_local std::vector<DepthBoundsMap::Interval> intervals;
         if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
         else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
-        const std::vector<DepthLayer> layers =
-            SplitDepthLayers(d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap);
+        // The inverse-slope width of a layer whose filter just reaches its
+        // cap on both axes (eq. 9: full width 1 / (Wy ds)).
+        double slabSlopes = INFINITY;
+        if (params.layers.slabs > 0)
+            for (int k = 0; k < 2; ++k)
+                slabSlopes = std::min(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 *
+                                                                   params.shape.maxRadiusPixels * fp[k]));
+        else
+            slabSlopes = 0;
+        const std::vector<DepthLayer> layers = SplitDepthLayers(
+            d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap, slabSlopes);
         if (layers.size() > 1) {
             plan.layerCount = int(layers.size());
             float scale = INFINITY;

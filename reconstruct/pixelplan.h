@@ -67,7 +67,7 @@ struct PixelResult {
 };
 
 // A pixel's depth bounds and filter (steps 1 and 2), before any gather.
-constexpr int kMaxDepthLayers = 4;
+constexpr int kMaxDepthLayers = 8;
 struct PixelPlan {
     PixelResult r;
     bool done = false;  // r is final: unlit, or no occluder in the frustum

@@ -21,7 +21,10 @@ void BuildGather(PixelContext *ctx) {
                 const FilterQuery &f = plan.Filter(l);
                 GatherHint h;
                 h.d1 = plan.q.d1;
-                for (int k = 0; k < 2; ++k) h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
+                for (int k = 0; k < 2; ++k) {
+                    h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
+                    h.shear[k] = f.shape.shear[k];
+                }
                 hints.push_back(h);
                 if (SplatEligible(f, plan.footprint, ctx->params.shape.maxRadiusPixels, ctx->db.Header().light))
                     planeHints.push_back({SplatPlaneDepth(f), f.d2min, f.d2max, f.d1});

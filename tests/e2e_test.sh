@@ -53,6 +53,31 @@ for spp in $( ((${E2E_CONVERGENCE:-1})) && echo 4 16); do
 done
 check "grids: no NaN, V in [0, 1]" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v.exr" --check
 
+# A canopy (scenes/trees.toml): occluder depths without gaps, where one
+# wedge over them all makes narrow filters. Slabs (reconstruct
+# --layer-slabs, on by default from 4 spp) must beat it at 16 spp, and the
+# error must fall from 4 to 16 spp to under 0.6 times (issue 9). Measured at
+# 128x128 against 2048 rays: 4 spp 0.0285, 16 spp 0.0153; without slabs
+# 0.0303 and 0.0215.
+if ((${E2E_CONVERGENCE:-1})); then
+    S=scenes/trees.toml
+    "$BIN/sample" $S --resolution 128x128 --mc 2048 --seed 7919 --receivers "$tmp/tr.exr" -o "$tmp/tref.exr" -q
+    for spp in 4 16; do
+        "$BIN/sample" $S --resolution 128x128 --spp $spp --receivers "$tmp/tr.exr" --samples - -q |
+            "$BIN/builddb" - -o "$tmp/tdb$spp.raydb" -q
+        "$BIN/reconstruct" "$tmp/tdb$spp.raydb" --receivers "$tmp/tr.exr" -o "$tmp/tv$spp.exr" -q
+    done
+    "$BIN/reconstruct" "$tmp/tdb16.raydb" --receivers "$tmp/tr.exr" --layer-slabs off -o "$tmp/tv16off.exr" -q
+    t4=$(rmse "$tmp/tref.exr" "$tmp/tv4.exr")
+    t16=$(rmse "$tmp/tref.exr" "$tmp/tv16.exr")
+    t16off=$(rmse "$tmp/tref.exr" "$tmp/tv16off.exr")
+    echo "trees 128x128: ours 4 spp rmse $t4, 16 spp $t16 (one wedge, no slabs: $t16off)"
+    check "trees: slabs beat one wedge at 16 spp (under 0.85 times)" \
+        less_than "$t16" "$(awk -v e="$t16off" 'BEGIN { print 0.85 * e }')"
+    check "trees: error falls from 4 to 16 spp to under 0.6 times" \
+        less_than "$t16" "$(awk -v e="$t4" 'BEGIN { print 0.6 * e }')"
+fi
+
 # Rerunning with another bandlimit works from the same database.
 "$BIN/reconstruct" "$tmp/db.raydb" --receivers "$tmp/r.exr" --bandlimit 8 -o "$tmp/v8.exr" -q
 check "grids: --bandlimit 8 rerun is valid" "$BIN/slf-compare" "$tmp/ref.exr" "$tmp/v8.exr" --check

@@ -897,6 +897,33 @@ TEST(FilterShape, SplitDepthLayersAtTheWidestGaps) {
     EXPECT_TRUE(SplitDepthLayers(4, {}, 3, 0.1).empty());
 }
 
+// Slabs: a layer wider in s than slabSlopes is cut into equal widths of s,
+// the widest layer first, up to maxLayers in all; gap layers stay whole.
+TEST(FilterShape, SplitDepthLayersCutsWideLayersIntoSlabs) {
+    using I = DepthBoundsMap::Interval;
+    auto s = [](double d2) { return d2 / (4 - d2); };  // d1 = 4
+    const std::vector<I> band = {{1.0, 1.5}, {1.5, 2.0}};  // s 0.33 .. 1: one continuous layer
+    EXPECT_EQ(SplitDepthLayers(4, band, 3, 0.25).size(), 1u);     // no slabs asked
+    EXPECT_EQ(SplitDepthLayers(4, band, 3, 0.25, 1.0).size(), 1u);  // already narrower than that
+    std::vector<DepthLayer> l = SplitDepthLayers(4, band, 3, 0.25, 0.3);  // 0.67 / 0.3: three slabs
+    ASSERT_EQ(l.size(), 3u);
+    EXPECT_EQ(l[0].lo, 1.0);
+    EXPECT_EQ(l[2].hi, 2.0);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(s(l[k].hi) - s(l[k].lo), (1 - 1 / 3.0) / 3, 1e-12) << k;
+    EXPECT_DOUBLE_EQ(l[0].hi, l[1].lo);
+    EXPECT_EQ(SplitDepthLayers(4, band, 2, 0.25, 0.3).size(), 2u);  // maxLayers bounds them
+    // A thin layer and a thick one far apart: the gap first, then slabs in
+    // the thick one only.
+    const std::vector<I> two = {{0.5, 0.52}, {2.0, 2.5}};  // s 0.14 .. 0.15, 1 .. 1.67
+    l = SplitDepthLayers(4, two, 3, 0.25, 0.4);
+    ASSERT_EQ(l.size(), 3u);
+    EXPECT_EQ(l[0].lo, 0.5);
+    EXPECT_EQ(l[0].hi, 0.52);
+    EXPECT_EQ(l[1].lo, 2.0);
+    EXPECT_EQ(l[2].hi, 2.5);
+    EXPECT_NEAR(s(l[1].hi) - s(l[1].lo), s(l[2].hi) - s(l[2].lo), 1e-12);
+}
+
 namespace {
 
 // The axis-aligned filter (Mehta et al. 2012, reconstruct/axisaligned.h):
