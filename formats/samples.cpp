@@ -1,6 +1,7 @@
 #include "samples.h"
 
 #include <cmath>
+#include <cstring>
 
 namespace slf {
 
@@ -52,17 +53,21 @@ void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector
     if (!problem.empty()) Fail("%s: refusing to write: %s", DisplayName(out.Path(), true).c_str(), problem.c_str());
     std::vector<uint8_t> head = EncodeSampleHeader(header);
     out.Write(head.data(), head.size());
-    std::vector<uint8_t> buf;
-    buf.reserve(kSampleRecordSize * 4096);
+    // Records straight into a chunk (little-endian host, as ByteWriter): a
+    // ByteWriter per record was a third of sample's time outside tracing.
+    constexpr size_t kChunk = 4096;
+    std::vector<uint8_t> buf(kSampleRecordSize * kChunk);
+    size_t used = 0;
     for (size_t i = 0; i < records.size(); ++i) {
         const SampleRecord &r = records[i];
-        ByteWriter w;
-        w.U32(r.pixel);
-        for (float f : {r.x1, r.x2, r.d1, r.y1, r.y2, r.d2}) w.F32(f);
-        buf.insert(buf.end(), w.bytes.begin(), w.bytes.end());
-        if (buf.size() >= kSampleRecordSize * 4096 || i + 1 == records.size()) {
-            out.Write(buf.data(), buf.size());
-            buf.clear();
+        uint8_t *p = buf.data() + used;
+        const float f[6] = {r.x1, r.x2, r.d1, r.y1, r.y2, r.d2};
+        std::memcpy(p, &r.pixel, 4);
+        std::memcpy(p + 4, f, sizeof f);
+        used += kSampleRecordSize;
+        if (used == buf.size() || i + 1 == records.size()) {
+            out.Write(buf.data(), used);
+            used = 0;
         }
     }
 }
