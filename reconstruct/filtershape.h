@@ -72,11 +72,11 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
 
 // LayerParams::slabs: off, on, or chosen from the rays per pixel.
 constexpr int kAutoSlabs = -1;
-// Slabs cost a filter each (trees at 512x512, 1 spp: reconstruct 1.2 ->
-// 2.2 s, error 0.0145 -> 0.0133; foliage 2.8 -> 5.0 s for 0.0118 -> 0.0117):
-// at one ray per pixel Monte Carlo buys more with that time. From 4 on the
-// error falls faster than the time grows (trees 4 spp 0.0087 -> 0.0065 for
-// 2.0 -> 3.4 s, 16 spp 0.0057 -> 0.0038; README "Slabs").
+// Slabs cost a filter each (512x512, 1 spp: trees reconstruct 1.1 -> 2.4 s
+// for error 0.0145 -> 0.0133; foliage 2.2 -> 4.1 s for 0.0117 -> 0.0118): at
+// one ray per pixel Monte Carlo buys more with that time. From 4 on they
+// pay where filters are starved (trees 4 spp 0.0087 -> 0.0065 for 2.0 ->
+// 4.4 s, 16 spp 0.0057 -> 0.0038; README "Convergence", fifth session).
 constexpr double kAutoSlabsFromRays = 4;
 
 // Depth layers: a receiver whose occluders lie in depth intervals far apart
