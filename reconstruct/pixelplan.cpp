@@ -95,14 +95,15 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
         if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
         else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
         // The inverse-slope width of a layer whose filter just reaches its
-        // cap on both axes (eq. 9: full width 1 / (Wy ds)).
-        double slabSlopes = INFINITY;
+        // cap on one of the axes (eq. 9: full width 1 / (Wy ds)). Cutting on
+        // until both reach it widens only the other axis: at 512x512, 4 spp,
+        // foliage 8.2 -> 6.4 s and complex 7.6 -> 6.3 s for the same error
+        // within 0.7% (trees, grids unchanged).
+        double slabSlopes = 0;
         if (params.layers.slabs > 0)
             for (int k = 0; k < 2; ++k)
-                slabSlopes = std::min(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 *
+                slabSlopes = std::max(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 *
                                                                    params.shape.maxRadiusPixels * fp[k]));
-        else
-            slabSlopes = 0;
         const std::vector<DepthLayer> layers = SplitDepthLayers(
             d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap, slabSlopes);
         if (layers.size() > 1) {
