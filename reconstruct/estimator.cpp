@@ -58,11 +58,10 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
         const float profile = kGaussian ? ExpNonPositive(rr * c.negInv2s2) : 1.0f;
         const float weight = sampleWeight[j] * profile * in * onLight;
         w[j] = weight;
-        // Unblocked (d2 < 0, or d2 = its own d1: it reached its receiver,
-        // SAMPLES.md section 4; a layer's bounds can lie within float slack
-        // of that d1), blocked past the receiver's occluder range (by
-        // nothing its own rays meet), or only by the receiver's own surface.
-        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] >= d1[j]) | (d2[j] > c.depthHi) | (d2[j] >= c.blockedBefore));
+        // Unblocked (d2 < 0: GatherContext::Record), blocked past the
+        // receiver's occluder range (by nothing its own rays meet), or only
+        // by the receiver's own surface.
+        wv[j] = weight * float((d2[j] < 0.0f) | (d2[j] > c.depthHi) | (d2[j] >= c.blockedBefore));
         const int32_t b0 = std::min(std::max(int32_t((yp0 + c.a0) * c.toCell0), 0), kFineStrata - 1);
         const int32_t b1 = std::min(std::max(int32_t((yp1 + c.a1) * c.toCell1), 0), kFineStrata - 1);
         cell[j] = b1 * kFineStrata + b0;

@@ -24,6 +24,18 @@ int RankLayersBelow(double keep) {
 }
 
 namespace {
+// The offsets dx within the box [-halfWidth, halfWidth] at which a record
+// whose light coordinate lies in [ylo, yhi] can still meet the light
+// (|y + shear dx| <= a), for a shear >= 0; empty where *lo > *hi. The
+// gathers' visit ranges and the grid's cost model both cut by it.
+void ShearedDxRange(double halfWidth, double shear, double a, double ylo, double yhi, double *lo, double *hi) {
+    *lo = -halfWidth, *hi = halfWidth;
+    if (shear > 0) {
+        *lo = std::max(*lo, (-a - yhi) / shear);
+        *hi = std::min(*hi, (a - ylo) / shear);
+    }
+}
+
 int RankLayer(float rank) {
     int j = 0;
     while (j + 1 < kRankLayers && rank >= float(1u << j) / 64) ++j;
@@ -76,16 +88,13 @@ GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax
                 // Per light cell, the p range ComputeVisitRanges visits: the
                 // box, cut to the records whose sheared light coordinate
                 // stays on the light.
-                double width[2][8], total[2] = {0, 0};
+                double width[2][kGatherMaxLightCells], total[2] = {0, 0};
                 for (int k = 0; k < 2; ++k) {
                     const double a = light.halfExtent[k], lightCell = 2 * a / L;
                     for (uint32_t l = 0; l < L; ++l) {
                         const double ylo = -a + l * lightCell, yhi = ylo + lightCell;
-                        double dxLo = -h.halfWidth[k], dxHi = h.halfWidth[k];
-                        if (h.shear[k] > 0) {
-                            dxLo = std::max(dxLo, (-a - yhi) / h.shear[k]);
-                            dxHi = std::min(dxHi, (a - ylo) / h.shear[k]);
-                        }
+                        double dxLo, dxHi;
+                        ShearedDxRange(h.halfWidth[k], h.shear[k], a, ylo, yhi, &dxLo, &dxHi);
                         width[k][l] = dxHi < dxLo ? -1
                                                   : std::min(span[k], (dxHi - dxLo) * dRef / h.d1 +
                                                                           lightCell * std::fabs(dRef - h.d1) / h.d1);
@@ -182,7 +191,12 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     records.resize(N);
     for (uint64_t i = 0; i < N; ++i) {
         const RayRecord &x = rec[i];
-        records[cellStart[layerOf[i] * stride + cellOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2,
+        // d2 = d1 (the ray reached its receiver, SAMPLES.md section 4) is
+        // stored as -1: every reader of these records (the filters, the
+        // plane tables) then sees one unblocked value, whatever float slack
+        // a layer's bounds have around that d1.
+        const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
+        records[cellStart[layerOf[i] * stride + cellOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
                                                                      sampleWeight[i], rank[i]};
     }
 }
@@ -203,12 +217,9 @@ VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q) {
             r.any[k][l] = false;
             // Slack for records at the light's edge (stored within 1e-5).
             const double ylo = -a * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * a;
-            double dxLo = -f.halfWidth[k], dxHi = f.halfWidth[k];
-            if (f.shear[k] > 0) {
-                dxLo = std::max(dxLo, (-a - yhi) / f.shear[k]);
-                dxHi = std::min(dxHi, (a - ylo) / f.shear[k]);
-                if (dxLo > dxHi) continue;
-            }
+            double dxLo, dxHi;
+            ShearedDxRange(f.halfWidth[k], f.shear[k], a, ylo, yhi, &dxLo, &dxHi);
+            if (dxLo > dxHi) continue;
             const double ytLo = std::min(ylo * t, yhi * t), ytHi = std::max(ylo * t, yhi * t);
             const double plo = (q.x0[k] + dxLo - ytHi) * scale - pad, phi = (q.x0[k] + dxHi - ytLo) * scale + pad;
             if (phi < g.pMin[k] || plo > g.pMax[k]) continue;

@@ -119,7 +119,8 @@ struct GatherContext {
     // database's cell order: one 32-byte record each, as a gather reads
     // many short runs of them (a cell holds a few records).
     struct Record {
-        float v1, v2, y1, y2, d1, d2;
+        float v1, v2, y1, y2, d1;
+        float d2;  // the database's, -1 also for a ray that reached its receiver (d2 = d1)
         // 1 / (indexed rays of the record's pixel): a pixel with more
         // indexed rays than its neighbours would otherwise weigh more
         // inside every filter that reaches it, biasing the estimate toward

@@ -111,7 +111,7 @@ void BuildGlobalPlaneSplat(const GatherContext &ctx, const PlaneKey &key, PlaneS
         if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
         double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 2;
         h[0] += r.w;
-        h[1] += (r.d2 < 0 || r.d2 >= r.d1 || r.d2 > visHi) ? double(r.w) : 0.0;  // d2 = d1: reached it
+        h[1] += (r.d2 < 0 || r.d2 > visHi) ? double(r.w) : 0.0;
         total += r.w;
         ++splatted;
     }
