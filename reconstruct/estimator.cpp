@@ -122,6 +122,7 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     constexpr size_t kBlock = 256;
     float wBlock[kBlock], wvBlock[kBlock];
     int32_t cellBlock[kBlock];
+    uint16_t insideBlock[kBlock];
     const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
                            toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
                            // float bounds are the hits' own float depths: a
@@ -131,12 +132,26 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
         const size_t len = std::min(kBlock, n - base);
         WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
                        sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
-        // Branch-free: adding the zeros costs less than mispredicting which
-        // candidates are inside. Both sums of a cell in one 16-byte vector:
-        // one load, add and store per candidate.
-        for (size_t j = 0; j < len; ++j) acc[cellBlock[j]] += Double2{wBlock[j], wvBlock[j]};
+        // Both sums of a cell in one 16-byte vector: one load, add and
+        // store per candidate. Branch-free: adding a zero costs less than
+        // mispredicting which candidates are inside, unless most are
+        // outside (a slab's filter in its tile's buffer): then those inside
+        // are listed first (the same sums: adding a zero changes none).
         uint32_t count = 0;  // vectorized apart
         for (size_t j = 0; j < len; ++j) count += wBlock[j] > 0;
+        if (4 * count >= len) {
+            for (size_t j = 0; j < len; ++j) acc[cellBlock[j]] += Double2{wBlock[j], wvBlock[j]};
+        } else {
+            uint32_t listed = 0;
+            for (size_t j = 0; j < len; ++j) {
+                insideBlock[listed] = uint16_t(j);
+                listed += wBlock[j] > 0;
+            }
+            for (uint32_t m = 0; m < listed; ++m) {
+                const uint32_t j = insideBlock[m];
+                acc[cellBlock[j]] += Double2{wBlock[j], wvBlock[j]};
+            }
+        }
         inside += count;
     }
     if (stats) {

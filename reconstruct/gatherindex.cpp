@@ -311,6 +311,8 @@ TileBounds BoundsOf(const FilterQuery &q, double keep) {
     }
     b.d1lo = b.d1hi = q.d1;
     b.validDepth = q.d2max;
+    b.blockedBefore = q.d2min;
+    for (int k = 0; k < 2; ++k) b.shearLo[k] = b.shearHi[k] = q.shape.shear[k];
     b.keep = keep;
     return b;
 }
@@ -320,12 +322,63 @@ void MergeTileBounds(TileBounds *into, const TileBounds &b) {
         into->x0lo[k] = std::min(into->x0lo[k], b.x0lo[k]);
         into->x0hi[k] = std::max(into->x0hi[k], b.x0hi[k]);
         into->halfWidth[k] = std::max(into->halfWidth[k], b.halfWidth[k]);
+        into->shearLo[k] = std::min(into->shearLo[k], b.shearLo[k]);
+        into->shearHi[k] = std::max(into->shearHi[k], b.shearHi[k]);
     }
     into->d1lo = std::min(into->d1lo, b.d1lo);
     into->d1hi = std::max(into->d1hi, b.d1hi);
     into->validDepth = std::min(into->validDepth, b.validDepth);
+    into->blockedBefore = std::min(into->blockedBefore, b.blockedBefore);
     into->keep = std::max(into->keep, b.keep);
 }
+
+namespace {
+// A tile's bounds as the float test every record a filter of the tile
+// holds passes (a little wider than the filters' own tests: a record inside
+// a filter must never fail it).
+struct TileTest {
+    TileTest(const TileBounds &tb, const Light &light)
+        : d1lo(float(tb.d1lo)), d1hi(float(tb.d1hi)), valid(float(tb.validDepth) * (1 - 1e-6f)),
+          // EvaluateFilter's own test: blocked before d2min (a relative
+          // 1e-6 below), left out.
+          blockedLo(float(tb.blockedBefore) * (1 - 1e-6f)) {
+        for (int k = 0; k < 2; ++k) {
+            lo[k] = float(tb.x0lo[k]), hi[k] = float(tb.x0hi[k]);
+            hw[k] = float(tb.halfWidth[k]) * (1 + 1e-5f);
+            sLo[k] = float(tb.shearLo[k]), sHi[k] = float(tb.shearHi[k]);
+            // The disc's radius is halfExtent[0] on both axes.
+            a[k] = float(light.halfExtent[light.shape == LightShape::Disc ? 0 : k]) * (1 + 1e-4f);
+        }
+    }
+    // Per light axis: dx = y + v d1 - x0, over the tile's d1 and x0, within
+    // the largest half-width somewhere, and the sheared light coordinate
+    // y + s dx, over the shears and those dx, on the light's extent
+    // somewhere. Bitwise: no branches.
+    bool PassesAxis(int k, float v, float y) const {
+        const float a0 = v * d1lo, b0 = v * d1hi;
+        const float dxLo = std::max(y + std::min(a0, b0) - hi[k], -hw[k]);
+        const float dxHi = std::min(y + std::max(a0, b0) - lo[k], hw[k]);
+        const float p0 = sLo[k] * dxLo, p1 = sLo[k] * dxHi, p2 = sHi[k] * dxLo, p3 = sHi[k] * dxHi;
+        const float sdxLo = std::min(std::min(p0, p1), std::min(p2, p3));
+        const float sdxHi = std::max(std::max(p0, p1), std::max(p2, p3));
+        return (dxLo <= dxHi) & (y + sdxLo <= a[k]) & (y + sdxHi >= -a[k]);
+    }
+    // Valid, not blocked before every filter's layer, and both axes.
+    bool Passes(float v1, float v2, float y1, float y2, float d1, float d2) const {
+        return (d1 >= valid) & ((d2 < 0.0f) | (d2 >= blockedLo)) & PassesAxis(0, v1, y1) & PassesAxis(1, v2, y2);
+    }
+    // Valid, not blocked before every filter's layer, and in the box: what
+    // the collection tests (the light test costs more there than it saves).
+    bool PassesBox(float v1, float v2, float y1, float y2, float d1, float d2) const {
+        const float a0 = v1 * d1lo, b0 = v1 * d1hi, a1 = v2 * d1lo, b1 = v2 * d1hi;
+        return (d1 >= valid) & ((d2 < 0.0f) | (d2 >= blockedLo)) & (y1 + std::max(a0, b0) - lo[0] >= -hw[0]) &
+               (y1 + std::min(a0, b0) - hi[0] <= hw[0]) & (y2 + std::max(a1, b1) - lo[1] >= -hw[1]) &
+               (y2 + std::min(a1, b1) - hi[1] <= hw[1]);
+    }
+    float d1lo, d1hi, valid, blockedLo;
+    float lo[2], hi[2], hw[2], sLo[2], sHi[2], a[2];
+};
+}  // namespace
 
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
                        CandidateBuffer *out) {
@@ -365,12 +418,8 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
     const GatherContext::Record *rec = ctx.records.data();
     // The tile's box, in float like the filters' own test (a little wider:
     // a record inside a filter must never fail it).
-    TileBounds tb{};
-    if (bounds) tb = *bounds;
-    const float d1lo = float(tb.d1lo), d1hi = float(tb.d1hi), valid = float(tb.validDepth) * (1 - 1e-6f);
-    const float lo0 = float(tb.x0lo[0]), hi0 = float(tb.x0hi[0]), lo1 = float(tb.x0lo[1]), hi1 = float(tb.x0hi[1]);
-    const float hw0 = float(tb.halfWidth[0]) * (1 + 1e-5f), hw1 = float(tb.halfWidth[1]) * (1 + 1e-5f);
-    const float maxRank = bounds ? float(tb.keep) : 1.0f;
+    const TileTest test(bounds ? *bounds : TileBounds{}, ctx.db.Header().light);
+    const float maxRank = bounds ? float(bounds->keep) : 1.0f;
     size_t n = 0;
     uint32_t histogram[kRankBuckets] = {0};
     const size_t runCount = out->runs.size();
@@ -387,7 +436,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             // Written unconditionally, kept by advancing n: about a third
             // pass, too many mispredicted branches otherwise.
             const GatherContext::Record &x = rec[i];
-            const float rank = x.rank, v1 = x.v1, v2 = x.v2, y1 = x.y1, y2 = x.y2, d1 = x.d1;
+            const float rank = x.rank, v1 = x.v1, v2 = x.v2, y1 = x.y1, y2 = x.y2, d1 = x.d1, d2 = x.d2;
             tv1[n] = v1;
             tv2[n] = v2;
             ty1[n] = y1;
@@ -399,13 +448,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
             if (sortByRank) bucket[n] = bk;
             bool pass = rank < maxRank;
-            if (bounds) {
-                // dx = y + v d1 - x0 over the tile's d1 and x0: within the
-                // largest half-width somewhere?
-                const float a0 = v1 * d1lo, b0 = v1 * d1hi, a1 = v2 * d1lo, b1 = v2 * d1hi;
-                pass &= (d1 >= valid) & (y1 + std::max(a0, b0) - lo0 >= -hw0) & (y1 + std::min(a0, b0) - hi0 <= hw0) &
-                        (y2 + std::max(a1, b1) - lo1 >= -hw1) & (y2 + std::min(a1, b1) - hi1 <= hw1);
-            }
+            if (bounds) pass &= test.PassesBox(v1, v2, y1, y2, d1, d2);
             histogram[bk] += pass;
             n += pass;
         }
@@ -431,6 +474,49 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
         w[o] = tw[j];
         rk[o] = trank[j];
     }
+}
+
+double SelectedFraction(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,
+                        uint32_t stride) {
+    const TileTest test(bounds, ctx.db.Header().light);
+    const float maxRank = float(bounds.keep);
+    const size_t n = in.Prefix(bounds.keep);
+    size_t tested = 0, passed = 0;
+    for (size_t i = 0; i < n; i += stride, ++tested)
+        passed += (in.rank[i] < maxRank) & test.Passes(in.v1[i], in.v2[i], in.y1[i], in.y2[i], in.d1[i], in.d2[i]);
+    return tested > 0 ? double(passed) / double(tested) : 1.0;
+}
+
+void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,
+                      CandidateBuffer *out) {
+    const TileTest test(bounds, ctx.db.Header().light);
+    const float maxRank = float(bounds.keep);
+    const size_t capacity = in.Prefix(bounds.keep);
+    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
+        if (a->size() < capacity) a->resize(capacity);
+    const float *v1 = in.v1.data(), *v2 = in.v2.data(), *y1 = in.y1.data(), *y2 = in.y2.data(), *d1 = in.d1.data(),
+                *d2 = in.d2.data(), *w = in.w.data(), *rk = in.rank.data();
+    float *ov1 = out->v1.data(), *ov2 = out->v2.data(), *oy1 = out->y1.data(), *oy2 = out->y2.data(),
+          *od1 = out->d1.data(), *od2 = out->d2.data(), *ow = out->w.data(), *ork = out->rank.data();
+    // Bucket by bucket, in order: the selection keeps the rank order.
+    const int buckets = in.sorted ? kRankBuckets : 1;
+    size_t n = 0;
+    out->bucketStart[0] = 0;
+    for (int b = 0; b < buckets; ++b) {
+        const size_t from = in.sorted ? in.bucketStart[b] : 0, to = in.sorted ? in.bucketStart[b + 1] : in.size;
+        if (from < capacity)
+            for (size_t i = from; i < std::min(to, capacity); ++i) {
+                // Written unconditionally, kept by advancing n.
+                ov1[n] = v1[i], ov2[n] = v2[i], oy1[n] = y1[i], oy2[n] = y2[i];
+                od1[n] = d1[i], od2[n] = d2[i], ow[n] = w[i], ork[n] = rk[i];
+                n += (rk[i] < maxRank) & test.Passes(v1[i], v2[i], y1[i], y2[i], d1[i], d2[i]);
+            }
+        out->bucketStart[b + 1] = uint32_t(n);
+    }
+    for (int b = buckets; b < kRankBuckets; ++b) out->bucketStart[b + 1] = uint32_t(n);
+    out->size = n;
+    out->sorted = in.sorted;
+    out->read = 0;
 }
 
 }  // namespace slf

@@ -198,6 +198,8 @@ struct TileBounds {
     double d1lo, d1hi;        // receivers' depths
     double halfWidth[2];      // largest filter half-width
     double validDepth;        // smallest d2max: records with d1 below it are valid for no filter
+    double blockedBefore;     // smallest d2min: records blocked before it are left out by every filter
+    double shearLo[2], shearHi[2];  // the filters' shears: y + shear dx must reach the light
     double keep;              // largest fraction kept: records of higher rank are needed by none
 };
 TileBounds BoundsOf(const FilterQuery &q, double keep);
@@ -208,5 +210,15 @@ void MergeTileBounds(TileBounds *into, const TileBounds &b);
 // bounds' keep.
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, const TileBounds *bounds,
                        CandidateBuffer *out);
+// The candidates of `in` (collected for bounds that contain these) that
+// pass these bounds, in the same rank order: a group of a tile's filters
+// (one depth layer's) selects its own from the tile's buffer, in cache,
+// instead of collecting them from the index again.
+void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,
+                      CandidateBuffer *out);
+// The fraction of every stride-th candidate of `in` that passes bounds:
+// what SelectCandidates would keep, estimated.
+double SelectedFraction(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,
+                        uint32_t stride);
 
 }  // namespace slf

@@ -5,6 +5,12 @@
 
 namespace slf {
 
+namespace {
+// A depth layer's filters select their own candidates from the tile's
+// buffer when an estimate says fewer than this fraction of them pass.
+constexpr double kSelectBelow = 0.8;
+}  // namespace
+
 void BuildGather(PixelContext *ctx) {
     const uint32_t W = ctx->rc.width, H = ctx->rc.height;
     const uint32_t step = std::max<uint32_t>(1, uint32_t(std::sqrt(double(W) * H / 4096.0)));
@@ -183,12 +189,36 @@ void TileGather::Gather(uint32_t *members, size_t count, TileGather::Results *ou
     }
     CollectCandidates(ctx.gather(), merged, &bounds, &buffer);
     read += buffer.read;
-    for (size_t k = 0; k < count; ++k) {
-        const uint32_t j = members[k];
-        double v = 0;
-        out->have[j] = EvaluateFilter(ctx.gather(), buffer, query[j], keep[j], ctx.params.estimator, &v, &out->stats[j],
-                                      Layered(j) ? &out->cells[j] : nullptr);
-        out->V[j] = v;
+    // Per depth layer (the k-th filter of each plan): a layer's filters
+    // share their shear, and those behind the first leave out the records
+    // blocked before them (a canopy's slabs: half of them), so each layer
+    // selects its own candidates from the buffer (trees, 512x512, 16 spp:
+    // 46,000 -> 22,000 candidates per pixel).
+    std::stable_sort(members, members + count, [&](uint32_t a, uint32_t b) { return jobFilter[a] < jobFilter[b]; });
+    const bool oneLayer = jobFilter[members[0]] == jobFilter[members[count - 1]];
+    for (size_t first = 0; first < count;) {
+        size_t end = first;
+        while (end < count && jobFilter[members[end]] == jobFilter[members[first]]) ++end;
+        const CandidateBuffer *candidates = &buffer;
+        if (!oneLayer) {
+            TileBounds layerBounds = BoundsOf(query[members[first]], keep[members[first]]);
+            for (size_t k = first + 1; k < end; ++k)
+                MergeTileBounds(&layerBounds, BoundsOf(query[members[k]], keep[members[k]]));
+            // Only where it leaves out enough: a pass over the buffer costs
+            // about what evaluating it does for one filter.
+            if (SelectedFraction(ctx.gather(), buffer, layerBounds, 16) < kSelectBelow) {
+                SelectCandidates(ctx.gather(), buffer, layerBounds, &layerBuffer);
+                candidates = &layerBuffer;
+            }
+        }
+        for (size_t k = first; k < end; ++k) {
+            const uint32_t j = members[k];
+            double v = 0;
+            out->have[j] = EvaluateFilter(ctx.gather(), *candidates, query[j], keep[j], ctx.params.estimator, &v,
+                                          &out->stats[j], Layered(j) ? &out->cells[j] : nullptr);
+            out->V[j] = v;
+        }
+        first = end;
     }
 }
 

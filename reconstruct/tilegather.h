@@ -81,7 +81,7 @@ class TileGather {
     std::vector<double> keep;
     std::vector<int32_t> plane;
     Results result, trial;
-    CandidateBuffer buffer;
+    CandidateBuffer buffer, layerBuffer;
     std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
     std::vector<uint32_t> trialJobs;
     std::vector<uint32_t> jobs;

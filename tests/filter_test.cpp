@@ -346,6 +346,94 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
               *std::max_element(cellsSeen.begin(), cellsSeen.end()));
 }
 
+// A depth layer's filters select their candidates from their tile's buffer
+// (SelectCandidates, with the layer's bounds: box, shears on the light,
+// blocked before the layer): every filter of the layer must find each
+// record it holds, in the rank order its kept prefix reads, so its estimate
+// and count equal those over the tile's whole buffer.
+TEST(FilterTiles, LayerSelectionMissesNoRecord) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    SampleFile sf;
+    sf.header.width = 32;
+    sf.header.height = 32;
+    sf.header.light = f.light;
+    std::mt19937 rng(9);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (uint32_t p = 0; p < 32 * 32; ++p)
+        for (int k = 0; k < 4; ++k) {
+            SampleRecord r;
+            r.pixel = p;
+            r.x1 = float(-1 + 2 * u(rng));
+            r.x2 = float(-1 + 2 * u(rng));
+            r.d1 = float(3 + 0.5 * u(rng));
+            const double rho = 0.5 * std::sqrt(u(rng)), phi = 2 * M_PI * u(rng);
+            r.y1 = float(rho * std::cos(phi));
+            r.y2 = float(rho * std::sin(phi));
+            r.d2 = u(rng) < 0.6 ? float(r.d1 * (0.3 + 0.6 * u(rng))) : -1.0f;
+            sf.records.push_back(r);
+        }
+    sf.header.count = sf.records.size();
+    auto db = MakeDatabase(sf);
+    const RayDbHeader &h = db->Header();
+    const GatherContext ctx(*db, {{3.2, {0.3, 0.3}}});
+    ReconstructParams params;
+    params.shape.bandlimit = 1.5;
+    size_t dropped = 0, kept = 0, estimated = 0;
+    for (int trial = 0; trial < 60; ++trial) {
+        // A tile: receivers close together, each with a front layer and a
+        // back one (blocked before it: left out).
+        const double cx = -0.5 + u(rng), cy = -0.5 + u(rng), keepFraction = trial % 2 ? 1.0 : 0.5;
+        std::vector<FilterQuery> front, back;
+        for (int m = 0; m < 6; ++m) {
+            FilterQuery q;
+            q.x0[0] = cx + 0.05 * u(rng);
+            q.x0[1] = cy + 0.05 * u(rng);
+            q.d1 = 3 + 0.5 * u(rng);
+            q.ownTolerance = 1e-4;
+            const double fp[2] = {0.02, 0.02}, lo = q.d1 * 0.3, mid = q.d1 * (0.5 + 0.2 * u(rng)), hi = q.d1 * 0.9;
+            q.d2min = lo, q.d2max = mid;
+            q.shape = ComputeFilterShape(q.d1, fp, lo, mid, h.light, params.shape);
+            front.push_back(q);
+            q.d2min = mid, q.d2max = hi;
+            q.shape = ComputeFilterShape(q.d1, fp, mid, hi, h.light, params.shape);
+            back.push_back(q);
+        }
+        VisitRanges merged = ComputeVisitRanges(ctx, front[0]);
+        TileBounds tile = BoundsOf(front[0], keepFraction);
+        for (const auto *layer : {&front, &back})
+            for (const FilterQuery &q : *layer) {
+                MergeVisitRanges(&merged, ComputeVisitRanges(ctx, q), ctx.grid);
+                MergeTileBounds(&tile, BoundsOf(q, keepFraction));
+            }
+        CandidateBuffer buffer, selected;
+        CollectCandidates(ctx, merged, &tile, &buffer);
+        for (const auto *layer : {&front, &back}) {
+            TileBounds layerBounds = BoundsOf((*layer)[0], keepFraction);
+            for (const FilterQuery &q : *layer) MergeTileBounds(&layerBounds, BoundsOf(q, keepFraction));
+            SelectCandidates(ctx, buffer, layerBounds, &selected);
+            dropped += buffer.Prefix(keepFraction) - selected.Size();
+            kept += selected.Size();
+            for (const FilterQuery &q : *layer) {
+                double vAll = -1, vSelected = -1;
+                GatherStats sAll, sSelected;
+                const bool hAll = EvaluateFilter(ctx, buffer, q, keepFraction, params.estimator, &vAll, &sAll);
+                const bool hSel =
+                    EvaluateFilter(ctx, selected, q, keepFraction, params.estimator, &vSelected, &sSelected);
+                ASSERT_EQ(hAll, hSel) << "trial " << trial;
+                ASSERT_EQ(sAll.inside, sSelected.inside) << "trial " << trial;
+                if (hAll) {
+                    EXPECT_NEAR(vAll, vSelected, 1e-12) << "trial " << trial;
+                    ++estimated;
+                }
+            }
+        }
+    }
+    // The selections did leave records out, and filters had samples (the
+    // test is not vacuous).
+    EXPECT_GT(dropped, kept / 4);
+    EXPECT_GT(estimated, 500u);
+}
+
 // The grid the cost model chooses: one light cell for receivers at the
 // reference depth (no widening there), more the farther the filters' depths
 // are from it; no more cells than records.
