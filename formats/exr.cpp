@@ -157,6 +157,10 @@ void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
     const size_t n = size_t(image.width) * image.height;
     Imf::Header header(int(image.width), int(image.height));
     header.compression() = Imf::ZIP_COMPRESSION;
+    // zlib's fastest level: at 1024x1024 reconstruct's write 0.46-0.68 ->
+    // 0.35 s and sample's total 1.82 -> 1.69 s, for files 2-6% larger
+    // (OpenEXR's default is 4).
+    header.zipCompressionLevel() = 1;
     for (const auto &[key, value] : image.stringAttributes) header.insert(key, Imf::StringAttribute(value));
     if (light) PutLight(header, *light);
     Imf::FrameBuffer fb;

@@ -189,7 +189,7 @@ inline void Refine(const double *w, const double *wv, const double *parentW, con
 }
 }  // namespace
 
-bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, const EstimatorParams &params,
+__attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(const GatherContext &ctx, const FilterCells *layers, int count, const EstimatorParams &params,
                    double *V) {
     constexpr int kFine = kFineStrata;
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,

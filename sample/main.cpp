@@ -235,6 +235,9 @@ int main(int argc, char **argv) {
                         (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels,
                         (unsigned long long)stats.probePixels, (unsigned long long)stats.refinedPixels,
                         (unsigned long long)stats.adaptivePixels, (unsigned long long)stats.evidencePixels, (unsigned long long)stats.evidenceBlocked);
+            if (sparse)
+                fprintf(stderr, "; shared rays %.3f s, bounds map %.3f s, near-field decision %.3f s, own rays %.3f s",
+                        stats.sharedSeconds, stats.mapSeconds, stats.nearSeconds, stats.ownSeconds);
             fprintf(stderr, "; total %.3f s\n", Seconds(t0));
         }
     } catch (const std::exception &e) {

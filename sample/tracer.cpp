@@ -258,10 +258,19 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     // (the bounds reconstruct will compute from these same rays) are
     // reconstructed by their own Monte Carlo samples, so they get nearSpp
     // rays of their own in all.
+    auto since = [](std::chrono::steady_clock::time_point *t) {
+        const auto now = std::chrono::steady_clock::now();
+        const double s = std::chrono::duration<double>(now - *t).count();
+        *t = now;
+        return s;
+    };
+    auto phase = start;
+    const double sharedSeconds = since(&phase);
     std::vector<SampleRecord> sparse;
     for (const auto &row : rows) sparse.insert(sparse.end(), row.begin(), row.end());
     const DepthBoundsMap bounds(L, OccluderHits(sparse));
     sparse = {};
+    const double mapSeconds = since(&phase);
     std::atomic<uint64_t> nearPixels{0}, extra{0}, probePixels{0}, refinedPixels{0}, adaptivePixels{0};
     const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
     // Which receivers are in the near field, by tiles of kTile x kTile
@@ -294,6 +303,15 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                             pixels.push_back(uint32_t(i));
                         }
                     bounds.CollectGroupRuns(group.data(), group.size(), &runs);
+                    // Where the runs common to every frustum (so none is
+                    // empty) and the deepest of the others all end before
+                    // the shallowest receiver's near field begins, every
+                    // receiver's query would say so: skip them (grids at
+                    // 1024x1024: most tiles).
+                    double deepest = runs.hi, shallowest = INFINITY;
+                    if (!runs.byHi.empty()) deepest = std::max(deepest, double(runs.runs[runs.byHi[0]].hi));
+                    for (const DepthBoundsMap::Receiver &r : group) shallowest = std::min(shallowest, r.d1);
+                    if (runs.lo <= runs.hi && opt.nearFactor * deepest <= shallowest) continue;
                     for (size_t k = 0; k < group.size(); ++k) {
                         const DepthBoundsMap::Receiver &r = group[k];
                         double d2lo, d2hi;
@@ -305,6 +323,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                 }
         });
     }
+    const double nearSeconds = since(&phase);
     // Lit without evidence (SparseOptions::evidenceSpp): the pixels whose
     // shared rays met an occluder, for their neighbours' test.
     std::vector<uint8_t> sharedBlocked(size_t(W) * H, 0);
@@ -379,6 +398,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             }
         });
     }
+    const double ownSeconds = since(&phase);
     std::vector<SampleRecord> all;
     size_t total = 0;
     for (const auto &row : rows) total += row.size();
@@ -394,6 +414,10 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         stats->evidencePixels = evidencePixels;
         stats->evidenceBlocked = evidenceBlocked;
         stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        stats->sharedSeconds = sharedSeconds;
+        stats->mapSeconds = mapSeconds;
+        stats->nearSeconds = nearSeconds;
+        stats->ownSeconds = ownSeconds;
     }
     return all;
 }

@@ -55,6 +55,9 @@ struct SampleStats {
     uint64_t evidencePixels = 0, evidenceBlocked = 0;  // lit without evidence; of them, found blocked
     uint64_t adaptivePixels = 0;  // pixels given more rays by SparseOptions::raysWanted
     double seconds = 0;
+    // Of which (TraceSparseSamples): the shared rays, the depth bounds map
+    // over their hits, the near-field decision, the pixels' own rays.
+    double sharedSeconds = 0, mapSeconds = 0, nearSeconds = 0, ownSeconds = 0;
 };
 
 struct SparseOptions {
