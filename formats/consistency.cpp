@@ -3,9 +3,11 @@
 #include <algorithm>
 #include <cmath>
 #include <atomic>
+#include <exception>
 #include <memory>
 
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_invoke.h>
 
 #include "error.h"
 #include "raydb.h"
@@ -124,25 +126,54 @@ std::string Pixel(const Receivers &rc, uint64_t pixel) {
 std::vector<Finding> CheckRecordPositions(const RecordSource &records, const Receivers &rc,
                                           const std::string &rcName) {
     const Light &L = rc.light;
-    uint64_t noReceiver = 0, disagree = 0, firstNoReceiver = UINT64_MAX, firstBad = UINT64_MAX;
-    uint64_t explained[kMistakes] = {};
     const uint64_t pixels = uint64_t(rc.width) * rc.height;
-    for (uint64_t k = 0; k < records.count; ++k) {
-        const SampleRecord r = records.get(k);
-        if (r.pixel >= pixels) Fail("%s: record %llu: pixel index %u outside the %ux%u image of %s",
-                                    records.name.c_str(), (unsigned long long)k, r.pixel, rc.width, rc.height,
-                                    rcName.c_str());
-        if (!rc.Hit(r.pixel)) {
-            if (noReceiver++ == 0) firstNoReceiver = k;
-            continue;
+    // Tallies over blocks of records, in parallel (a million-pixel image
+    // has millions of records); the first of each kind is the lowest
+    // record index, so the messages do not depend on the schedule.
+    struct Tally {
+        uint64_t noReceiver = 0, disagree = 0, firstNoReceiver = UINT64_MAX, firstBad = UINT64_MAX,
+                 firstOutside = UINT64_MAX;
+        uint64_t explained[kMistakes] = {};
+        void Add(const Tally &o) {
+            noReceiver += o.noReceiver, disagree += o.disagree;
+            firstNoReceiver = std::min(firstNoReceiver, o.firstNoReceiver);
+            firstBad = std::min(firstBad, o.firstBad);
+            firstOutside = std::min(firstOutside, o.firstOutside);
+            for (int m = 0; m < kMistakes; ++m) explained[m] += o.explained[m];
         }
-        const float fp[2] = {rc.footprint[0][r.pixel], rc.footprint[1][r.pixel]};
-        const double tol = ReceiverTolerance(L, rc.Position(r.pixel), fp);
-        const double rx[2] = {r.x1, r.x2};
-        if (Matches(rx, r.d1, ReceiverInLightFrame(L, rc, r.pixel), tol)) continue;
-        if (disagree++ == 0) firstBad = k;
-        for (int m = 0; m < kMistakes; ++m) explained[m] += Explains(Mistake(m), r, L, rc, tol);
-    }
+    };
+    constexpr uint64_t kBlock = uint64_t(1) << 16;
+    const uint64_t blocks = (records.count + kBlock - 1) / kBlock;
+    std::vector<Tally> tally(blocks);
+    tbb::parallel_for(uint64_t(0), blocks, [&](uint64_t b) {
+        Tally &t = tally[b];
+        for (uint64_t k = b * kBlock; k < std::min(records.count, (b + 1) * kBlock); ++k) {
+            const SampleRecord r = records.get(k);
+            if (r.pixel >= pixels) {
+                t.firstOutside = std::min(t.firstOutside, k);
+                break;  // reported below; the rest of the block cannot hold a lower index
+            }
+            if (!rc.Hit(r.pixel)) {
+                if (t.noReceiver++ == 0) t.firstNoReceiver = k;
+                continue;
+            }
+            const float fp[2] = {rc.footprint[0][r.pixel], rc.footprint[1][r.pixel]};
+            const double tol = ReceiverTolerance(L, rc.Position(r.pixel), fp);
+            const double rx[2] = {r.x1, r.x2};
+            if (Matches(rx, r.d1, ReceiverInLightFrame(L, rc, r.pixel), tol)) continue;
+            if (t.disagree++ == 0) t.firstBad = k;
+            for (int m = 0; m < kMistakes; ++m) t.explained[m] += Explains(Mistake(m), r, L, rc, tol);
+        }
+    });
+    Tally all;
+    for (const Tally &t : tally) all.Add(t);
+    if (all.firstOutside != UINT64_MAX)
+        Fail("%s: record %llu: pixel index %u outside the %ux%u image of %s", records.name.c_str(),
+             (unsigned long long)all.firstOutside, records.get(all.firstOutside).pixel, rc.width, rc.height,
+             rcName.c_str());
+    const uint64_t noReceiver = all.noReceiver, disagree = all.disagree, firstNoReceiver = all.firstNoReceiver,
+                   firstBad = all.firstBad;
+    const uint64_t *explained = all.explained;
     std::vector<Finding> out;
     if (noReceiver > 0) {
         const SampleRecord r = records.get(firstNoReceiver);
@@ -309,11 +340,30 @@ std::vector<Finding> CheckHitConsistency(const RecordSource &records, const Rece
     }
     std::sort(hits.begin(), hits.end(), [](const CrossHit &a, const CrossHit &b) { return a.D < b.D; });
     // Slabs of hits by depth: each puts the rays at its middle depth into a
-    // grid of cells the size of its search window.
-    constexpr size_t kSlabs = 32;
+    // grid of cells the size of its search window. A slab holds at most
+    // 1/8 of the hits and spans at most 1/16 of their depth range or the
+    // depth over which the steepest kept ray moves by four hit radii,
+    // whichever is more: a slab across two occluder layers would have a
+    // window as wide as the layers are apart, and every hit of it would
+    // read most of the rays, while each slab passes over all the rays once
+    // (32 slabs of equal counts: 0.65 s at 1024x1024 on the grids; these:
+    // 0.08 s). Any partition finds the same crossings (checked: the same
+    // pairs and free counts on grids, trees and complex).
+    double radiusMax = 0;
+    for (const CrossHit &h : hits) radiusMax = std::max(radiusMax, h.radius);
+    const double vmax = std::max(vcap[0], vcap[1]);
+    const double extentCap = std::max((hits.back().D - hits.front().D) / 16,
+                                      vmax > 0 ? 8 * radiusMax / vmax : INFINITY);
+    const size_t countCap = std::max<size_t>(1, (hits.size() + 7) / 8);
+    std::vector<size_t> slabStart = {0};
+    for (size_t h = 1; h < hits.size(); ++h)
+        if (h - slabStart.back() >= countCap || hits[h].D - hits[slabStart.back()].D > extentCap)
+            slabStart.push_back(h);
+    slabStart.push_back(hits.size());
+    const size_t kSlabs = slabStart.size() - 1;
     std::atomic<uint64_t> pairsTotal{0}, freeTotal{0};
     tbb::parallel_for(size_t(0), kSlabs, [&](size_t s) {
-        const size_t begin = hits.size() * s / kSlabs, end = hits.size() * (s + 1) / kSlabs;
+        const size_t begin = slabStart[s], end = slabStart[s + 1];
         if (begin == end) return;
         uint64_t pairs = 0, free = 0;
         std::vector<uint32_t> cellStart, cellRays;
@@ -467,11 +517,24 @@ std::vector<Finding> CheckStratification(const RecordSource &records, const Rece
 }
 
 void CheckPair(const RecordSource &records, const Receivers &rc, const std::string &rcName) {
-    for (auto check : {0, 1, 2}) {
-        std::vector<Finding> found = check == 0   ? CheckRecordPositions(records, rc, rcName)
-                                     : check == 1 ? CheckFootprints(rc, rcName)
-                                                  : CheckHitConsistency(records, rc);
-        for (const Finding &f : found)
+    // The three checks at once (the footprints' and the hits' are mostly
+    // serial), then their findings in a fixed order: the first error in it
+    // is the one reported, whatever finished first.
+    std::vector<Finding> found[3];
+    std::exception_ptr failed[3];
+    auto run = [&](int check) {
+        try {
+            found[check] = check == 0   ? CheckRecordPositions(records, rc, rcName)
+                           : check == 1 ? CheckFootprints(rc, rcName)
+                                        : CheckHitConsistency(records, rc);
+        } catch (...) {
+            failed[check] = std::current_exception();
+        }
+    };
+    tbb::parallel_invoke([&] { run(0); }, [&] { run(1); }, [&] { run(2); });
+    for (int check = 0; check < 3; ++check) {
+        if (failed[check]) std::rethrow_exception(failed[check]);
+        for (const Finding &f : found[check])
             if (f.error) throw Error(f.text);
     }
 }

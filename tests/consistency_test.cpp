@@ -5,7 +5,9 @@
 // receiver's depth reached it (SAMPLES.md section 4) in builddb.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <random>
 #include <string>
 #include <vector>
@@ -172,6 +174,123 @@ TEST(Consistency, RecordsFarFromTheOriginWithinTolerance) {
     }
     const SampleFile f = Rays(rc);
     EXPECT_EQ(Errors(CheckRecordPositions(RecordsOf(f, "s.slfs"), rc, "r.exr")), "");
+}
+
+// Rays blocked by 18 layers of sparse squares (9% of each layer, offset
+// from layer to layer) at depths 1.2 to 2.9, nearest the light first, so the
+// hits spread over depth: raysPerPixel rays per pixel.
+SampleFile LayeredRays(const Receivers &rc, int raysPerPixel) {
+    SampleFile f;
+    f.header.width = rc.width;
+    f.header.height = rc.height;
+    f.header.light = rc.light;
+    const Light &L = rc.light;
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (uint32_t i = 0; i < kSide * kSide; ++i)
+        for (int k = 0; k < raysPerPixel; ++k) {
+            double y1, y2;
+            WarpToLight(L, u(rng), u(rng), &y1, &y2);
+            const Vec3 P = rc.Position(i);
+            SampleRecord r;
+            r.pixel = i;
+            r.x1 = float(L.Lateral(P, 0));
+            r.x2 = float(L.Lateral(P, 1));
+            r.d1 = float(L.Depth(P));
+            r.y1 = float(y1);
+            r.y2 = float(y2);
+            r.d2 = kUnoccluded;
+            for (int m = 0; m < 18; ++m) {
+                const double depth = kOccluderDepth + 0.1 * m;
+                const double p0 = RayCrossing(RayV(r.x1, y1, r.d1), y1, depth) / kChecker + 0.37 * m;
+                const double p1 = RayCrossing(RayV(r.x2, y2, r.d1), y2, depth) / kChecker + 0.61 * m;
+                if (p0 - std::floor(p0) < 0.3 && p1 - std::floor(p1) < 0.3) {
+                    r.d2 = float(depth);
+                    break;
+                }
+            }
+            f.records.push_back(r);
+        }
+    return f;
+}
+
+// The hits check's crossings against every hit-ray pair (its partition of
+// the hits into depth slabs and cells must find them all): the rays it keeps
+// (|v| within the 99th percentile per axis) that pass within the hit's radius
+// at its depth and go on past it.
+TEST(Consistency, HitCrossingsMatchBruteForce) {
+    const Receivers rc = Ground();
+    const SampleFile f = LayeredRays(rc, 4);
+    struct Ray {
+        double y[2], v[2], d1, d2;
+    };
+    std::vector<Ray> rays;
+    for (const SampleRecord &r : f.records)
+        rays.push_back({{r.y1, r.y2},
+                        {RayV(r.x1, r.y1, r.d1), RayV(r.x2, r.y2, r.d1)},
+                        r.d1,
+                        IsOccluderHit(r.d2, r.d1) ? double(r.d2) : -1.0});
+    ASSERT_LE(rays.size(), size_t(1) << 18);  // the check keeps every ray
+    uint64_t occluded = 0;
+    for (const Ray &r : rays) occluded += r.d2 >= 0;
+    ASSERT_LE(occluded, 4096u);  // and every hit
+    double vcap[2];
+    for (int a = 0; a < 2; ++a) {
+        std::vector<double> av;
+        for (const Ray &r : rays) av.push_back(std::fabs(r.v[a]));
+        std::nth_element(av.begin(), av.begin() + long(av.size() * 99 / 100), av.end());
+        vcap[a] = av[av.size() * 99 / 100];
+    }
+    uint64_t pairs = 0, free = 0;
+    const double radius = kCrossingRadius * kSpacing;
+    for (size_t h = 0; h < rays.size(); ++h) {
+        const Ray &hit = rays[h];
+        if (hit.d2 < 0) continue;
+        const double p[2] = {RayCrossing(hit.v[0], hit.y[0], hit.d2), RayCrossing(hit.v[1], hit.y[1], hit.d2)};
+        for (size_t j = 0; j < rays.size(); ++j) {
+            const Ray &r = rays[j];
+            if (j == h || std::fabs(r.v[0]) > vcap[0] || std::fabs(r.v[1]) > vcap[1]) continue;
+            if (r.d1 < hit.d2 + 2 * kCrossingDepthSlack * radius) continue;
+            const double e0 = RayCrossing(r.v[0], r.y[0], hit.d2) - p[0];
+            const double e1 = RayCrossing(r.v[1], r.y[1], hit.d2) - p[1];
+            if (e0 * e0 + e1 * e1 > radius * radius) continue;
+            ++pairs;
+            free += !(r.d2 >= 0 && r.d2 <= hit.d2 + kCrossingDepthSlack * radius);
+        }
+    }
+    ASSERT_GE(pairs, kCrossingMinPairs);
+    const std::vector<Finding> found = CheckHitConsistency(RecordsOf(f, "s.slfs"), rc);
+    ASSERT_EQ(found.size(), 1u);
+    EXPECT_FALSE(found[0].error) << found[0].text;
+    char expect[128];
+    snprintf(expect, sizeof expect, "%.1f%% of %llu rays", 100.0 * double(free) / double(pairs),
+             (unsigned long long)pairs);
+    EXPECT_NE(found[0].text.find(expect), std::string::npos) << "expected \"" << expect << "\" in " << found[0].text;
+}
+
+// Over a million records the positions check runs in blocks, in parallel:
+// its message still names the first disagreeing record and counts them all.
+TEST(Consistency, PositionsNameTheFirstRecordWhateverTheOrderOfBlocks) {
+    const Receivers rc = Ground();
+    SampleFile f = LayeredRays(rc, 160);  // 163,840 records: three blocks
+    for (size_t k : {size_t(150000), size_t(70001), size_t(140000)})
+        f.records[k].d1 = float(Length(rc.Position(f.records[k].pixel) - rc.light.centre));
+    const std::string errors = Errors(CheckRecordPositions(RecordsOf(f, "s.slfs"), rc, "r.exr"));
+    EXPECT_NE(errors.find("s.slfs: record 70001 "), std::string::npos) << errors;
+    EXPECT_NE(errors.find("3 of 163840 records disagree"), std::string::npos) << errors;
+    f.records[100000].pixel = kSide * kSide + 3;
+    f.records[90000].pixel = kSide * kSide;
+    EXPECT_THROW(
+        {
+            try {
+                CheckPair(RecordsOf(f, "s.slfs"), rc, "r.exr");
+            } catch (const Error &e) {
+                EXPECT_NE(std::string(e.what()).find("record 90000: pixel index 1024 outside"), std::string::npos)
+                    << e.what();
+                throw;
+            }
+        },
+        Error);
 }
 
 TEST(ReachedReceiver, IsNoOccluderHit) {
