@@ -102,8 +102,9 @@ int main(int argc, char **argv) {
     app.add_option("--near-spp", nearSpp,
                    "Rays per pixel, in all, for near-field pixels (receiver depth below\n"
                    "--near-factor times the deepest occluder hit in its light frustum):\n"
-                   "reconstruct uses their own Monte Carlo estimate there. Default: 64 sqrt(spp)\n"
-                   "(at least 64), so that their error falls with --spp as the filtered pixels' does");
+                   "reconstruct uses their own Monte Carlo estimate there. Default: 64 spp^(3/4)\n"
+                   "(at least 64: 64, 181, 512 at 1, 4, 16 spp), so that their error falls with\n"
+                   "--spp as the filtered pixels' does and stays near theirs");
     app.add_option("--evidence-spp", evidenceSpp,
                    "Rays per pixel, in all, for receivers declared lit without evidence: no hit\n"
                    "of the shared rays in their light frustum, while a neighbouring pixel's ray\n"
@@ -147,7 +148,10 @@ int main(int argc, char **argv) {
     if (monteCarlo && (mc < 1 || mc > (1 << 20))) return usage("--mc must be within [1, 1048576]");
     if (nearSpp < -1 || nearSpp > 65536) return usage("--near-spp must be within [0, 65536]");
     if (evidenceSpp < 0 || evidenceSpp > 65536) return usage("--evidence-spp must be within [0, 65536]");
-    if (sparse && nearSpp < 0) nearSpp = std::max<int64_t>(64, std::llround(64 * std::sqrt(spp)));
+    // Near-field pixels are Monte Carlo: 64 spp^(3/4) rays keep their error
+    // about the filtered pixels' at 4 and 16 spp (measured on grids and
+    // complex; README "Convergence", seventh session).
+    if (sparse && nearSpp < 0) nearSpp = std::max<int64_t>(64, std::llround(64 * std::pow(spp, 0.75)));
     if (!(nearFactor >= 1 && nearFactor < 100)) return usage("--near-factor must be within [1, 100)");
     if (seed < 0 || seed > 0xffffffffLL) return usage("--seed must be within [0, 2^32)");
     if (probeSpacing < 0 || probeSpacing > 65536) return usage("--probe-spacing must be within [0, 65536]");

@@ -59,7 +59,7 @@ def parse_args(argv):
     p.add_argument("--samples", help="output with --spp: sample file, '-' for stdout")
     p.add_argument("--near-spp", type=int, default=None,
                    help="rays per pixel, in all, for near-field pixels (as bin/sample; default "
-                        "64 sqrt(spp), at least 64)")
+                        "64 spp^(3/4), at least 64)")
     p.add_argument("--near-factor", type=float, default=1.1,
                    help="near field: receiver depth below this times the deepest occluder hit in its frustum "
                         "(default 1.1)")

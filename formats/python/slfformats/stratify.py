@@ -15,9 +15,10 @@ _M32 = np.uint64(0xFFFFFFFF)
 
 
 def default_near_spp(spp):
-    """bin/sample's default --near-spp: llround(64 sqrt(spp)), at least 64, so
-    near-field pixels' error falls with --spp as the filtered pixels' does."""
-    return max(64, int(math.floor(64 * math.sqrt(spp) + 0.5)))
+    """bin/sample's default --near-spp: llround(64 spp^(3/4)), at least 64, so
+    near-field pixels' error falls with --spp and stays about the filtered
+    pixels'."""
+    return max(64, int(math.floor(64 * math.pow(spp, 0.75) + 0.5)))
 
 
 def _u64(x):
