@@ -65,6 +65,14 @@ struct FilterShape {
     double blendT = 0;         // weight of the filtered estimate, in [0, 1]
 };
 
+// The filtered estimate's weight between the near field and the filter:
+// the geometric blend t (FilterShape::blendT), lowered where the filter holds
+// fewer samples than the pixel's own rays (inverse variance: at most
+// t filterSamples / (t filterSamples + (1 - t) ownRays)), never raised (a
+// filter of many samples is biased near its wedge's limit, the reason for
+// the blend). t = 0 and t = 1 are kept.
+double BlendWeight(double t, double filterSamples, double ownRays);
+
 // Filter for a receiver at depth d1 with the given pixel footprint along the
 // light axes, for occluders in [d2min, d2max] (d2max >= d2min >= 0).
 FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,

@@ -55,6 +55,8 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
         if (!haveMc) {
             if (haveFilter) t = 1;
             else Vmc = 1;  // no ray reached this receiver's neighbourhood at all
+        } else if (!borrowed) {
+            t = BlendWeight(t, double(one.inside), double(own));
         }
     }
     r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;

@@ -268,7 +268,7 @@ TEST(Consistency, HitCrossingsMatchBruteForce) {
     EXPECT_NE(found[0].text.find(expect), std::string::npos) << "expected \"" << expect << "\" in " << found[0].text;
 }
 
-// Over a million records the positions check runs in blocks, in parallel:
+// The positions check runs in blocks of 65,536 records, in parallel:
 // its message still names the first disagreeing record and counts them all.
 TEST(Consistency, PositionsNameTheFirstRecordWhateverTheOrderOfBlocks) {
     const Receivers rc = Ground();

@@ -731,6 +731,31 @@ TEST(FilterShape, DegenerateCases) {
     }
 }
 
+// Between the near field and the filter: a filter starved of samples leans
+// on the pixel's own rays, one with many keeps the geometric blend, and the
+// ends stay put: a lit pixel whose 6-sample filter says 0.34 while its 64
+// own rays say 1 must come out at 0.98 or more.
+TEST(FilterShape, BlendWeighsAStarvedFilterDown) {
+    EXPECT_EQ(BlendWeight(0, 6, 64), 0);
+    EXPECT_EQ(BlendWeight(1, 6, 64), 1);
+    EXPECT_EQ(BlendWeight(0.5, 0, 0), 0.5);          // nothing to weigh
+    EXPECT_EQ(BlendWeight(0.3, 5000, 64), 0.3);      // never above t
+    EXPECT_EQ(BlendWeight(0.3, 10, 0), 0.3);         // no own rays: the filter's share
+    const double t = BlendWeight(0.033, 6, 64);      // measured case: 0.978 before
+    EXPECT_NEAR(t, 0.033 * 6 / (0.033 * 6 + 0.967 * 64), 1e-15);
+    const double V = t * 0.34 + (1 - t) * 1.0;       // the filter said 0.34, the rays 1
+    EXPECT_GE(V, 0.995);
+    EXPECT_LT(0.033 * 0.34 + 0.967 * 1.0, 0.98);      // the old blend failed the 0.98 bound
+    for (double tt : {0.01, 0.2, 0.5, 0.9, 0.999})
+        for (double nf : {1.0, 30.0, 1e4})
+            for (double nm : {1.0, 64.0, 512.0}) {
+                const double w = BlendWeight(tt, nf, nm);
+                EXPECT_GE(w, 0);
+                EXPECT_LE(w, tt);
+                EXPECT_LE(BlendWeight(tt, nf, nm * 2), w);  // more own rays: no more filter
+            }
+}
+
 // No occluder anywhere: exactly 1. Everything occluded: exactly 0.
 TEST(FilterFlatland, FullyLitAndFullyOccludedAreExact) {
     Flatland lit(LightShape::Disc, LightProfile::Gaussian);
