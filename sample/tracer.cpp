@@ -344,10 +344,10 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         const uint32_t S = opt.probeSpacing, half = S / 2;
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
             SetFloatModes();
-            // Counted per row and added once: an atomic per ray, shared by
-            // the threads, cost more than the ray (complex 512x512, 4 spp:
-            // 5.9 million own rays).
-            uint64_t rowExtra = 0;
+            // Counted per block of rows and added once: an atomic per ray,
+            // shared by the threads, cost more than the ray (complex
+            // 512x512, 4 spp: 5.9 million own rays).
+            uint64_t rangeExtra = 0;
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
                 std::vector<uint32_t> have(W, 0);
                 for (const SampleRecord &s : rows[y]) ++have[s.pixel - size_t(y) * W];
@@ -387,7 +387,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         SobolPoint2D(j, seed, &u, &v);
                         rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
                         blocked |= IsOccluderHit(rows[y].back().d2, rows[y].back().d1);
-                        ++rowExtra;
+                        ++rangeExtra;
                         // An occluder the shared rays missed: the near
                         // field's rays, the same sequence continued.
                         if (unproven && blocked && j + 1 == target && target < opt.nearSpp) {
@@ -400,7 +400,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                                  [](const SampleRecord &a, const SampleRecord &b) { return a.pixel < b.pixel; });
                 progress.Add(1);
             }
-            extra += rowExtra;
+            extra += rangeExtra;
         });
     }
     const double ownSeconds = since(&phase);

@@ -56,18 +56,20 @@ Receivers Ground() {
     return rc;
 }
 
-// Eight rays per pixel from uniform light points, blocked by a checkerboard
-// of squares at depth kOccluderDepth.
-SampleFile Rays(const Receivers &rc) {
+// raysPerPixel rays per pixel from uniform light points (seeded), each
+// record's d2 from blockerDepth(record, y1, y2): the depth of the hit nearest
+// the light, or kUnoccluded.
+template <class BlockerDepth>
+SampleFile TracedRays(const Receivers &rc, int raysPerPixel, uint32_t seed, BlockerDepth blockerDepth) {
     SampleFile f;
     f.header.width = rc.width;
     f.header.height = rc.height;
     f.header.light = rc.light;
     const Light &L = rc.light;
-    std::mt19937 rng(7);
+    std::mt19937 rng(seed);
     std::uniform_real_distribution<double> u(0, 1);
     for (uint32_t i = 0; i < kSide * kSide; ++i)
-        for (int k = 0; k < 8; ++k) {
+        for (int k = 0; k < raysPerPixel; ++k) {
             double y1, y2;
             WarpToLight(L, u(rng), u(rng), &y1, &y2);
             const Vec3 P = rc.Position(i);
@@ -78,13 +80,21 @@ SampleFile Rays(const Receivers &rc) {
             r.d1 = float(L.Depth(P));
             r.y1 = float(y1);
             r.y2 = float(y2);
-            const double t = kOccluderDepth / r.d1;
-            const double p0 = y1 + (r.x1 - y1) * t, p1 = y2 + (r.x2 - y2) * t;
-            const bool blocked = (int(std::floor(p0 / kChecker)) + int(std::floor(p1 / kChecker))) % 2 == 0;
-            r.d2 = blocked ? float(kOccluderDepth) : kUnoccluded;
+            r.d2 = blockerDepth(r, y1, y2);
             f.records.push_back(r);
         }
     return f;
+}
+
+// Eight rays per pixel, blocked by a checkerboard of squares at depth
+// kOccluderDepth.
+SampleFile Rays(const Receivers &rc) {
+    return TracedRays(rc, 8, 7, [](const SampleRecord &r, double y1, double y2) {
+        const double t = kOccluderDepth / r.d1;
+        const double p0 = y1 + (r.x1 - y1) * t, p1 = y2 + (r.x2 - y2) * t;
+        const bool blocked = (int(std::floor(p0 / kChecker)) + int(std::floor(p1 / kChecker))) % 2 == 0;
+        return blocked ? float(kOccluderDepth) : kUnoccluded;
+    });
 }
 
 std::string Errors(const std::vector<Finding> &found) {
@@ -180,38 +190,15 @@ TEST(Consistency, RecordsFarFromTheOriginWithinTolerance) {
 // from layer to layer) at depths 1.2 to 2.9, nearest the light first, so the
 // hits spread over depth: raysPerPixel rays per pixel.
 SampleFile LayeredRays(const Receivers &rc, int raysPerPixel) {
-    SampleFile f;
-    f.header.width = rc.width;
-    f.header.height = rc.height;
-    f.header.light = rc.light;
-    const Light &L = rc.light;
-    std::mt19937 rng(11);
-    std::uniform_real_distribution<double> u(0, 1);
-    for (uint32_t i = 0; i < kSide * kSide; ++i)
-        for (int k = 0; k < raysPerPixel; ++k) {
-            double y1, y2;
-            WarpToLight(L, u(rng), u(rng), &y1, &y2);
-            const Vec3 P = rc.Position(i);
-            SampleRecord r;
-            r.pixel = i;
-            r.x1 = float(L.Lateral(P, 0));
-            r.x2 = float(L.Lateral(P, 1));
-            r.d1 = float(L.Depth(P));
-            r.y1 = float(y1);
-            r.y2 = float(y2);
-            r.d2 = kUnoccluded;
-            for (int m = 0; m < 18; ++m) {
-                const double depth = kOccluderDepth + 0.1 * m;
-                const double p0 = RayCrossing(RayV(r.x1, y1, r.d1), y1, depth) / kChecker + 0.37 * m;
-                const double p1 = RayCrossing(RayV(r.x2, y2, r.d1), y2, depth) / kChecker + 0.61 * m;
-                if (p0 - std::floor(p0) < 0.3 && p1 - std::floor(p1) < 0.3) {
-                    r.d2 = float(depth);
-                    break;
-                }
-            }
-            f.records.push_back(r);
+    return TracedRays(rc, raysPerPixel, 11, [](const SampleRecord &r, double y1, double y2) {
+        for (int m = 0; m < 18; ++m) {
+            const double depth = kOccluderDepth + 0.1 * m;
+            const double p0 = RayCrossing(RayV(r.x1, y1, r.d1), y1, depth) / kChecker + 0.37 * m;
+            const double p1 = RayCrossing(RayV(r.x2, y2, r.d1), y2, depth) / kChecker + 0.61 * m;
+            if (p0 - std::floor(p0) < 0.3 && p1 - std::floor(p1) < 0.3) return float(depth);
         }
-    return f;
+        return kUnoccluded;
+    });
 }
 
 // The hits check's crossings against every hit-ray pair (its partition of
