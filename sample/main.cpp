@@ -100,17 +100,17 @@ int main(int argc, char **argv) {
     app.add_option("--spp", spp, "Sparse shadow rays per pixel; fractions allowed (0.25 = one pixel in four)");
     app.add_option("--samples", samplesPath, "Output with --spp: sample file, '-' for stdout");
     app.add_option("--near-spp", nearSpp,
-                   "Rays per pixel, in all, for near-field pixels (receiver depth below\n"
-                   "--near-factor times the deepest occluder hit in its light frustum):\n"
+                   "Rays of its own (after its shared rays) per near-field pixel (receiver depth\n"
+                   "below --near-factor times the deepest occluder hit in its light frustum):\n"
                    "reconstruct uses their own Monte Carlo estimate there. Default: 64 spp^(3/4)\n"
                    "(at least 64: 64, 181, 512 at 1, 4, 16 spp), so that their error falls with\n"
                    "--spp as the filtered pixels' does and stays near theirs");
     app.add_option("--evidence-spp", evidenceSpp,
-                   "Rays per pixel, in all, for receivers declared lit without evidence: no hit\n"
-                   "of the shared rays in their light frustum, while a neighbouring pixel's ray\n"
-                   "was blocked (a small occluder the shared rays may have missed). If one of\n"
-                   "them is blocked, the pixel gets --near-spp rays and reconstruct uses their\n"
-                   "Monte Carlo estimate. 0: none")
+                   "Rays of its own per receiver declared lit without evidence: no hit of the\n"
+                   "shared rays in its light frustum, while a neighbouring pixel's ray was\n"
+                   "blocked (a small occluder the shared rays may have missed). If one of them\n"
+                   "is blocked, the pixel gets --near-spp rays of its own (the same sequence\n"
+                   "continued) and reconstruct uses their Monte Carlo estimate. 0: none")
         ->capture_default_str();
     app.add_option("--near-factor", nearFactor,
                    "Near-field limit as a multiple of the deepest occluder depth d2max in\n"
@@ -121,16 +121,16 @@ int main(int argc, char **argv) {
                    "rays of its own; reconstruct flags the filter where probes disagree with it\n"
                    "(diag.suspect). 0: no probes")
         ->capture_default_str();
-    app.add_option("--probe-spp", probeSpp, "Rays per probe pixel, in all")->capture_default_str();
+    app.add_option("--probe-spp", probeSpp, "Rays of its own per probe pixel")->capture_default_str();
     app.add_option("--refine", refinePath,
                    "A reconstruct output: its suspect pixels (diag.suspect = 1) get --near-spp rays\n"
                    "of their own, which reconstruct then uses instead of the filter. Same scene,\n"
                    "--spp, --seed and probes as the run that reconstruct read");
     app.add_option("--rays-from", raysFromPath,
                    "A reconstruct --filter axis-aligned output: each pixel gets diag.raysWanted rays\n"
-                   "in all (the adaptive count of Mehta et al. 2012 from that run's bounds), the\n"
-                   "pixel's own sequence continued. Same scene and --seed as the run that\n"
-                   "reconstruct read, so its rays are the first of these");
+                   "in all, its shared rays included (the adaptive count of Mehta et al. 2012 from\n"
+                   "that run's bounds), the rest from its own sequence. Same scene and --seed as\n"
+                   "the run that reconstruct read, so its rays are the first of these");
     app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
     app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");
     app.add_option("--seed", seed, "Seed of the light-position sequence")->capture_default_str();

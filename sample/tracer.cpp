@@ -257,7 +257,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     // nearFactor times the deepest occluder hit in their own light frustum
     // (the bounds reconstruct will compute from these same rays) are
     // reconstructed by their own Monte Carlo samples, so they get nearSpp
-    // rays of their own in all.
+    // rays of their own, after their shared rays.
     auto since = [](std::chrono::steady_clock::time_point *t) {
         const auto now = std::chrono::steady_clock::now();
         const double s = std::chrono::duration<double>(now - *t).count();
@@ -279,9 +279,6 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     // alone). Foliage at 1024x1024, 1 spp: sample 12.8 -> 7.3 s.
     std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
     if (nearField) {
-        std::vector<uint32_t> have(size_t(W) * H, 0);
-        for (const auto &row : rows)
-            for (const SampleRecord &s : row) ++have[s.pixel];
         constexpr uint32_t kTile = 8;
         const uint32_t tilesY = (H + kTile - 1) / kTile;
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &range) {
@@ -296,7 +293,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         for (uint32_t x = x0; x < std::min(W, x0 + kTile); ++x) {
                             const size_t i = size_t(y) * W + x;
                             const ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                            if (!r.valid || have[i] >= opt.nearSpp) continue;
+                            if (!r.valid) continue;
                             group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
                                              {PixelFrustumMargin(rc.footprint[0][i]),
                                               PixelFrustumMargin(rc.footprint[1][i])}});
@@ -349,14 +346,16 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             // 512x512, 4 spp: 5.9 million own rays).
             uint64_t rangeExtra = 0;
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
-                std::vector<uint32_t> have(W, 0);
-                for (const SampleRecord &s : rows[y]) ++have[s.pixel - size_t(y) * W];
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
                     ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     if (!r.valid) continue;
                     // A pixel's own rays, whatever asked for them, are the
-                    // first `target` points of its own sequence.
+                    // first `target` points of its own sequence, after its
+                    // shared rays: from point 0, so they are a net of their
+                    // own (the shared ray, a point of another sequence, is
+                    // left out of the pixel's own estimate, OwnEstimate in
+                    // reconstruct/nearfield.cpp).
                     uint32_t target = 0;
                     if (S > 0 && x % S == half && y % S == half) {
                         target = opt.probeSpp;
@@ -366,9 +365,16 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         target = std::max(target, opt.nearSpp);
                         ++refinedPixels;
                     }
-                    if (!opt.raysWanted.empty() && opt.raysWanted[i] > std::max(target, have[x])) {
-                        target = opt.raysWanted[i];
-                        ++adaptivePixels;
+                    if (!opt.raysWanted.empty()) {
+                        // Counted in all, shared rays included (the
+                        // axis-aligned filter's estimate uses all of them).
+                        uint64_t first;
+                        uint32_t shared;
+                        SparseShare(MortonIndex(x, y), opt.spp, &first, &shared);
+                        if (opt.raysWanted[i] > shared + target) {
+                            target = opt.raysWanted[i] - shared;
+                            ++adaptivePixels;
+                        }
                     }
                     if (inNearField[i]) {
                         target = std::max(target, opt.nearSpp);
@@ -379,10 +385,10 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         target = std::max(target, opt.evidenceSpp);
                         ++evidencePixels;
                     }
-                    if (have[x] >= target) continue;
+                    if (target == 0) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
                     bool blocked = false;
-                    for (uint32_t j = have[x]; j < target; ++j) {
+                    for (uint32_t j = 0; j < target; ++j) {
                         double u, v;
                         SobolPoint2D(j, seed, &u, &v);
                         rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));

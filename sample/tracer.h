@@ -79,7 +79,9 @@ struct SparseOptions {
     // filter. Empty: none.
     std::vector<uint8_t> refine;
     // Adaptive rays (reconstruct --filter axis-aligned's diag.raysWanted):
-    // each pixel's rays in all, at least. Empty: none.
+    // each pixel's rays in all (shared ones included), at least. Empty:
+    // none. Every other count here is of a pixel's own rays, traced after
+    // its shared ones.
     std::vector<uint32_t> raysWanted;
 };
 

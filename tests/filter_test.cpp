@@ -863,38 +863,45 @@ TEST(FilterFlatland, LitReceiverBesideShadowsThroughTheFilter) {
 // Lit without evidence (sample --evidence-spp, SAMPLES.md 2.5 item 6): a
 // pixel whose frustum holds no indexed hit but whose own rays met an
 // occluder the shared rays missed takes their Monte Carlo estimate, not 1;
-// its neighbours, without such rays, stay exactly lit.
+// its neighbours, without such rays, stay exactly lit. With 8 or more times
+// as many own-only rays as shared ones (bin/sample's own sequence from
+// point 0), the estimate is theirs alone; with fewer, all of the pixel's.
 TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
-    Flatland f(LightShape::Disc, LightProfile::Gaussian);  // no occluder: every shared ray unblocked
-    SampleFile sf = f.Sparse(1, 7);
-    const uint32_t p = f.width * (f.height / 2) + 100;
-    SampleRecord own{};
-    for (const SampleRecord &r : sf.records)
-        if (r.pixel == p) own = r;
-    ASSERT_EQ(own.pixel, p);
-    double weighted = f.light.Profile(own.y1, own.y2), total = weighted;
-    for (uint32_t k = 0; k < 15; ++k) {  // 15 more: 16 in all, every fourth blocked near the receiver
-        double u, v, y1, y2;
-        SobolPoint2D(k, 99, &u, &v);
-        WarpToLight(f.light, u, v, &y1, &y2);
-        SampleRecord r = own;
-        r.y1 = float(y1);
-        r.y2 = float(y2);
-        r.d2 = k % 4 == 0 ? float(0.95 * f.d1) : kUnoccluded;
-        sf.records.push_back(r);
-        const double w = f.light.Profile(r.y1, r.y2);
-        total += w;
-        if (r.d2 < 0) weighted += w;
+    for (const uint32_t ownRays : {16u, 4u}) {
+        SCOPED_TRACE(ownRays);
+        Flatland f(LightShape::Disc, LightProfile::Gaussian);  // no occluder: every shared ray unblocked
+        SampleFile sf = f.Sparse(1, 7);
+        const uint32_t p = f.width * (f.height / 2) + 100;
+        SampleRecord shared{};
+        for (const SampleRecord &r : sf.records)
+            if (r.pixel == p) shared = r;
+        ASSERT_EQ(shared.pixel, p);
+        const bool ownOnly = ownRays >= 8;
+        double weighted = ownOnly ? 0 : f.light.Profile(shared.y1, shared.y2), total = weighted;
+        for (uint32_t k = 0; k < ownRays; ++k) {  // every other one blocked near the receiver
+            double u, v, y1, y2;
+            SobolPoint2D(k, 99, &u, &v);
+            WarpToLight(f.light, u, v, &y1, &y2);
+            SampleRecord r = shared;
+            r.y1 = float(y1);
+            r.y2 = float(y2);
+            r.d2 = k % 2 == 0 ? float(0.95 * f.d1) : kUnoccluded;
+            sf.records.push_back(r);
+            const double w = f.light.Profile(r.y1, r.y2);
+            total += w;
+            if (r.d2 < 0) weighted += w;
+        }
+        sf.header.count = sf.records.size();
+        auto db = MakeDatabase(sf);
+        ASSERT_EQ(db->Header().indexedCount, uint64_t(f.width) * f.height);  // the extra rays are own-only
+        ReconstructOutput out = Reconstruct(*db, f.MakeReceivers(), ReconstructParams(), DetectParams(), nullptr);
+        EXPECT_NEAR(out.V[p], weighted / total, 1e-6);
+        EXPECT_LT(out.V[p], 0.9f);
+        EXPECT_EQ(out.blend[p], 0.0f) << "its own Monte Carlo estimate";
+        EXPECT_EQ(out.own[p], float(ownOnly ? ownRays : ownRays + 1)) << "the rays it counted";
+        EXPECT_EQ(out.V[p - 1], 1.0f);
+        EXPECT_EQ(out.V[p + 1], 1.0f);
     }
-    sf.header.count = sf.records.size();
-    auto db = MakeDatabase(sf);
-    ASSERT_EQ(db->Header().indexedCount, uint64_t(f.width) * f.height);  // the extra rays are own-only
-    ReconstructOutput out = Reconstruct(*db, f.MakeReceivers(), ReconstructParams(), DetectParams(), nullptr);
-    EXPECT_NEAR(out.V[p], weighted / total, 1e-6);
-    EXPECT_LT(out.V[p], 0.9f);
-    EXPECT_EQ(out.blend[p], 0.0f) << "its own Monte Carlo estimate";
-    EXPECT_EQ(out.V[p - 1], 1.0f);
-    EXPECT_EQ(out.V[p + 1], 1.0f);
 }
 
 // More rays, lower error, with default options only (issue 9): random

@@ -58,7 +58,7 @@ def parse_args(argv):
     p.add_argument("--spp", type=float, help="sparse shadow rays per pixel; fractions allowed (0.25 = one pixel in four)")
     p.add_argument("--samples", help="output with --spp: sample file, '-' for stdout")
     p.add_argument("--near-spp", type=int, default=None,
-                   help="rays per pixel, in all, for near-field pixels (as bin/sample; default "
+                   help="rays of its own (after its shared rays) per near-field pixel (as bin/sample; default "
                         "64 spp^(3/4), at least 64)")
     p.add_argument("--near-factor", type=float, default=1.1,
                    help="near field: receiver depth below this times the deepest occluder hit in its frustum "
@@ -355,9 +355,8 @@ def trace_sparse(queries, rc, rr, spp, near_spp, near_factor, seed):
     slots = np.searchsorted(rr.pixels, owner)
     y1, y2 = slf.warp_to_light(light, u, v)
     shared = trace_shadow_rays(queries, light, rr, slots, y1, y2)
-    have = np.bincount(slots, minlength=len(rr.pixels))
     near = np.zeros(len(rr.pixels), dtype=bool)
-    cand = np.nonzero(have < near_spp)[0] if near_spp > 0 else np.zeros(0, dtype=np.int64)
+    cand = np.arange(len(rr.pixels)) if near_spp > 0 else np.zeros(0, dtype=np.int64)
     if len(cand):
         lat = np.stack([rr.x1[cand], rr.x2[cand]], 1)
         near[cand] = depthbounds.near_field_pixels(light, shared, rr.d1[cand], lat, rr.normal[cand],
@@ -365,9 +364,9 @@ def trace_sparse(queries, rc, rr, spp, near_spp, near_factor, seed):
     parts = [shared]
     nslots = np.nonzero(near)[0]
     if len(nslots):
-        extra = (near_spp - have[nslots]).astype(np.int64)
-        slots2 = np.repeat(nslots, extra)
-        j = np.arange(len(slots2)) - np.repeat(np.cumsum(extra) - extra, extra) + np.repeat(have[nslots], extra)
+        # near_spp points of the pixel's own sequence from 0, after its share.
+        slots2 = np.repeat(nslots, near_spp)
+        j = np.tile(np.arange(near_spp), len(nslots))
         u2, v2 = stratify.sobol_point_2d(j.astype(np.uint64), stratify.near_field_seed(rr.pixels[slots2], seed))
         a1, a2 = slf.warp_to_light(light, u2, v2)
         parts.append(trace_shadow_rays(queries, light, rr, slots2, a1, a2))

@@ -63,14 +63,14 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     start = np.searchsorted(r["pixel"], owner)
     shared_mask[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
     near_spp = stratify.default_near_spp(spp)
-    cand = pixels[have[pixels] < near_spp]
+    cand = pixels
     P = rc.P.reshape(-1, 3)[cand].astype(np.float64)
     near = depthbounds.near_field_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
                                          rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand, 1.1)
     assert near.sum() > 0, "the scene should have near-field receivers"
     # Lit without evidence (SAMPLES.md 2.5 item 6): an empty frustum beside
     # a pixel whose shared rays were blocked gets 16 rays of its own, and
-    # near_spp if one of them is blocked.
+    # near_spp of its own if one of them is blocked (after its shared rays).
     empty = depthbounds.empty_frustum_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
                                              rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand)
     blocked = np.zeros(f.width * f.height, dtype=bool)
@@ -88,16 +88,16 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     own = ~shared_mask & slf.samples.occluder_hit_mask(r["d2"], r["d1"])
     own_blocked[r["pixel"][own]] = True
     ev = cand[evidence]
-    expect = np.where(own_blocked[ev], near_spp, np.maximum(have[ev], 16))
+    expect = have[ev] + np.where(own_blocked[ev], near_spp, 16)
     assert (total[ev] != expect).sum() <= max(2, ev.size // 100)
     # bin/sample computes the bounds from double positions, we from the file's
     # floats: allow a borderline pixel or two.
-    cpp_near = (total[cand] == near_spp) & ~evidence
+    cpp_near = (total[cand] == have[cand] + near_spp) & ~evidence
     assert (near != cpp_near).sum() <= max(2, cand.size // 1000)
-    # The extra rays of a near-field pixel follow its own sequence.
+    # The extra rays of a near-field pixel are its own sequence from point 0.
     for p in cand[near & cpp_near][:50]:
         rows = r[r["pixel"] == p][have[p]:]
-        j = np.arange(have[p], near_spp, dtype=np.uint64)
+        j = np.arange(0, near_spp, dtype=np.uint64)
         u, v = stratify.sobol_point_2d(j, stratify.near_field_seed(p, 5))
         y1, y2 = slf.warp_to_light(rc.light, u, v)
         assert np.array_equal(rows["y1"], y1.astype(np.float32)) and np.array_equal(rows["y2"], y2.astype(np.float32))
