@@ -96,6 +96,16 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
     return slabs;
 }
 
+bool FilterContradictsOwnRays(double Vf, double filterSamples, double Vown, double ownRays) {
+    if (!(filterSamples > 0 && ownRays > 0)) return false;
+    const double n = filterSamples + ownRays;
+    const double p = (Vf * filterSamples + Vown * ownRays) / n;
+    const double variance = p * (1 - p) * (1 / filterSamples + 1 / ownRays);
+    const double d = std::fabs(Vf - Vown);
+    // p (1 - p) = 0 only where both are 0 or both 1: they agree.
+    return variance > 0 ? d > kContradictionZ * std::sqrt(variance) : false;
+}
+
 double BlendWeight(double t, double filterSamples, double ownRays) {
     // Measured (512x512, defaults): a lit pixel blended at t = 0.033 from a
     // 6-sample filter gave 0.978; with this, near-field and blended pixels'

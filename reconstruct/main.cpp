@@ -311,12 +311,13 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
         return;
     }
     fprintf(stderr,
-            "reconstruct: %llu receivers (%llu filtered, %llu near-field blend, %llu fallbacks, %llu unlit); "
+            "reconstruct: %llu receivers (%llu filtered, %llu near-field blend (%llu on their own rays alone, "
+            "which contradicted their filter), %llu fallbacks, %llu unlit); "
             "%.1f samples in filter and %.1f candidates evaluated per filtered pixel (%.1f%% inside), "
             "%.1f ns per candidate, %.1f records read per filtered pixel; load %.3f s, filter %.3f s, "
             "write %.3f s\n",
             (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
-            (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
+            (unsigned long long)st.contradicted, (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
             double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
             double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
             100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),

@@ -60,6 +60,7 @@ struct PixelResult {
     double V = 0;
     PixelKind kind = PixelKind::Lit;
     bool fallback = false;  // the near-field estimate borrowed neighbours' rays or had none
+    bool contradicted = false;  // its own rays contradicted its filter (FilterContradictsOwnRays)
     float samples = 0, visited = 0, primalScale = 0, d2min = -1, d2max = -1, blend = 0, own = 0;
     float widened = 1;  // factor the bandlimit was divided by (GatherParams::minSamples)
     float layers = 0;   // depth layers filtered (PixelPlan::layerCount, 1: one filter)

@@ -57,6 +57,10 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
             else Vmc = 1;  // no ray reached this receiver's neighbourhood at all
         } else if (!borrowed) {
             t = BlendWeight(t, double(one.inside), double(own));
+            if (t > 0 && FilterContradictsOwnRays(Vf, double(one.inside), Vmc, double(own))) {
+                t = 0;
+                r.contradicted = true;
+            }
         }
     }
     r.kind = t >= 1 ? PixelKind::Filtered : PixelKind::NearField;
@@ -130,14 +134,14 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     PixelContext context(db, rc, params);
     BuildGather(&context);
     const PixelContext &ctx = context;
-    std::atomic<uint64_t> counts[5] = {};  // pixels, filtered, near field, fallbacks, unlit
+    std::atomic<uint64_t> counts[6] = {};  // pixels, filtered, near field, fallbacks, unlit, contradicted
     std::atomic<uint64_t> visitedAll{0}, insideAll{0};
     const uint32_t T = std::max<uint32_t>(1, params.gather.tileSize);
     const uint32_t tilesX = (W + T - 1) / T, tilesY = (H + T - 1) / T;
     std::atomic<uint64_t> readAll{0}, tableFiltersAll{0};
     Progress progress("reconstruct", tilesY);
     tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &tileRows) {
-        uint64_t local[5] = {0};
+        uint64_t local[6] = {0};
         GatherStats gs;
         std::vector<PixelPlan> plans;
         std::vector<uint32_t> px, py;
@@ -172,6 +176,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                     local[2] += r.kind == PixelKind::NearField;
                     local[3] += r.fallback;
                     local[4] += r.kind == PixelKind::Unlit;
+                    local[5] += r.contradicted;
                     out.A[i] = 1;
                     out.V[i] = float(r.V);
                     out.samples[i] = r.samples;
@@ -189,7 +194,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
             }
             progress.Add(1);
         }
-        for (int k = 0; k < 5; ++k) counts[k] += local[k];
+        for (int k = 0; k < 6; ++k) counts[k] += local[k];
         visitedAll += gs.visited;
         insideAll += gs.inside;
         readAll += tile.read;
@@ -205,6 +210,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         stats->nearField = counts[2];
         stats->fallbacks = counts[3];
         stats->unlit = counts[4];
+        stats->contradicted = counts[5];
         stats->visited = visitedAll;
         stats->inside = insideAll;
         stats->read = readAll;

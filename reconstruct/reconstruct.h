@@ -18,6 +18,7 @@ namespace slf {
 
 struct ReconstructStats {
     uint64_t pixels = 0, filtered = 0, nearField = 0, fallbacks = 0, unlit = 0;
+    uint64_t contradicted = 0;  // near-field pixels whose own rays contradicted their filter
     DetectStats detect;  // failure detection
     // visited: candidates the filters evaluated; inside: those with weight;
     // read: records the tiles copied out of the database.

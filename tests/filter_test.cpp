@@ -756,6 +756,31 @@ TEST(FilterShape, BlendWeighsAStarvedFilterDown) {
             }
 }
 
+// The own rays' veto of a biased filter: the measured case flags, agreement
+// within the noise does not, and an unbiased filter is flagged about as
+// rarely as a 4-sigma deviation (binomial own rays, the worst case: bin/
+// sample's are stratified, with less variance).
+TEST(FilterShape, OwnRaysVetoOnlyAFilterBiasedBeyondItsNoise) {
+    EXPECT_TRUE(FilterContradictsOwnRays(0.845, 1201, 1.0, 181));  // complex 4 spp, the lit pixel
+    EXPECT_TRUE(FilterContradictsOwnRays(0.87, 4844, 1.0, 512));   // the same pixel at 16 spp
+    EXPECT_FALSE(FilterContradictsOwnRays(0.5, 1000, 0.52, 100));
+    EXPECT_FALSE(FilterContradictsOwnRays(0.99, 1000, 1.0, 64));   // one ray in 100 blocked: not seen in 64
+    EXPECT_FALSE(FilterContradictsOwnRays(1.0, 500, 1.0, 64));     // both lit
+    EXPECT_FALSE(FilterContradictsOwnRays(0.0, 500, 0.0, 64));     // both dark
+    EXPECT_FALSE(FilterContradictsOwnRays(0.3, 0, 1.0, 64));       // nothing to test
+    std::mt19937 rng(11);
+    uint64_t flagged = 0, trials = 0;
+    for (double V : {0.05, 0.3, 0.5, 0.8, 0.97})
+        for (int n : {16, 64, 512}) {
+            std::binomial_distribution<int> own(n, V), filter(2000, V);
+            for (int k = 0; k < 4000; ++k, ++trials)
+                flagged += FilterContradictsOwnRays(filter(rng) / 2000.0, 2000, own(rng) / double(n), n);
+        }
+    EXPECT_LT(double(flagged) / double(trials), 1e-3) << flagged << " of " << trials;
+    // A bias of 0.1 at V = 0.5 is seen with 512 own rays (sd 0.022).
+    EXPECT_TRUE(FilterContradictsOwnRays(0.6, 2000, 0.5, 512));
+}
+
 // No occluder anywhere: exactly 1. Everything occluded: exactly 0.
 TEST(FilterFlatland, FullyLitAndFullyOccludedAreExact) {
     Flatland lit(LightShape::Disc, LightProfile::Gaussian);
