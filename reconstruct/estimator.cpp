@@ -195,7 +195,8 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(c
     // Nested partitions of the light: 24 x 24 (the fine cells), 12 x 12,
     // 6 x 6, 3 x 3, the whole light. A fine cell takes each layer's
     // transmittance from the finest cell around it, no finer than
-    // params.lightStrata, holding at least params.cellSamples samples
+    // params.lightStrata, holding at least params.cellSamples samples (for
+    // a layer of a product, params.layerCellSamples)
     // (counted as weight over the layer's mean weight).
     static_assert(kFine == 24, "the nested partitions halve 24 three times");
     if (count <= 0 || count > 8) return false;
@@ -220,7 +221,7 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(c
         double w1 = 0, v1 = 0;
         for (int i = 0; i < 9; ++i) w1 += w3[i], v1 += v3[i];
         if (!(w1 > 0)) return false;
-        const double enough = params.cellSamples * w1 / double(c.inside);
+        const double enough = (count > 1 ? params.layerCellSamples : params.cellSamples) * w1 / double(c.inside);
         // The finest level used: no finer than params.lightStrata and, for a
         // filter on its own, with three times cellSamples samples per cell
         // on average (finer, each cell's ratio is mostly its few samples:

@@ -30,6 +30,15 @@ struct EstimatorParams {
     // (Monte Carlo at 1024 rays: 0.0021).
     int lightStrata = 24;
     double cellSamples = 1;
+    // The same for each layer of a product (CombineLayers of two or more):
+    // finer cells are better there, down to about a quarter of a sample (the
+    // product of coarse cells' means errs where the layers' patterns meet in
+    // a cell). Grids at 512x512, 1 spp, pixels of two / three layers: 4 gave
+    // RMSE 0.0195 / 0.0271, 2 0.0155 / 0.0216, 1 0.0135 / 0.0189, 0.5 0.0129
+    // / 0.0180, 0.25 0.0128 / 0.0179, 0.01 the same. A filter on its own
+    // keeps cellSamples: finer is noisier there at 1 spp (trees 0.01345 ->
+    // 0.01363 at 0.5).
+    double layerCellSamples = 0.25;
 };
 
 struct GatherStats {

@@ -134,9 +134,14 @@ void AddOptions(CLI::App &app, Options *o) {
     app.add_option("--cell-samples", params.estimator.cellSamples,
                    "Fewest samples a light cell of the post-stratification holds for its own\n"
                    "visibility (else the nested cell around it: finer, less bias; coarser, less\n"
-                   "noise)")
+                   "noise) for a filter on its own")
         ->capture_default_str()
         ->check(CLI::Range(0.5, 1e6));
+    app.add_option("--layer-cell-samples", params.estimator.layerCellSamples,
+                   "The same for each depth layer of a product (finer cells are better there: the\n"
+                   "product of coarse cells' means errs where the layers' patterns meet in a cell)")
+        ->capture_default_str()
+        ->check(CLI::Range(0.01, 1e6));
     std::string &estimator = o->estimator;
     app.add_option("--estimator", estimator,
                    "How filters at their width cap on a thin layer are evaluated: table (a\n"
@@ -261,13 +266,13 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
                             used.axisAligned.maxRays);
     return StringPrintf(
         "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
-        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g slabs %s%s cell samples %g, "
+        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g slabs %s%s cell samples %g layer cell samples %g, "
         "detect radius %u threshold %g min rays %u z %g",
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
         flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
         used.layers.maxLayers, used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
-        used.estimator.cellSamples, o.detect.radius, o.detect.threshold,
+        used.estimator.cellSamples, used.estimator.layerCellSamples, o.detect.radius, o.detect.threshold,
         o.detect.minRays, o.detect.zScore);
 }
 

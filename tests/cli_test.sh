@@ -526,7 +526,7 @@ default_method=$(method "$O/default.exr")
 why=""
 [[ $default_method == *"bandlimit "*"(auto)"* ]] || why+="defaults: no automatic bandlimit in '$default_method'; "
 for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--light-strata 6" \
-    "--cell-samples 2" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
+    "--cell-samples 2" "--layer-cell-samples 1" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
     "--layer-gap 0.5" "--estimator gather" "--detect-radius 4" "--detect-threshold 0.2" \
     "--filter axis-aligned"; do
     # shellcheck disable=SC2086

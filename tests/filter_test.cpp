@@ -606,6 +606,33 @@ TEST(FilterFlatland, DISABLED_BandlimitScan) {
                 }
 }
 
+// A layer of a product takes a fine light cell's own sums down to
+// layerCellSamples (a quarter of a sample by default), where a filter on
+// its own would take the nested cell around it: one fine cell with 0.3 of
+// a sample, blocked, beside cells all clear.
+TEST(FilterFlatland, LayerProductsKeepSparseFineCells) {
+    Flatland f(LightShape::Rectangle, LightProfile::Uniform);
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    const GatherContext ctx(*db);
+    constexpr int kCells = kFineStrata * kFineStrata, kSparse = 5 * kFineStrata + 7;
+    FilterCells clear{}, sparse{};
+    for (int c = 0; c < kCells; ++c) clear.w[c] = clear.wv[c] = sparse.w[c] = sparse.wv[c] = 1;
+    sparse.w[kSparse] = 0.3;
+    sparse.wv[kSparse] = 0;
+    clear.inside = kCells;
+    sparse.inside = kCells;
+    const FilterCells layers[2] = {sparse, clear};
+    double light = 0, all = 0;
+    for (int c = 0; c < kCells; ++c) all += ctx.strata.fine[c], light += c == kSparse ? 0 : ctx.strata.fine[c];
+    EstimatorParams params;
+    double V = -1;
+    ASSERT_TRUE(CombineLayers(ctx, layers, 2, params, &V));
+    EXPECT_NEAR(V, light / all, 1e-12) << "the sparse cell's own transmittance, 0";
+    params.layerCellSamples = 1;  // the nested 12x12 cell instead: 3 / 3.3 clear
+    ASSERT_TRUE(CombineLayers(ctx, layers, 2, params, &V));
+    EXPECT_NEAR(V, (light + ctx.strata.fine[kSparse] * 3 / 3.3) / all, 1e-12);
+}
+
 // A wrong sign or scale of the shear shows at once: flipping the shear's
 // sign (sampling the mirror image of the light field) must do far worse.
 TEST(FilterFlatland, ShearSignMatters) {
