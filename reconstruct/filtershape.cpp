@@ -49,7 +49,7 @@ double AutoMaxRadius(double raysPerPixel) {
 }
 
 std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
-                                         int maxLayers, double minGap, double slabSlopes) {
+                                         int maxLayers, double minGap, double slabSlopes, double minGapSlopes) {
     std::vector<DepthLayer> layers;
     if (intervals.empty()) return layers;
     auto s = [d1](double d2) { return d2 / (d1 - d2); };
@@ -59,7 +59,7 @@ std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBound
     std::vector<std::pair<double, size_t>> gaps;  // (width, index of the interval after it)
     for (size_t i = 1; i < intervals.size(); ++i) {
         const double g = s(intervals[i].lo) - s(intervals[i - 1].hi);
-        if (g >= minGap * range && g > 0) gaps.push_back({g, i});
+        if (g >= minGap * range && g >= minGapSlopes && g > 0) gaps.push_back({g, i});
     }
     std::sort(gaps.begin(), gaps.end(), [](auto &a, auto &b) { return a.first > b.first; });
     if (int(gaps.size()) > maxLayers - 1) gaps.resize(size_t(std::max(maxLayers - 1, 0)));

@@ -93,6 +93,14 @@ bool FilterContradictsOwnRays(double Vf, double filterSamples, double Vown, doub
 FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
                                const ShapeParams &params);
 
+// Depth layers split at a gap only where one filter over the gap would
+// misproject a sample at its edge by this much of the light bandlimit's half
+// wavelength (pixelplan.cpp). Measured: the layers that help (grids at
+// 1024x1024, two grids under one capped filter) are at 0.64-0.96 of it; a
+// bar's two faces, 1e-4 apart in depth (tests/scenes/parallel.toml), at 5e-4,
+// where splitting them made 16 spp 0.0025 -> 0.0073.
+constexpr double kLayerGapMisprojection = 0.1;
+
 // LayerParams::slabs: off, on, or chosen from the rays per pixel.
 constexpr int kAutoSlabs = -1;
 // Slabs cost a filter each (512x512, 1 spp: trees reconstruct 1.1 -> 2.4 s
@@ -127,12 +135,16 @@ struct DepthLayer {
 // DepthBoundsMap::QueryIntervals) into at most maxLayers layers, at the
 // widest gaps in inverse slope s = d2 / (d1 - d2) (what the filter's width
 // follows) that are at least minGap times the whole range of s. One layer,
-// the whole range, where no gap is that wide. Then, while there are fewer
+// the whole range, where no gap is that wide; a gap must also be at least
+// minGapSlopes wide in s (pixelplan.cpp: where a gap smaller than that
+// misprojects little over the filter's width, one filter is as good, and
+// a thin occluder's faces are not layers). Then, while there are fewer
 // than maxLayers, the layer whose slabs are widest in s is cut into one
 // more slab of equal s width, as long as that width exceeds slabSlopes
 // (0: no slabs).
 std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,
-                                         int maxLayers, double minGap, double slabSlopes = 0);
+                                         int maxLayers, double minGap, double slabSlopes = 0,
+                                         double minGapSlopes = 0);
 
 // One receiver's filter: what a gather needs to know about it.
 struct FilterQuery {

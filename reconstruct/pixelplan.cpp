@@ -87,10 +87,14 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     plan.footprint[0] = fp[0];
     plan.footprint[1] = fp[1];
     q.shape = shape;
-    // 3. Depth layers, where the wedge narrows the filter below its cap.
-    auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= params.shape.maxRadiusPixels * fp[k]; };
-    const bool wedgeLimited = shape.useFilter && !(atCap(0) && atCap(1));
-    if (ctx.boundsMap && params.layers.maxLayers > 1 && wedgeLimited) {
+    // 3. Depth layers, wherever the occluders' depths have gaps: also where
+    // the one filter would reach its cap anyway, since each layer's
+    // reprojection is then (nearly) exact. Grids at 1024x1024, 1 spp, when
+    // only filters below their cap were split: 130,000 filtered pixels of
+    // one layer over a wedge 2-30% deep (at 512x512 the same receivers'
+    // filters are below the cap and were split), RMSE 0.0224 there, 0.0067
+    // split; all filtered pixels 0.01129 -> 0.00662, the same time.
+    if (ctx.boundsMap && params.layers.maxLayers > 1 && shape.useFilter) {
         thread_local std::vector<DepthBoundsMap::Interval> intervals;
         if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
         else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
@@ -104,8 +108,22 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
             for (int k = 0; k < 2; ++k)
                 slabSlopes = std::max(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 *
                                                                    params.shape.maxRadiusPixels * fp[k]));
-        const std::vector<DepthLayer> layers = SplitDepthLayers(
-            d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap, slabSlopes);
+        // Where the one filter is at its cap on both axes, a gap counts only
+        // if that filter would misproject a sample at its edge across it by
+        // kLayerGapMisprojection of the light bandlimit's half wavelength
+        // D / (2 Omega) on some axis: it keeps a thin occluder's faces, 1e-4
+        // apart, one layer. (Below the cap the split is as measured before.)
+        auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= params.shape.maxRadiusPixels * fp[k]; };
+        double minGapSlopes = 0;
+        if (atCap(0) && atCap(1)) {
+            minGapSlopes = INFINITY;
+            for (int k = 0; k < 2; ++k)
+                minGapSlopes = std::min(minGapSlopes, kLayerGapMisprojection * L.Diameter(k) /
+                                                          (2 * params.shape.bandlimit * shape.halfWidth[k]));
+        }
+        const std::vector<DepthLayer> layers =
+            SplitDepthLayers(d1, intervals, std::min(params.layers.maxLayers, kMaxDepthLayers), params.layers.minGap,
+                             slabSlopes, minGapSlopes);
         if (layers.size() > 1) {
             plan.layerCount = int(layers.size());
             float scale = INFINITY;

@@ -995,6 +995,26 @@ TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
     }
 }
 
+// The same where one filter over the whole wedge would already reach its
+// width cap (a receiver far behind both layers: a small range of inverse
+// slopes), the case grids at 1024x1024 showed: the layers are split anyway,
+// since each layer's reprojection is then nearly exact. The old rule (split
+// only below the cap) left these as one filter: the test fails with it.
+TEST(FilterFlatland, DepthLayersSplitAlsoAtTheWidthCap) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 30, 0.5, 0.52, 23);
+    AddRandomSegments(f, 30, 1.0, 1.02, 24);
+    ReconstructParams one;
+    one.layers.maxLayers = 1;
+    const RayDbHeader h = MakeDatabase(f.Sparse(1, 7))->Header();
+    const double fp[2] = {f.Footprint(), f.Footprint()};
+    const FilterShape wide = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, ReconstructParams().shape);
+    ASSERT_GE(wide.halfWidth[0], AutoMaxRadius(1) * f.Footprint()) << "the set-up: one filter at its cap";
+    const Result wedge = RunFlatland(f, 1, one), layers = RunFlatland(f, 1, ReconstructParams());
+    printf("two layers, filter at its cap: one filter %.4f, depth layers %.4f\n", wedge.ours.rmse, layers.ours.rmse);
+    EXPECT_LT(layers.ours.rmse, 0.8 * wedge.ours.rmse);
+}
+
 // The plane tables (planesplat.h) against every filter weighing every
 // candidate (ReconstructParams::planeSplat = false), where the table is exact in
 // the limit: one parallel plane, whose V is a convolution for any filter
@@ -1067,6 +1087,13 @@ TEST(FilterShape, SplitDepthLayersAtTheWidestGaps) {
     EXPECT_EQ(SplitDepthLayers(4, three, 3, 0.9).size(), 1u);  // no gap that wide
     EXPECT_EQ(SplitDepthLayers(4, three, 1, 0.1).size(), 1u);
     EXPECT_TRUE(SplitDepthLayers(4, {}, 3, 0.1).empty());
+    // A floor on the gap in s itself (a capped filter: pixelplan.cpp): the
+    // gaps are 0.62 and 3.66 wide in s.
+    l = SplitDepthLayers(4, three, 3, 0.1, 0, 1.0);
+    ASSERT_EQ(l.size(), 2u);
+    EXPECT_EQ(l[0].hi, 2.05);
+    EXPECT_EQ(SplitDepthLayers(4, three, 3, 0.1, 0, 0.6).size(), 3u);
+    EXPECT_EQ(SplitDepthLayers(4, three, 3, 0.1, 0, 5.0).size(), 1u);
 }
 
 // Slabs: a layer wider in s than slabSlopes is cut into equal widths of s,
