@@ -70,7 +70,8 @@ void AddOptions(CLI::App &app, Options *o) {
         ->capture_default_str();
     app.add_option("--blend", params.shape.blend,
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
-                   "d1 = blend * d2max (1 = no blend)")
+                   "d1 = blend * d2max (1 = no blend); a blended pixel whose own rays differ from\n"
+                   "its filter by more than 4 standard deviations takes its own rays alone")
         ->capture_default_str();
     std::string &maxRadius = o->maxRadius;
     app.add_option("--max-radius", maxRadius,
