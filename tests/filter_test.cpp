@@ -975,15 +975,28 @@ TEST(FilterFlatland, ErrorFallsWithRaysAtDefaults) {
 // over the whole wedge [1.0, 3.0] is narrow and noisy; a filter per depth
 // layer (ReconstructParams::depthLayers) is wide, and V is the layers' product of
 // transmittances per light stratum. Against the exact V, at 1 and 4 rays.
-// Measured: one filter 0.0534 and 0.0282, depth layers 0.0338 and 0.0192
-// (the strips make this flatland the worst case for the product: its
+// Measured: one filter 0.0537 and 0.0289, depth layers 0.0279 and 0.0173
+// (0.0338 and 0.0192 before --layer-cell-samples 0.25; the strips make this flatland the worst case for the product: its
 // patterns vary along one light axis, the light cells are 2D).
-TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
+// Two bands of 30 random segments each, [near, near + thickness] and
+// [far - thickness, far], under a Gaussian disc light; and the paper's one
+// filter over the whole wedge, to compare depth layers with.
+Flatland TwoLayerFlatland(double near, double far, double thickness, uint32_t seed) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
-    AddRandomSegments(f, 30, 1.0, 1.05, 21);
-    AddRandomSegments(f, 30, 2.95, 3.0, 22);
+    AddRandomSegments(f, 30, near, near + thickness, seed);
+    AddRandomSegments(f, 30, far - thickness, far, seed + 1);
+    return f;
+}
+
+ReconstructParams OneFilter() {
     ReconstructParams one;
     one.layers.maxLayers = 1;
+    return one;
+}
+
+TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
+    const Flatland f = TwoLayerFlatland(1.0, 3.0, 0.05, 21);
+    const ReconstructParams one = OneFilter();
     double previous = 1;
     for (double spp : {1.0, 4.0}) {
         const Result wedge = RunFlatland(f, spp, one), layers = RunFlatland(f, spp, ReconstructParams());
@@ -1001,11 +1014,8 @@ TEST(FilterFlatland, DepthLayersBeatOneWideWedge) {
 // since each layer's reprojection is then nearly exact. The old rule (split
 // only below the cap) left these as one filter: the test fails with it.
 TEST(FilterFlatland, DepthLayersSplitAlsoAtTheWidthCap) {
-    Flatland f(LightShape::Disc, LightProfile::Gaussian);
-    AddRandomSegments(f, 30, 0.5, 0.52, 23);
-    AddRandomSegments(f, 30, 1.0, 1.02, 24);
-    ReconstructParams one;
-    one.layers.maxLayers = 1;
+    const Flatland f = TwoLayerFlatland(0.5, 1.02, 0.02, 23);
+    const ReconstructParams one = OneFilter();
     const RayDbHeader h = MakeDatabase(f.Sparse(1, 7))->Header();
     const double fp[2] = {f.Footprint(), f.Footprint()};
     const FilterShape wide = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, ReconstructParams().shape);
