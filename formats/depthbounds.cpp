@@ -277,29 +277,23 @@ void DepthBoundsMap::QueryIntervals(const double x0[2], double d1, double ownTol
         IntervalSkip{out}, [&](double lo, double hi) { AddInterval(out, lo, hi, runGap_); });
 }
 
-void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out) const {
-    out->runs.clear();
-    out->intervals.clear();
-    out->lo = INFINITY;
-    out->hi = -INFINITY;
-    out->any = false;
-    if (depth_.empty()) return;
+DepthBoundsMap::GroupFrustum DepthBoundsMap::MakeGroupFrustum(const Receiver *receivers, size_t count) const {
     // Receiver i's section at depth z along axis k is [-a + z l_i, a + z
     // h_i], l_i = (x0 + a - m) / d1 and h_i = (x0 - a + m) / d1
     // (MakeFrustum): the union of the sections lies in [-a + z min l,
     // a + z max h], valid to the deepest receiver; their intersection holds
     // [-a + z max l, a + z min h], valid to the shallowest.
-    double d1max = 0, d1min = INFINITY, lMin[2], lMax[2], hMin[2], hMax[2];
-    float below = -INFINITY, belowMin = INFINITY;
+    GroupFrustum g;
+    double lMin[2], lMax[2], hMin[2], hMax[2];
     for (int k = 0; k < 2; ++k) lMin[k] = hMin[k] = INFINITY, lMax[k] = hMax[k] = -INFINITY;
     for (size_t i = 0; i < count; ++i) {
         const Receiver &r = receivers[i];
         if (!(r.d1 > 0)) continue;
-        out->any = true;
-        d1max = std::max(d1max, r.d1);
-        d1min = std::min(d1min, r.d1);
-        below = std::max(below, float(r.d1 * (1 - r.ownTolerance)));
-        belowMin = std::min(belowMin, float(r.d1 * (1 - r.ownTolerance)));
+        ++g.valid;
+        g.d1max = std::max(g.d1max, r.d1);
+        g.d1min = std::min(g.d1min, r.d1);
+        g.below = std::max(g.below, float(r.d1 * (1 - r.ownTolerance)));
+        g.belowMin = std::min(g.belowMin, float(r.d1 * (1 - r.ownTolerance)));
         for (int k = 0; k < 2; ++k) {
             const double a = light_.halfExtent[k], l = (r.x0[k] + a - r.margin[k]) / r.d1,
                          h = (r.x0[k] - a + r.margin[k]) / r.d1;
@@ -307,24 +301,47 @@ void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, G
             hMin[k] = std::min(hMin[k], h), hMax[k] = std::max(hMax[k], h);
         }
     }
-    if (!out->any) return;
-    Frustum all, common;
+    if (g.valid == 0) return g;
     for (int k = 0; k < 2; ++k) {
         const double a = light_.halfExtent[k];
-        all.lo0[k] = common.lo0[k] = -a;
-        all.hi0[k] = common.hi0[k] = a;
-        all.loSlope[k] = lMin[k] * d1max;
-        all.hiSlope[k] = hMax[k] * d1max;
-        common.loSlope[k] = lMax[k] * d1min;
-        common.hiSlope[k] = hMin[k] * d1min;
+        g.all.lo0[k] = g.common.lo0[k] = -a;
+        g.all.hi0[k] = g.common.hi0[k] = a;
+        g.all.loSlope[k] = lMin[k] * g.d1max;
+        g.all.hiSlope[k] = hMax[k] * g.d1max;
+        g.common.loSlope[k] = lMax[k] * g.d1min;
+        g.common.hiSlope[k] = hMin[k] * g.d1min;
     }
-    all.invD1 = 1 / d1max;
-    common.invD1 = 1 / d1min;
+    g.all.invD1 = 1 / g.d1max;
+    g.common.invD1 = 1 / g.d1min;
+    return g;
+}
+
+void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out,
+                                      bool sortForQuery) const {
+    out->runs.clear();
+    out->byHi.clear();
+    out->sorted = false;
+    out->intervals.clear();
+    out->lo = INFINITY;
+    out->hi = -INFINITY;
+    out->any = false;
+    if (depth_.empty()) return;
+    const GroupFrustum g = MakeGroupFrustum(receivers, count);
+    out->any = g.valid > 0;
+    if (!out->any) return;
+    const Frustum &all = g.all, &common = g.common;
+    const double d1max = g.d1max;
+    const float below = g.below, belowMin = g.belowMin;
     // A run in front of every receiver whose cell meets the intersection's
     // sections between its depths meets every receiver's (each section
     // holds the intersection's): every receiver's walk visits it whole.
+    // A block, cell or run whose depths lie within one of the common
+    // intervals found so far adds nothing (the intervals only grow, and the
+    // other runs inside them are dropped below): skipped. Foliage at
+    // 1024x1024, 1 spp: this function 16% -> 5.5% of reconstruct's profile.
+    const IntervalSkip inCommonSoFar{&out->intervals};
     WalkRuns(
-        all, d1max, below, [](double, double) { return false; },
+        all, d1max, below, inCommonSoFar,
         [&](uint32_t c0, uint32_t c1, uint32_t from, uint32_t to, double a, double z) {
             // (z, the run's last depth before the deepest receiver's
             // surface, below every receiver's: each sees the run whole.)
@@ -342,7 +359,9 @@ void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, G
     out->runs.erase(std::remove_if(out->runs.begin(), out->runs.end(),
                                    [&](const Run &run) { return inCommon(run.lo, run.hi); }),
                     out->runs.end());
+    if (!sortForQuery) return;
     // Sorted for Query's early exits.
+    out->sorted = true;
     std::sort(out->runs.begin(), out->runs.end(), [](const Run &x, const Run &y) { return x.lo < y.lo; });
     out->byHi.resize(out->runs.size());
     for (uint32_t i = 0; i < out->byHi.size(); ++i) out->byHi[i] = i;
@@ -365,6 +384,16 @@ bool DepthBoundsMap::Query(const GroupRuns &group, const double x0[2], double d1
     const float below = float(d1 * (1 - ownTolerance));
     const Frustum frustum = MakeFrustum(x0, d1, margin);
     double mn = group.lo, mx = group.hi, z = 0;
+    if (!group.sorted) {
+        for (const Run &run : group.runs)
+            if ((run.lo < mn || run.hi > mx) && InFront(run, below, &z) &&
+                CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum))
+                mn = std::min(mn, double(run.lo)), mx = std::max(mx, z);
+        if (!(mx >= mn)) return false;
+        *d2min = mn;
+        *d2max = mx;
+        return true;
+    }
     // The least depth: runs by lo, the first that meets the frustum (later
     // ones start deeper) ...
     for (const Run &run : group.runs) {
@@ -384,6 +413,70 @@ bool DepthBoundsMap::Query(const GroupRuns &group, const double x0[2], double d1
     *d2min = mn;
     *d2max = mx;
     return true;
+}
+
+void DepthBoundsMap::NearFieldGroup(const Receiver *receivers, size_t count, double factor, uint8_t *near) const {
+    std::fill(near, near + count, uint8_t(0));
+    if (depth_.empty()) return;
+    const GroupFrustum g = MakeGroupFrustum(receivers, count);
+    // No hit at all is deep enough (grids: the floor below every grid).
+    if (g.valid == 0 || !(g.d1min < factor * globalMax_)) return;
+    const double d1min = g.d1min;
+    // Depths up to hi put no receiver in its near field when even the
+    // shallowest one has d1 >= factor * hi.
+    thread_local std::vector<Run> runs;
+    runs.clear();
+    WalkRuns(
+        g.all, g.d1max, g.below, [&](double, double hi) { return !(d1min < factor * hi); },
+        [&](uint32_t c0, uint32_t c1, uint32_t from, uint32_t to, double a, double z) {
+            runs.push_back({uint16_t(c0), uint16_t(c1), from, to, float(a), float(z)});
+        });
+    if (runs.empty()) return;
+    std::sort(runs.begin(), runs.end(), [](const Run &x, const Run &y) { return x.hi > y.hi; });
+    for (size_t i = 0; i < count; ++i) {
+        const Receiver &r = receivers[i];
+        if (!(r.d1 > 0)) continue;
+        const float belowI = float(r.d1 * (1 - r.ownTolerance));
+        const Frustum frustum = MakeFrustum(r.x0, r.d1, r.margin);
+        double z = 0;
+        for (const Run &run : runs) {
+            if (!(r.d1 < factor * run.hi)) break;  // the rest are shallower
+            if (InFront(run, belowI, &z) && r.d1 < factor * z && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum)) {
+                near[i] = 1;
+                break;
+            }
+        }
+    }
+}
+
+bool DepthBoundsMap::AnyInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2]) const {
+    bool found = false;
+    ForEachRunInFrustum(
+        x0, d1, ownTolerance, margin, [&](double, double) { return found; },
+        [&](double, double) { found = true; });
+    return found;
+}
+
+void DepthBoundsMap::EmptyFrustums(const Receiver *receivers, size_t count, const uint8_t *want,
+                                   uint8_t *empty) const {
+    std::fill(empty, empty + count, uint8_t(0));
+    bool wanted = false;
+    for (size_t i = 0; i < count; ++i) wanted |= want[i] != 0;
+    if (!wanted) return;
+    // A run in the intersection of the frustums (valid to the shallowest
+    // receiver, in front of every receiver's surface) is in every one of
+    // them; only where every receiver has a frustum.
+    bool common = false;
+    const GroupFrustum g = MakeGroupFrustum(receivers, count);
+    if (g.valid == count && count > 0 && !depth_.empty())
+        WalkRuns(
+            g.common, g.d1min, g.belowMin, [&](double, double) { return common; },
+            [&](uint32_t, uint32_t, uint32_t, uint32_t, double, double) { common = true; });
+    if (common) return;
+    for (size_t i = 0; i < count; ++i) {
+        const Receiver &r = receivers[i];
+        if (want[i]) empty[i] = !AnyInFrustum(r.x0, r.d1, r.ownTolerance, r.margin);
+    }
 }
 
 void DepthBoundsMap::QueryIntervals(const GroupRuns &group, const double x0[2], double d1, double ownTolerance,

@@ -87,15 +87,36 @@ class DepthBoundsMap {
         bool any = false;                    // false: no receiver of the group had a frustum
         double lo = INFINITY, hi = -INFINITY;  // the common runs' depth range
         std::vector<Interval> intervals;     // the common runs' intervals
-        std::vector<Run> runs;               // the others, by lo
-        std::vector<uint32_t> byHi;          // indices into runs, by hi descending
+        std::vector<Run> runs;               // the others, by lo (if sorted)
+        std::vector<uint32_t> byHi;          // indices into runs, by hi descending (if sorted)
+        bool sorted = false;
     };
-    void CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out) const;
-    // Query and QueryIntervals of one receiver of the group.
+    // sortForQuery: sort the runs for Query's early exits (QueryIntervals
+    // needs no order; a caller that takes its bounds from the intervals'
+    // span, which are Query's bounds, skips the two sorts).
+    void CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out, bool sortForQuery = true) const;
+    // Query and QueryIntervals of one receiver of the group. Query scans
+    // every run where the group was collected unsorted.
     bool Query(const GroupRuns &group, const double x0[2], double d1, double ownTolerance, const double margin[2],
                double *d2min, double *d2max) const;
     void QueryIntervals(const GroupRuns &group, const double x0[2], double d1, double ownTolerance,
                         const double margin[2], std::vector<Interval> *out) const;
+    // sample's near-field decision for a group: near[i] = 1 where receiver
+    // i has d1 < factor * d2max of Query (0 also where Query finds no hit),
+    // the same answer as Query gives, from one walk that skips every block,
+    // cell and run too shallow to put any receiver of the group in its near
+    // field (foliage at 1024x1024, 1 spp: CollectGroupRuns over the whole
+    // frustums took 2.6 s of sample's 5.5-second shadow phase).
+    void NearFieldGroup(const Receiver *receivers, size_t count, double factor, uint8_t *near) const;
+    // Whether any hit lies in the frustum: Query's answer, stopping at the
+    // first run found.
+    bool AnyInFrustum(const double x0[2], double d1, double ownTolerance, const double margin[2]) const;
+    // empty[i] = 1 where Query finds no hit for receiver i, for the
+    // receivers with want[i] (the others get 0): first one walk, stopping at
+    // the first run, over the intersection of the group's frustums (a run
+    // there is in every receiver's), then AnyInFrustum for each wanted one
+    // if it found none.
+    void EmptyFrustums(const Receiver *receivers, size_t count, const uint8_t *want, uint8_t *empty) const;
     size_t HitCount() const { return depth_.size(); }
 
   private:
@@ -129,6 +150,16 @@ class DepthBoundsMap {
         double lo0[2], loSlope[2], hi0[2], hiSlope[2], invD1;
     };
     Frustum MakeFrustum(const double x0[2], double d1, const double margin[2]) const;
+    // A group's frustums together: the box holding their union (valid to
+    // the deepest receiver) and the one inside their intersection (valid to
+    // the shallowest), over the receivers with d1 > 0 (valid of count).
+    struct GroupFrustum {
+        size_t valid = 0;
+        double d1min = INFINITY, d1max = 0;
+        float below = -INFINITY, belowMin = INFINITY;  // the receivers' surfaces, deepest and shallowest
+        Frustum all, common;
+    };
+    GroupFrustum MakeGroupFrustum(const Receiver *receivers, size_t count) const;
     // The cell range a frustum's bounding box covers; false if none.
     bool CellRange(const Frustum &f, double d1, uint32_t cLo[2], uint32_t cHi[2]) const;
     // Whether cells [c0, c0 + n) x [c1, c1 + n) meet the frustum between

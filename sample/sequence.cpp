@@ -37,11 +37,33 @@ uint32_t NestedUniformScramble(uint32_t x, uint32_t seed) {
     return ReverseBits32(LaineKarras(ReverseBits32(x), seed));
 }
 
+// The second Sobol dimension: the XOR of direction numbers v_j (v_0 =
+// 2^31, v_{j+1} = v_j ^ (v_j >> 1)) over the set bits j of the index, by
+// bytes from four tables of the XORs over every byte value. A scrambled
+// index has random bits, so the bit loop's branches mispredicted: it was 6%
+// of sample's time on grids at 1024x1024, 1 spp.
+namespace {
+struct SobolDim1Tables {
+    uint32_t byByte[4][256];
+    SobolDim1Tables() {
+        uint32_t v[32];
+        v[0] = 1u << 31;
+        for (int j = 1; j < 32; ++j) v[j] = v[j - 1] ^ (v[j - 1] >> 1);
+        for (int k = 0; k < 4; ++k)
+            for (uint32_t b = 0; b < 256; ++b) {
+                uint32_t x = 0;
+                for (int j = 0; j < 8; ++j)
+                    if (b >> j & 1) x ^= v[8 * k + j];
+                byByte[k][b] = x;
+            }
+    }
+};
+const SobolDim1Tables kSobolDim1;
+}  // namespace
+
 static uint32_t SobolDim1(uint32_t index) {
-    uint32_t result = 0;
-    for (uint32_t v = 1u << 31; index; index >>= 1, v ^= v >> 1)
-        if (index & 1) result ^= v;
-    return result;
+    const auto &t = kSobolDim1.byByte;
+    return t[0][index & 0xff] ^ t[1][(index >> 8) & 0xff] ^ t[2][(index >> 16) & 0xff] ^ t[3][index >> 24];
 }
 
 void SobolPoint2D(uint32_t index, uint32_t seed, double *u, double *v) {

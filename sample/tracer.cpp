@@ -10,6 +10,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <iterator>
 #include <limits>
 
 #include "depthbounds.h"
@@ -222,6 +223,18 @@ SampleRecord TraceOne(const Tracer &tracer, const Light &L, const ReceiverPoint 
     rec.d2 = t < 0 ? kUnoccluded : std::min(float(t * r.d1), rec.d1);
     return rec;
 }
+
+// Points [from, to) of a pixel's own sequence (seed), as TraceOne. (In
+// Embree packets of 8, coherent, they took 6.6 s instead of 2.2 on foliage
+// at 1024x1024, 1 spp: single rays.)
+void TraceOwnRays(const Tracer &tracer, const Light &L, const ReceiverPoint &r, uint32_t pixel, uint32_t seed,
+                  uint32_t from, uint32_t to, std::vector<SampleRecord> *out) {
+    for (uint32_t j = from; j < to; ++j) {
+        double u, v;
+        SobolPoint2D(j, seed, &u, &v);
+        out->push_back(TraceOne(tracer, L, r, pixel, u, v));
+    }
+}
 }  // namespace
 
 std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &traced,
@@ -275,52 +288,12 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
     // Which receivers are in the near field, by tiles of kTile x kTile
     // pixels: a tile's frustums share almost all of their runs of the
-    // bounds map (DepthBoundsMap::CollectGroupRuns; the same bounds as
-    // alone). Foliage at 1024x1024, 1 spp: sample 12.8 -> 7.3 s.
+    // bounds map (the same answers as alone). Foliage at 1024x1024, 1 spp:
+    // sample 12.8 -> 7.3 s with one query per tile; the decision itself
+    // 2.5-3.0 -> 0.26 s (grids 0.39 -> 0.18 s) since the walk skips the
+    // runs too shallow for the tile's near field (NearFieldGroup) and the
+    // empty-frustum test runs only beside blocked shared rays.
     std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
-    if (nearField) {
-        constexpr uint32_t kTile = 8;
-        const uint32_t tilesY = (H + kTile - 1) / kTile;
-        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &range) {
-            std::vector<DepthBoundsMap::Receiver> group;
-            std::vector<uint32_t> pixels;
-            DepthBoundsMap::GroupRuns runs;
-            for (uint32_t ty = range.begin(); ty < range.end(); ++ty)
-                for (uint32_t x0 = 0; x0 < W; x0 += kTile) {
-                    group.clear();
-                    pixels.clear();
-                    for (uint32_t y = ty * kTile; y < std::min(H, ty * kTile + kTile); ++y)
-                        for (uint32_t x = x0; x < std::min(W, x0 + kTile); ++x) {
-                            const size_t i = size_t(y) * W + x;
-                            const ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                            if (!r.valid) continue;
-                            group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
-                                             {PixelFrustumMargin(rc.footprint[0][i]),
-                                              PixelFrustumMargin(rc.footprint[1][i])}});
-                            pixels.push_back(uint32_t(i));
-                        }
-                    bounds.CollectGroupRuns(group.data(), group.size(), &runs);
-                    // Where the runs common to every frustum (so none is
-                    // empty) and the deepest of the others all end before
-                    // the shallowest receiver's near field begins, every
-                    // receiver's query would say so: skip them (grids at
-                    // 1024x1024: most tiles).
-                    double deepest = runs.hi, shallowest = INFINITY;
-                    if (!runs.byHi.empty()) deepest = std::max(deepest, double(runs.runs[runs.byHi[0]].hi));
-                    for (const DepthBoundsMap::Receiver &r : group) shallowest = std::min(shallowest, r.d1);
-                    if (runs.lo <= runs.hi && opt.nearFactor * deepest <= shallowest) continue;
-                    for (size_t k = 0; k < group.size(); ++k) {
-                        const DepthBoundsMap::Receiver &r = group[k];
-                        double d2lo, d2hi;
-                        if (!bounds.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &d2lo, &d2hi))
-                            emptyFrustum[pixels[k]] = 1;
-                        else if (r.d1 < opt.nearFactor * d2hi)
-                            inNearField[pixels[k]] = 1;
-                    }
-                }
-        });
-    }
-    const double nearSeconds = since(&phase);
     // Lit without evidence (SparseOptions::evidenceSpp): the pixels whose
     // shared rays met an occluder, for their neighbours' test.
     std::vector<uint8_t> sharedBlocked(size_t(W) * H, 0);
@@ -335,6 +308,46 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                 if (sharedBlocked[size_t(yy) * W + xx]) return true;
         return false;
     };
+    if (nearField) {
+        constexpr uint32_t kTile = 8;
+        const uint32_t tilesY = (H + kTile - 1) / kTile;
+        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &range) {
+            std::vector<DepthBoundsMap::Receiver> group;
+            std::vector<uint32_t> pixels;
+            std::vector<uint8_t> near, want, empty;
+            for (uint32_t ty = range.begin(); ty < range.end(); ++ty)
+                for (uint32_t x0 = 0; x0 < W; x0 += kTile) {
+                    group.clear();
+                    pixels.clear();
+                    for (uint32_t y = ty * kTile; y < std::min(H, ty * kTile + kTile); ++y)
+                        for (uint32_t x = x0; x < std::min(W, x0 + kTile); ++x) {
+                            const size_t i = size_t(y) * W + x;
+                            const ReceiverPoint r = ReceiverAt(tracer, traced, i);
+                            if (!r.valid) continue;
+                            group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
+                                             {PixelFrustumMargin(rc.footprint[0][i]),
+                                              PixelFrustumMargin(rc.footprint[1][i])}});
+                            pixels.push_back(uint32_t(i));
+                        }
+                    // d1 < nearFactor d2max (Query's d2max), from a walk
+                    // over only the runs deep enough to matter: on foliage
+                    // most of a frustum's hits are far above its receiver.
+                    near.resize(group.size());
+                    bounds.NearFieldGroup(group.data(), group.size(), opt.nearFactor, near.data());
+                    // Whether a frustum is empty matters only to the
+                    // evidence test, beside a blocked shared ray.
+                    want.assign(group.size(), 0);
+                    empty.resize(group.size());
+                    for (size_t k = 0; k < group.size(); ++k) {
+                        inNearField[pixels[k]] = near[k];
+                        want[k] = evidence && !near[k] && neighbourBlocked(pixels[k] % W, pixels[k] / W);
+                    }
+                    bounds.EmptyFrustums(group.data(), group.size(), want.data(), empty.data());
+                    for (size_t k = 0; k < group.size(); ++k) emptyFrustum[pixels[k]] = empty[k];
+                }
+        });
+    }
+    const double nearSeconds = since(&phase);
     std::atomic<uint64_t> evidencePixels{0}, evidenceBlocked{0};
     if (nearField || opt.probeSpacing > 0 || !opt.refine.empty() || !opt.raysWanted.empty()) {
         Progress progress("sample: near-field rays", H);
@@ -345,6 +358,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             // shared by the threads, cost more than the ray (complex
             // 512x512, 4 spp: 5.9 million own rays).
             uint64_t rangeExtra = 0;
+            std::vector<SampleRecord> own, merged;
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
@@ -387,23 +401,33 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     }
                     if (target == 0) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
-                    bool blocked = false;
-                    for (uint32_t j = 0; j < target; ++j) {
-                        double u, v;
-                        SobolPoint2D(j, seed, &u, &v);
-                        rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
-                        blocked |= IsOccluderHit(rows[y].back().d2, rows[y].back().d1);
-                        ++rangeExtra;
+                    const size_t first = own.size();
+                    TraceOwnRays(tracer, L, r, uint32_t(i), seed, 0, target, &own);
+                    if (unproven && target < opt.nearSpp) {
+                        bool blocked = false;
+                        for (size_t k = first; k < own.size(); ++k) blocked |= IsOccluderHit(own[k].d2, own[k].d1);
                         // An occluder the shared rays missed: the near
                         // field's rays, the same sequence continued.
-                        if (unproven && blocked && j + 1 == target && target < opt.nearSpp) {
+                        if (blocked) {
+                            TraceOwnRays(tracer, L, r, uint32_t(i), seed, target, opt.nearSpp, &own);
                             target = opt.nearSpp;
                             ++evidenceBlocked;
                         }
                     }
+                    rangeExtra += target;
                 }
-                std::stable_sort(rows[y].begin(), rows[y].end(),
-                                 [](const SampleRecord &a, const SampleRecord &b) { return a.pixel < b.pixel; });
+                // Each pixel's shared rays, then its own: both lists are in
+                // pixel order already (a merge, where a stable sort of the
+                // row with a vector grown ray by ray cost more than the
+                // rays' tracing on grids).
+                if (!own.empty()) {
+                    merged.clear();
+                    merged.reserve(rows[y].size() + own.size());
+                    std::merge(rows[y].begin(), rows[y].end(), own.begin(), own.end(), std::back_inserter(merged),
+                               [](const SampleRecord &a, const SampleRecord &b) { return a.pixel < b.pixel; });
+                    rows[y].swap(merged);
+                    own.clear();
+                }
                 progress.Add(1);
             }
             extra += rangeExtra;

@@ -67,6 +67,24 @@ TEST(DepthBounds, HitInFrustumIsTheSectionTest) {
 // receiver exactly what its queries alone give: three layers of hits, some dense and some sparse, and
 // 8x8 tiles of receivers on a sloped surface, some beside the hits, with
 // receivers' own depths among the hits'.
+// An 8 x 8 tile of receivers from (cx, cy), 0.02 apart, on a sloped
+// receiver at depths 2.2 to 2.85 (some among a layer at 2.9).
+std::vector<DepthBoundsMap::Receiver> TileOfReceivers(double cx, double cy) {
+    const double step = 0.02;
+    std::vector<DepthBoundsMap::Receiver> group;
+    for (int j = 0; j < 8; ++j)
+        for (int i = 0; i < 8; ++i) {
+            DepthBoundsMap::Receiver r;
+            r.x0[0] = cx + i * step;
+            r.x0[1] = cy + j * step;
+            r.d1 = 2.2 + 0.3 * (r.x0[0] + 3) / 6 + 0.05 * i;
+            r.ownTolerance = 1e-4;
+            r.margin[0] = r.margin[1] = 2 * step;
+            group.push_back(r);
+        }
+    return group;
+}
+
 TEST(DepthBounds, GroupQueriesEqualAlone) {
     const Light L = TestLight();
     std::mt19937 rng(12);
@@ -79,35 +97,36 @@ TEST(DepthBounds, GroupQueriesEqualAlone) {
     size_t compared = 0, found = 0, withCommon = 0, withOthers = 0;
     std::vector<DepthBoundsMap::Interval> alone, grouped;
     for (int tile = 0; tile < 40; ++tile) {
-        const double cx = u(rng), cy = u(rng), step = 0.02;
-        std::vector<DepthBoundsMap::Receiver> group;
-        for (int j = 0; j < 8; ++j)
-            for (int i = 0; i < 8; ++i) {
-                DepthBoundsMap::Receiver r;
-                r.x0[0] = cx + i * step;
-                r.x0[1] = cy + j * step;
-                r.d1 = 2.2 + 0.3 * (r.x0[0] + 3) / 6 + 0.05 * i;  // sloped, some among the 2.9 layer
-                r.ownTolerance = 1e-4;
-                r.margin[0] = r.margin[1] = 2 * step;
-                group.push_back(r);
-            }
-        DepthBoundsMap::GroupRuns runs;
+        const double cx = u(rng), cy = u(rng);
+        const std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
+        DepthBoundsMap::GroupRuns runs, unsorted;
         map.CollectGroupRuns(group.data(), group.size(), &runs);
+        map.CollectGroupRuns(group.data(), group.size(), &unsorted, false);
         withCommon += !runs.intervals.empty();
         withOthers += !runs.runs.empty();
         for (const DepthBoundsMap::Receiver &r : group) {
-            double a0 = 0, b0 = 0, a1 = 0, b1 = 0;
+            double a0 = 0, b0 = 0, a1 = 0, b1 = 0, a2 = 0, b2 = 0;
             const bool f0 = map.Query(r.x0, r.d1, r.ownTolerance, r.margin, &a0, &b0);
             const bool f1 = map.Query(runs, r.x0, r.d1, r.ownTolerance, r.margin, &a1, &b1);
+            const bool f2 = map.Query(unsorted, r.x0, r.d1, r.ownTolerance, r.margin, &a2, &b2);
             ASSERT_EQ(f0, f1);
+            ASSERT_EQ(f0, f2);
             if (f0) {
                 EXPECT_EQ(a0, a1);
                 EXPECT_EQ(b0, b1);
+                EXPECT_EQ(a0, a2);
+                EXPECT_EQ(b0, b2);
                 ++found;
             }
             map.QueryIntervals(r.x0, r.d1, r.ownTolerance, r.margin, &alone);
             map.QueryIntervals(runs, r.x0, r.d1, r.ownTolerance, r.margin, &grouped);
             ASSERT_EQ(alone.size(), grouped.size());
+            // reconstruct takes its bounds from the intervals' span.
+            ASSERT_EQ(f0, !alone.empty());
+            if (f0) {
+                EXPECT_EQ(alone.front().lo, a0);
+                EXPECT_EQ(alone.back().hi, b0);
+            }
             for (size_t k = 0; k < alone.size(); ++k) {
                 EXPECT_EQ(alone[k].lo, grouped[k].lo);
                 EXPECT_EQ(alone[k].hi, grouped[k].hi);
@@ -121,6 +140,57 @@ TEST(DepthBounds, GroupQueriesEqualAlone) {
     // tests itself.
     EXPECT_GT(withCommon, 10u);
     EXPECT_GT(withOthers, 10u);
+}
+
+// sample's near-field decision (NearFieldGroup) and its empty-frustum test
+// (EmptyFrustums) give, receiver by receiver, what Query gives: d1 <
+// factor * d2max, and no hit found.
+TEST(DepthBounds, NearFieldGroupAndEmptyFrustumsAgreeWithQuery) {
+    const Light L = TestLight();
+    std::mt19937 rng(21);
+    std::uniform_real_distribution<double> u(-3, 3), jitter(-0.01, 0.01);
+    std::vector<OccluderHit> hits;
+    // Two grids, a canopy between them, and a sparse patch: frustums that
+    // are near, far, and empty.
+    for (double depth : {1.0, 2.4})
+        for (int i = 0; i < 4000; ++i) hits.push_back({float(u(rng) / 2 - 1.5), float(u(rng)), float(depth + jitter(rng))});
+    for (int i = 0; i < 3000; ++i) hits.push_back({float(u(rng) / 2 - 1.5), float(u(rng)), float(1.2 + (u(rng) + 3) / 6)});
+    for (int i = 0; i < 40; ++i) hits.push_back({float(1.5 + u(rng) / 4), float(u(rng)), float(2 + (u(rng) + 3) / 12)});
+    const DepthBoundsMap map(L, hits);
+    size_t near = 0, far = 0, empty = 0, nonEmpty = 0;
+    std::vector<uint8_t> nearOf, want, emptyOf;
+    for (int tile = 0; tile < 60; ++tile) {
+        const double cx = u(rng), cy = u(rng);
+        const std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
+        want.assign(group.size(), 0);
+        for (size_t k = 0; k < group.size(); k += 2) want[k] = 1;  // every other receiver
+        nearOf.resize(group.size());
+        emptyOf.resize(group.size());
+        for (double factor : {1.1, 1.5, 3.0}) {
+            map.NearFieldGroup(group.data(), group.size(), factor, nearOf.data());
+            for (size_t k = 0; k < group.size(); ++k) {
+                const DepthBoundsMap::Receiver &r = group[k];
+                double a = 0, b = 0;
+                const bool found = map.Query(r.x0, r.d1, r.ownTolerance, r.margin, &a, &b);
+                const bool expected = found && r.d1 < factor * b;
+                ASSERT_EQ(bool(nearOf[k]), expected) << "tile " << tile << " receiver " << k << " factor " << factor;
+                (expected ? near : far) += 1;
+            }
+        }
+        map.EmptyFrustums(group.data(), group.size(), want.data(), emptyOf.data());
+        for (size_t k = 0; k < group.size(); ++k) {
+            const DepthBoundsMap::Receiver &r = group[k];
+            double a = 0, b = 0;
+            const bool found = map.Query(r.x0, r.d1, r.ownTolerance, r.margin, &a, &b);
+            ASSERT_EQ(bool(emptyOf[k]), want[k] && !found) << "tile " << tile << " receiver " << k;
+            if (want[k]) (found ? nonEmpty : empty) += 1;
+        }
+    }
+    // Every answer occurs.
+    EXPECT_GT(near, 300u);
+    EXPECT_GT(far, 300u);
+    EXPECT_GT(empty, 50u);
+    EXPECT_GT(nonEmpty, 50u);
 }
 
 TEST(DepthBounds, ContainsEveryHitInTheFrustum) {
