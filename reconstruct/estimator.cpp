@@ -202,10 +202,9 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(c
     if (count <= 0 || count > 8) return false;
     const int finest = params.lightStrata;
     // Per fine cell, the products over layers of the chosen sums: V's
-    // product of ratios is productV / productW.
+    // product of ratios is productV / productW. The first layer's sums are
+    // written there directly.
     double productW[kFine * kFine], productV[kFine * kFine];
-    std::fill(productW, productW + kFine * kFine, 1.0);
-    std::fill(productV, productV + kFine * kFine, 1.0);
     for (int l = 0; l < count; ++l) {
         const FilterCells &c = layers[l];
         if (c.inside == 0) return false;
@@ -267,17 +266,21 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(c
         }
         Refine(w6, v6, W3, V3, 6, enoughAt(6), W6, V6);
         Refine(w12, v12, W6, V6, 12, enoughAt(12), W12, V12);
+        if (l == 0) {
+            Refine(c.w, c.wv, W12, V12, 24, enoughAt(24), productW, productV);
+            continue;
+        }
         Refine(c.w, c.wv, W12, V12, 24, enoughAt(24), W24, V24);
         for (int f = 0; f < kFine * kFine; ++f) productW[f] *= W24[f], productV[f] *= V24[f];
     }
-    double num = 0, den = 0;
-    for (int f = 0; f < kFine * kFine; ++f) {  // cells off the light weigh 0
-        const double lightWeight = ctx.strata.fine[f];
-        num += lightWeight * productV[f] / productW[f];
-        den += lightWeight;
-    }
-    if (!(den > 0)) return false;
-    *V = num / den;  // products of ratios in [0, 1]: in [0, 1]
+    // Four partial sums, so the loop vectorizes (one sum in order was a
+    // chain of 576 dependent additions: a tenth of reconstruct's time on
+    // grids at 1024x1024, 1 spp). The light's weight is the context's.
+    double num[4] = {0, 0, 0, 0};
+    for (int f = 0; f < kFine * kFine; f += 4)  // cells off the light weigh 0
+        for (int k = 0; k < 4; ++k) num[k] += ctx.strata.fine[f + k] * productV[f + k] / productW[f + k];
+    if (!(ctx.strataFineSum > 0)) return false;
+    *V = ((num[0] + num[1]) + (num[2] + num[3])) / ctx.strataFineSum;  // products of ratios in [0, 1]: in [0, 1]
     return true;
 }
 

@@ -115,4 +115,9 @@ double BlendWeight(double t, double filterSamples, double ownRays) {
     return nf + nm > 0 ? std::min(t, nf / (nf + nm)) : t;
 }
 
+int AutoDepthLayers(double raysPerPixel) {
+    const double n = std::max(raysPerPixel, 1.0);
+    return int(std::clamp(std::lround(1 + std::log2(n)), 3l, 5l));
+}
+
 }  // namespace slf

@@ -14,7 +14,8 @@ uint64_t AutoMinSamples(double raysPerPixel, uint64_t pixels) {
 }
 
 uint64_t AutoMaxCandidates(double raysPerPixel) {
-    return uint64_t(4096 * std::cbrt(std::max(raysPerPixel, 1.0)));
+    const double n = std::max(raysPerPixel, 1.0);
+    return uint64_t(4096 * std::cbrt(n * n));
 }
 
 int RankLayersBelow(double keep) {
@@ -123,6 +124,8 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     Pool2x2(strata6, 6, strata3);
     strata1 = 0;
     for (double w : strata3) strata1 += w;
+    strataFineSum = 0;
+    for (double w : strata.fine) strataFineSum += w;
     const RayDbHeader &h = db.Header();
     const Light &L = h.light;
     const uint64_t N = h.indexedCount;

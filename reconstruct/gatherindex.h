@@ -47,8 +47,14 @@ struct GatherParams {
 // 0.01622 / 0.01166 -> 0.02229 / 0.01313 / 0.00858; grids, foliage, the
 // funnel, the slits and the parallel plane the same to 1e-4.
 uint64_t AutoMinSamples(double raysPerPixel, uint64_t pixels);
-// The default cap on records per filter: grows as the cube root of the rays
-// per pixel, as the records inside an automatically sized filter do.
+// The default cap on records per filter: 4096 n^(2/3) for n rays per pixel
+// (4096, 10321, 26007 at 1, 4, 16). A filter counts the records of the
+// cells it visits, two to five times those inside it, so the former 4096
+// n^(1/3), grown as the records inside an automatically sized filter
+// grow, kept too few at 4 and 16 spp: 512x512 against two 2048-ray
+// references, foliage 4 / 16 spp 0.00572 / 0.00372 -> 0.00557 / 0.00349
+// (as with no cap), grids 16 spp 0.00289 -> 0.00283, complex 0.00532 ->
+// 0.00526, trees the same; filter time +13-20% on foliage and complex.
 uint64_t AutoMaxCandidates(double raysPerPixel);
 // The grid's records sorted into layers by rank (RecordRank): layer 0
 // holds ranks in [0, 1/64), layer j >= 1 ranks in [2^(j-1)/64, 2^j/64), up to
@@ -114,6 +120,7 @@ struct GatherContext {
     // (12, 6 and 3 cells per side, and the whole light): CombineLayers'
     // levels.
     double strata12[144], strata6[36], strata3[9], strata1;
+    double strataFineSum;  // strata's fine weights summed in order (CombineLayers' denominator)
     GatherGrid grid;
     // The grid's records by rank layer and, within a layer, in the
     // database's cell order: one 32-byte record each, as a gather reads

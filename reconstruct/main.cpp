@@ -25,7 +25,7 @@ struct Options {
     bool pairChecks = true;  // formats/consistency.h before reconstructing
     // As given (auto or a value), for slf.method.
     std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "auto";
-    std::string bounds = "local", estimator = "table", slabs = "auto";
+    std::string bounds = "local", estimator = "table", slabs = "auto", depthLayers = "auto";
     std::string filter = "sheared", aaMu = "auto";
 };
 
@@ -82,8 +82,8 @@ void AddOptions(CLI::App &app, Options *o) {
     app.add_option("--max-candidates", maxCandidates,
                    "Cap on the database records one filter draws from: a filter whose cells hold more\n"
                    "uses a uniform random subset of this size (0 = all; the cost per pixel then grows\n"
-                   "with the filter's area, i.e. with the square of the resolution), or auto: 4096\n"
-                   "times the cube root of the rays per pixel")
+                   "with the filter's area, i.e. with the square of the resolution), or auto: 4096 n^(2/3)\n"
+                   "for n rays per pixel (4096 at 1 spp, 10321 at 4, 26007 at 16)")
         ->capture_default_str();
     std::string &minSamples = o->minSamples;
     app.add_option("--min-samples", minSamples,
@@ -102,15 +102,15 @@ void AddOptions(CLI::App &app, Options *o) {
                    "(local) or the database's global [d2min, d2max] (global)")
         ->check(CLI::IsMember({"local", "global"}))
         ->capture_default_str();
-    app.add_option("--depth-layers", params.layers.maxLayers,
+    app.add_option("--depth-layers", o->depthLayers,
                    "Split a receiver's occluders into up to N depth layers (1 to 8) where their\n"
                    "depths have gaps (at least --layer-gap of the wedge's inverse-slope range), and\n"
                    "into slabs where a layer is still wide (--layer-slabs): one sheared filter per\n"
                    "layer, each with its own narrow wedge, and V the product of the layers'\n"
                    "transmittances per light stratum (diag.layers). 1: one filter over the whole\n"
-                   "wedge, as the paper")
-        ->capture_default_str()
-        ->check(CLI::Range(1, 8));
+                   "wedge, as the paper. auto: round(1 + log2 n) within [3, 5] for n indexed rays\n"
+                   "per pixel (3 up to 5 spp, 4 from 6 to 11, 5 from 12)")
+        ->capture_default_str();
     app.add_option("--layer-slabs", o->slabs,
                    "Also cut a layer whose wedge keeps its filter narrower than --max-radius into\n"
                    "slabs of equal inverse-slope width (a canopy's continuous depths), each with\n"
@@ -219,6 +219,14 @@ int CheckOptions(CLI::App &app, Options *o) {
         return usage("--max-candidates must be auto or an integer within [0, 2^40]");
     if (!autoCount(minSamples, &params.gather.minSamples))
         return usage("--min-samples must be auto or an integer within [0, 2^40]");
+    if (o->depthLayers == "auto") {
+        params.layers.maxLayers = kAutoDepthLayers;
+    } else {
+        uint64_t layers = 0;
+        if (!autoCount(o->depthLayers, &layers) || layers < 1 || layers > 8)
+            return usage("--depth-layers must be auto or an integer within [1, 8]");
+        params.layers.maxLayers = int(layers);
+    }
     if (!(params.shape.blend >= 1 && params.shape.blend <= 100)) return usage("--blend must be within [1, 100]");
     if (maxRadius != "auto") {
         char *end = nullptr;
@@ -267,12 +275,12 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
                             used.axisAligned.maxRays);
     return StringPrintf(
         "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
-        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d gap %g slabs %s%s cell samples %g layer cell samples %g, "
+        "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d%s gap %g slabs %s%s cell samples %g layer cell samples %g, "
         "detect radius %u threshold %g min rays %u z %g",
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
         flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
-        used.layers.maxLayers, used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
+        used.layers.maxLayers, flag(o.depthLayers), used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
         used.estimator.cellSamples, used.estimator.layerCellSamples, o.detect.radius, o.detect.threshold,
         o.detect.minRays, o.detect.zScore);
 }
@@ -332,10 +340,10 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
             tLoad, st.seconds, tWrite);
     fprintf(stderr,
             "reconstruct: %.3g indexed rays per pixel; bandlimit %.4g; max radius %.4g px; min samples %llu; "
-            "max candidates %llu; slabs %s\n",
+            "max candidates %llu; depth layers %d; slabs %s\n",
             st.raysPerPixel, st.params.shape.bandlimit, st.params.shape.maxRadiusPixels,
             (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates,
-            st.params.layers.slabs > 0 ? "on" : "off");
+            st.params.layers.maxLayers, st.params.layers.slabs > 0 ? "on" : "off");
     if (st.tables > 0)
         fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
                 (unsigned long long)st.tableFilters, (unsigned long long)st.tables);

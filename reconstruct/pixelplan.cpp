@@ -20,6 +20,7 @@ PixelContext::PixelContext(const RayDatabase &database, const Receivers &receive
     if (!(s.bandlimit > 0)) s.bandlimit = AutoBandlimit(raysPerPixel);
     if (!(s.maxRadiusPixels > 0)) s.maxRadiusPixels = AutoMaxRadius(raysPerPixel);
     if (params.layers.slabs == kAutoSlabs) params.layers.slabs = raysPerPixel >= kAutoSlabsFromRays;
+    if (params.layers.maxLayers == kAutoDepthLayers) params.layers.maxLayers = AutoDepthLayers(raysPerPixel);
     if (params.localBounds && anyOccluder)
         boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
 }
@@ -49,9 +50,19 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     double d2lo = h.d2min, d2hi = h.d2max;
     bool occluderInRange = ctx.anyOccluder;
     const double margin[2] = {PixelFrustumMargin(fp[0]), PixelFrustumMargin(fp[1])};
-    if (ctx.boundsMap)
+    // With depth layers, the bounds are the span of the depth intervals
+    // (the same runs, so Query's bounds exactly), one query instead of two.
+    const bool layered = ctx.boundsMap && params.layers.maxLayers > 1;
+    thread_local std::vector<DepthBoundsMap::Interval> intervals;
+    if (layered) {
+        if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
+        else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
+        occluderInRange = !intervals.empty();
+        if (occluderInRange) d2lo = intervals.front().lo, d2hi = intervals.back().hi;
+    } else if (ctx.boundsMap) {
         occluderInRange = group ? ctx.boundsMap->Query(*group, q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi)
                                 : ctx.boundsMap->Query(q.x0, d1, q.ownTolerance, margin, &d2lo, &d2hi);
+    }
     if (!occluderInRange) {
         // No indexed hit in the frustum. Lit, unless the pixel's own rays
         // (bin/sample's rays for receivers lit without evidence) met an
@@ -94,10 +105,7 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     // one layer over a wedge 2-30% deep (at 512x512 the same receivers'
     // filters are below the cap and were split), RMSE 0.0224 there, 0.0067
     // split; all filtered pixels 0.01129 -> 0.00662, the same time.
-    if (ctx.boundsMap && params.layers.maxLayers > 1 && shape.useFilter) {
-        thread_local std::vector<DepthBoundsMap::Interval> intervals;
-        if (group) ctx.boundsMap->QueryIntervals(*group, q.x0, d1, q.ownTolerance, margin, &intervals);
-        else ctx.boundsMap->QueryIntervals(q.x0, d1, q.ownTolerance, margin, &intervals);
+    if (layered && shape.useFilter) {
         // The inverse-slope width of a layer whose filter just reaches its
         // cap on one of the axes (eq. 9: full width 1 / (Wy ds)). Cutting on
         // until both reach it widens only the other axis: at 512x512, 4 spp,
@@ -163,7 +171,8 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32
             r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
             receivers->push_back(r);
         }
-    ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out);
+    // Sorted only for Query, which the depth layers do without.
+    ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out, ctx.params.layers.maxLayers <= 1);
     return out;
 }
 

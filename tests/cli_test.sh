@@ -194,6 +194,10 @@ expect "contradiction: sample with neither --spp nor --mc" 2 --err --spp --no-ou
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --samples "$O/s.bin"
 expect "contradiction: reconstruct --bandlimit 0" 2 --err --bandlimit --no-output -- \
     "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --bandlimit 0
+expect "bad value: reconstruct --depth-layers 9" 2 --err --depth-layers --no-output -- \
+    "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --depth-layers 9
+expect "bad value: reconstruct --depth-layers x" 2 --err --depth-layers --no-output -- \
+    "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --depth-layers x
 expect "contradiction: slf-png --channel with --rgb" 2 --err --rgb --no-output -- \
     "$BIN/slf-png" "$IN/a.exr" "$O/a.png" --channel V --rgb
 
@@ -525,6 +529,14 @@ fresh_out
 default_method=$(method "$O/default.exr")
 why=""
 [[ $default_method == *"bandlimit "*"(auto)"* ]] || why+="defaults: no automatic bandlimit in '$default_method'; "
+# Depth layers from the indexed rays per pixel (this tiny image's median
+# pixel is in the near field: 9 of them, 4 layers), 5 from 12.
+[[ $default_method == *"depth layers "[1-8]" (auto)"* ]] || why+="defaults: no automatic depth layers in '$default_method'; "
+"$BIN/sample" "$SCENE" -q --resolution 16x16 --spp 16 --receivers "$TMP/r16x16.exr" --samples "$TMP/s16x16.bin" &&
+    "$BIN/builddb" -q "$TMP/s16x16.bin" -o "$TMP/db16x16.raydb" &&
+    "$BIN/reconstruct" -q "$TMP/db16x16.raydb" --receivers "$TMP/r16x16.exr" -o "$O/v16.exr" 2>"$TMP/err" ||
+    why+="16 spp: a stage failed; "
+[[ $(method "$O/v16.exr") == *"depth layers 5 (auto)"* ]] || why+="16 spp: not 5 automatic depth layers; "
 for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--light-strata 6" \
     "--cell-samples 2" "--layer-cell-samples 1" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
     "--layer-gap 0.5" "--estimator gather" "--detect-radius 4" "--detect-threshold 0.2" \
