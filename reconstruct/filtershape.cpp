@@ -117,7 +117,7 @@ double BlendWeight(double t, double filterSamples, double ownRays) {
 
 int AutoDepthLayers(double raysPerPixel) {
     const double n = std::max(raysPerPixel, 1.0);
-    return int(std::clamp(std::lround(1 + std::log2(n)), 3l, 5l));
+    return int(std::clamp(std::lround(2 + std::log2(n)), 3l, 5l));
 }
 
 }  // namespace slf

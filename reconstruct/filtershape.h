@@ -114,16 +114,18 @@ constexpr double kAutoSlabsFromRays = 4;
 // gets one filter per layer, each with the narrow wedge of its own layer,
 // and V is the product of the layers' transmittances per light cell
 // (CombineLayers).
-// LayerParams::maxLayers chosen from the rays per pixel n: clamp(round(1 +
-// log2 n), 3, 5), so 3 up to 5 spp, 4 from 6 to 11, 5 from 12
-// (PixelContext resolves it). More layers cost a filter each; they pay where a canopy's
+// LayerParams::maxLayers chosen from the rays per pixel n: clamp(round(2 +
+// log2 n), 3, 5), so 3 up to 2 spp, 4 from 3 to 5, 5 from 6 (PixelContext
+// resolves it). More layers cost a filter each; they pay where a canopy's
 // slabs are starved of samples, which more rays make the filters less. At
 // 512x512 against two 2048-ray references (ninth session): trees 16 spp 3 /
 // 4 / 5 layers 0.00333 / 0.00314 / 0.00299 (filter 5.3 / 6.2 / 6.9 s),
 // complex 0.00526 / 0.00496 / 0.00483 (8.7 / 9.6 / 11.1 s), 4 spp trees
-// 0.00578 / 0.00561 / 0.00561, complex 0.00967 / 0.00945 / 0.00933 (+15%
-// and +30% filter time: about what our own 4 -> 16 spp curve buys with it,
-// so not taken there); grids and foliage the same at 3, 4 and 5.
+// 0.00578 / 0.00561 / 0.00561, complex 0.00967 / 0.00945 / 0.00933; grids
+// and foliage the same at 3, 4 and 5. At 4 spp the fourth layer costs about
+// what our own 4 -> 16 spp curve would buy with its time, and it takes
+// trees below Monte Carlo at 256 rays (0.00570): 4 from 3 spp (tenth
+// session); the fifth, +30% filter time at 4 spp, from 6.
 constexpr int kAutoDepthLayers = 0;
 int AutoDepthLayers(double raysPerPixel);
 

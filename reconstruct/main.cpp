@@ -108,8 +108,8 @@ void AddOptions(CLI::App &app, Options *o) {
                    "into slabs where a layer is still wide (--layer-slabs): one sheared filter per\n"
                    "layer, each with its own narrow wedge, and V the product of the layers'\n"
                    "transmittances per light stratum (diag.layers). 1: one filter over the whole\n"
-                   "wedge, as the paper. auto: round(1 + log2 n) within [3, 5] for n indexed rays\n"
-                   "per pixel (3 up to 5 spp, 4 from 6 to 11, 5 from 12)")
+                   "wedge, as the paper. auto: round(2 + log2 n) within [3, 5] for n indexed rays\n"
+                   "per pixel (3 up to 2 spp, 4 from 3 to 5, 5 from 6)")
         ->capture_default_str();
     app.add_option("--layer-slabs", o->slabs,
                    "Also cut a layer whose wedge keeps its filter narrower than --max-radius into\n"

@@ -530,7 +530,7 @@ default_method=$(method "$O/default.exr")
 why=""
 [[ $default_method == *"bandlimit "*"(auto)"* ]] || why+="defaults: no automatic bandlimit in '$default_method'; "
 # Depth layers from the indexed rays per pixel (this tiny image's median
-# pixel is in the near field: 9 of them, 4 layers), 5 from 12.
+# pixel is in the near field: 9 of them, 5 layers), 5 from 6.
 [[ $default_method == *"depth layers "[1-8]" (auto)"* ]] || why+="defaults: no automatic depth layers in '$default_method'; "
 "$BIN/sample" "$SCENE" -q --resolution 16x16 --spp 16 --receivers "$TMP/r16x16.exr" --samples "$TMP/s16x16.bin" &&
     "$BIN/builddb" -q "$TMP/s16x16.bin" -o "$TMP/db16x16.raydb" &&

@@ -731,6 +731,10 @@ TEST(FilterShape, DegenerateCases) {
     EXPECT_DOUBLE_EQ(AutoMaxRadius(1), 22.6);
     EXPECT_NEAR(AutoMaxRadius(16), 11.3, 1e-12);
     EXPECT_EQ(AutoMaxRadius(1e9), 2.0);
+    // The automatic depth layers: 3 up to 2 spp, 4 from 3 to 5, 5 from 6.
+    for (double n : {0.25, 1.0, 2.0}) EXPECT_EQ(AutoDepthLayers(n), 3) << n << " rays per pixel";
+    for (double n : {3.0, 4.0, 5.0}) EXPECT_EQ(AutoDepthLayers(n), 4) << n << " rays per pixel";
+    for (double n : {6.0, 16.0, 1e6}) EXPECT_EQ(AutoDepthLayers(n), 5) << n << " rays per pixel";
     // Receiver approaching the occluders from below: finite, and blended to MC.
     for (double eps : {1e-1, 1e-4, 1e-9, 1e-15}) {
         FilterShape near = ComputeFilterShape(3 * (1 + eps), fp, 1, 3, L, params.shape);
