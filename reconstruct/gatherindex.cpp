@@ -168,29 +168,27 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
                                        GridCell(lateral(rec[i], 1), grid.pMin[1], grid.pMax[1], grid.pN[1]),
                                        GridCell(rec[i].y1, -L.halfExtent[0], L.halfExtent[0], grid.lightN[0]),
                                        GridCell(rec[i].y2, -L.halfExtent[1], L.halfExtent[1], grid.lightN[1])));
-    // Counting sort of the grid's records by (layer, cell), stable.
+    // Counting sort of the grid's records by (cell, layer), stable: a run of
+    // cells read in every layer is one contiguous run of records (read by
+    // layer, a row's records were seven runs, most of a few records each,
+    // every one a cache miss: foliage 512x512 16 spp, CollectCandidates was
+    // 44% of reconstruct's time at 14 ns a record).
     const uint64_t cells = grid.CellCount(), stride = cells + 1;
-    cellStart.assign(kRankLayers * stride, 0);
+    cellStart.assign(cells * kRankLayers + 1, 0);
     allStart.assign(stride, 0);
     std::vector<uint8_t> layerOf(N);
     std::vector<float> rank(N);
     for (uint64_t i = 0; i < N; ++i) {
         rank[i] = RecordRank(rec[i]);
         layerOf[i] = uint8_t(RankLayer(rank[i]));
-        ++cellStart[layerOf[i] * stride + cellOf[i] + 1];
+        ++cellStart[cellOf[i] * kRankLayers + layerOf[i] + 1];
         ++allStart[cellOf[i] + 1];
     }
     for (uint64_t c = 0; c < cells; ++c) allStart[c + 1] += allStart[c];
-    uint32_t total = 0;
-    for (int j = 0; j < kRankLayers; ++j)
-        for (uint64_t c = 0; c < stride; ++c) {
-            const uint32_t count = cellStart[j * stride + c];
-            cellStart[j * stride + c] = total;
-            total += count;
-        }
-    // cellStart[j * stride + c + 1] now is where layer j's cell c starts;
-    // filling advances it to where the cell ends, which is where cell c + 1
-    // starts.
+    for (uint64_t k = 0; k < cells * kRankLayers; ++k) cellStart[k + 1] += cellStart[k];
+    // cellStart[k] is where slot k = cell * kRankLayers + layer starts;
+    // filling advances slot k's copy in `fill` to where it ends.
+    std::vector<uint32_t> fill(cellStart.begin(), cellStart.end() - 1);
     records.resize(N);
     for (uint64_t i = 0; i < N; ++i) {
         const RayRecord &x = rec[i];
@@ -199,7 +197,7 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         // plane tables) then sees one unblocked value, whatever float slack
         // a layer's bounds have around that d1.
         const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
-        records[cellStart[layerOf[i] * stride + cellOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
+        records[fill[cellOf[i] * kRankLayers + layerOf[i]]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
                                                                      sampleWeight[i], rank[i]};
     }
 }
@@ -258,30 +256,39 @@ uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g) {
 }
 
 namespace {
-// Calls visit(begin, end) for each contiguous run of cells the ranges
-// cover (per light cell and p2 cell, the p1 cells lo..hi; p1 is fastest in
-// the cell order), with begin and end taken from start (cells + 1 offsets).
+// Calls visit(lo, hi) for each contiguous run of cells the ranges cover
+// (per light cell and p2 cell, the p1 cells lo..hi; p1 is fastest in the
+// cell order).
 template <typename Visit>
-void ForEachRunIn(const GatherGrid &g, const uint32_t *start, const VisitRanges &r, Visit &&visit) {
+void ForEachCellRun(const GatherGrid &g, const VisitRanges &r, Visit &&visit) {
     for (uint32_t l2 = 0; l2 < g.lightN[1]; ++l2)
         for (uint32_t l1 = 0; l1 < g.lightN[0]; ++l1) {
             if (!r.any[0][l1] || !r.any[1][l2]) continue;
             for (uint32_t c2 = r.lo[1][l2]; c2 <= r.hi[1][l2]; ++c2)
-                visit(start[g.Cell(r.lo[0][l1], c2, l1, l2)], start[g.Cell(r.hi[0][l1], c2, l1, l2) + 1]);
+                visit(g.Cell(r.lo[0][l1], c2, l1, l2), g.Cell(r.hi[0][l1], c2, l1, l2));
         }
 }
 
-// The same runs in each of the first `layers` rank layers.
+// The records of the first `layers` rank layers in the ranges' cells, as
+// runs visit(begin, end): one per run of cells where every layer is read,
+// else one per cell (its first layers).
 template <typename Visit>
 void ForEachLayerRun(const GatherContext &ctx, const VisitRanges &r, int layers, Visit &&visit) {
-    const uint64_t stride = ctx.grid.CellCount() + 1;
-    for (int j = 0; j < layers; ++j) ForEachRunIn(ctx.grid, ctx.cellStart.data() + j * stride, r, visit);
+    const uint32_t *start = ctx.cellStart.data();
+    constexpr uint64_t K = kRankLayers;
+    if (layers >= kRankLayers)
+        ForEachCellRun(ctx.grid, r, [&](uint64_t lo, uint64_t hi) { visit(start[lo * K], start[(hi + 1) * K]); });
+    else
+        ForEachCellRun(ctx.grid, r, [&](uint64_t lo, uint64_t hi) {
+            for (uint64_t c = lo; c <= hi; ++c) visit(start[c * K], start[c * K + uint64_t(layers)]);
+        });
 }
 }  // namespace
 
 uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
     uint64_t total = 0;
-    ForEachRunIn(ctx.grid, ctx.allStart.data(), r, [&](uint32_t b, uint32_t e) { total += e - b; });
+    const uint32_t *all = ctx.allStart.data();
+    ForEachCellRun(ctx.grid, r, [&](uint64_t lo, uint64_t hi) { total += all[hi + 1] - all[lo]; });
     return total;
 }
 

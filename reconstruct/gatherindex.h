@@ -122,9 +122,9 @@ struct GatherContext {
     double strata12[144], strata6[36], strata3[9], strata1;
     double strataFineSum;  // strata's fine weights summed in order (CombineLayers' denominator)
     GatherGrid grid;
-    // The grid's records by rank layer and, within a layer, in the
-    // database's cell order: one 32-byte record each, as a gather reads
-    // many short runs of them (a cell holds a few records).
+    // The grid's records in the grid's cell order and, within a cell, by
+    // rank layer: one 32-byte record each, as a gather reads many runs of
+    // them (a cell holds a few records).
     struct Record {
         float v1, v2, y1, y2, d1;
         float d2;  // the database's, -1 also for a ray that reached its receiver (d2 = d1)
@@ -137,8 +137,9 @@ struct GatherContext {
     };
     std::vector<Record> records;
     // Layer j's records in cell c of the grid start at
-    // cellStart[j * (grid.CellCount() + 1) + c]; allStart[c] counts those of
-    // every layer in the cells before c.
+    // cellStart[c * kRankLayers + j] (and end where the next slot starts;
+    // one more entry ends the last); allStart[c] counts those of every
+    // layer in the cells before c.
     std::vector<uint32_t> cellStart, allStart;
 };
 
