@@ -185,10 +185,15 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         ++allStart[cellOf[i] + 1];
     }
     for (uint64_t c = 0; c < cells; ++c) allStart[c + 1] += allStart[c];
-    for (uint64_t k = 0; k < cells * kRankLayers; ++k) cellStart[k + 1] += cellStart[k];
-    // cellStart[k] is where slot k = cell * kRankLayers + layer starts;
-    // filling advances slot k's copy in `fill` to where it ends.
-    std::vector<uint32_t> fill(cellStart.begin(), cellStart.end() - 1);
+    uint32_t total = 0;
+    for (uint32_t &start : cellStart) {
+        const uint32_t count = start;
+        start = total;
+        total += count;
+    }
+    // cellStart[k + 1] now is where slot k = cell * kRankLayers + layer
+    // starts; filling advances it to where the slot ends, which is where
+    // slot k + 1 starts.
     records.resize(N);
     for (uint64_t i = 0; i < N; ++i) {
         const RayRecord &x = rec[i];
@@ -197,7 +202,7 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         // plane tables) then sees one unblocked value, whatever float slack
         // a layer's bounds have around that d1.
         const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
-        records[fill[cellOf[i] * kRankLayers + layerOf[i]]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
+        records[cellStart[cellOf[i] * kRankLayers + layerOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
                                                                      sampleWeight[i], rank[i]};
     }
 }
