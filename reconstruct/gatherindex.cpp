@@ -181,7 +181,7 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     for (uint64_t i = 0; i < N; ++i) {
         rank[i] = RecordRank(rec[i]);
         layerOf[i] = uint8_t(RankLayer(rank[i]));
-        ++cellStart[cellOf[i] * kRankLayers + layerOf[i] + 1];
+        ++cellStart[uint64_t(cellOf[i]) * kRankLayers + layerOf[i] + 1];
         ++allStart[cellOf[i] + 1];
     }
     for (uint64_t c = 0; c < cells; ++c) allStart[c + 1] += allStart[c];
@@ -202,8 +202,8 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         // plane tables) then sees one unblocked value, whatever float slack
         // a layer's bounds have around that d1.
         const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
-        records[cellStart[cellOf[i] * kRankLayers + layerOf[i] + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2,
-                                                                     sampleWeight[i], rank[i]};
+        const uint64_t slot = uint64_t(cellOf[i]) * kRankLayers + layerOf[i];  // 64-bit: cells x 7 may pass 2^32
+        records[cellStart[slot + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2, sampleWeight[i], rank[i]};
     }
 }
 
