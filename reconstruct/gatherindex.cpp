@@ -161,13 +161,25 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
                 pMin[k] = std::min(pMin[k], p), pMax[k] = std::max(pMax[k], p);
             }
         }
-    grid = ChooseGatherGrid(dRef, pMin, pMax, N, L, hints, lightCells);
+    auto cellIn = [&](const GatherGrid &g, const RayRecord &x) {
+        return g.Cell(GridCell(lateral(x, 0), g.pMin[0], g.pMax[0], g.pN[0]),
+                      GridCell(lateral(x, 1), g.pMin[1], g.pMax[1], g.pN[1]),
+                      GridCell(x.y1, -L.halfExtent[0], L.halfExtent[0], g.lightN[0]),
+                      GridCell(x.y2, -L.halfExtent[1], L.halfExtent[1], g.lightN[1]));
+    };
+    // The cap's reference grid; the index's own is the same unless a test
+    // forces its light cells (then the cap's counts are kept apart).
+    capGrid = ChooseGatherGrid(dRef, pMin, pMax, N, L, hints);
+    grid = lightCells ? ChooseGatherGrid(dRef, pMin, pMax, N, L, hints, lightCells) : capGrid;
+    const bool sameGrid = grid.lightN[0] == capGrid.lightN[0] && grid.lightN[1] == capGrid.lightN[1] &&
+                          grid.pN[0] == capGrid.pN[0] && grid.pN[1] == capGrid.pN[1];
+    if (!sameGrid) {
+        capStart.assign(capGrid.CellCount() + 1, 0);
+        for (uint64_t i = 0; i < N; ++i) ++capStart[cellIn(capGrid, rec[i]) + 1];
+        for (uint64_t c = 0; c < capGrid.CellCount(); ++c) capStart[c + 1] += capStart[c];
+    }
     std::vector<uint32_t> cellOf(N);
-    for (uint64_t i = 0; i < N; ++i)
-        cellOf[i] = uint32_t(grid.Cell(GridCell(lateral(rec[i], 0), grid.pMin[0], grid.pMax[0], grid.pN[0]),
-                                       GridCell(lateral(rec[i], 1), grid.pMin[1], grid.pMax[1], grid.pN[1]),
-                                       GridCell(rec[i].y1, -L.halfExtent[0], L.halfExtent[0], grid.lightN[0]),
-                                       GridCell(rec[i].y2, -L.halfExtent[1], L.halfExtent[1], grid.lightN[1])));
+    for (uint64_t i = 0; i < N; ++i) cellOf[i] = uint32_t(cellIn(grid, rec[i]));
     // Counting sort of the grid's records by (cell, layer), stable: a run of
     // cells read in every layer is one contiguous run of records (read by
     // layer, a row's records were seven runs, most of a few records each,
@@ -208,8 +220,10 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
 }
 
 VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q) {
-    const GatherGrid &g = ctx.grid;
-    const Light &L = ctx.db.Header().light;
+    return ComputeVisitRanges(ctx.grid, ctx.db.Header().light, q);
+}
+
+VisitRanges ComputeVisitRanges(const GatherGrid &g, const Light &L, const FilterQuery &q) {
     const FilterShape &f = q.shape;
     VisitRanges r;
     // A record's dx at depth d1 is p d1 / dRef + y t - x0 with t = 1 - d1 / dRef.
@@ -294,6 +308,15 @@ uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
     uint64_t total = 0;
     const uint32_t *all = ctx.allStart.data();
     ForEachCellRun(ctx.grid, r, [&](uint64_t lo, uint64_t hi) { total += all[hi + 1] - all[lo]; });
+    return total;
+}
+
+uint64_t CapRecordCount(const GatherContext &ctx, const FilterQuery &q, const VisitRanges &indexRanges) {
+    if (ctx.capStart.empty()) return VisitRecordCount(ctx, indexRanges);
+    uint64_t total = 0;
+    const uint32_t *all = ctx.capStart.data();
+    ForEachCellRun(ctx.capGrid, ComputeVisitRanges(ctx.capGrid, ctx.db.Header().light, q),
+                   [&](uint64_t lo, uint64_t hi) { total += all[hi + 1] - all[lo]; });
     return total;
 }
 

@@ -94,7 +94,9 @@ struct GatherHint {
 // spread over [pMin, pMax]: the grid with the least modelled cost (a cost
 // per run of contiguous cells and one per record read) over the hinted
 // filters. Without hints: 8 x 8 light cells and about 2 records per cell,
-// as the database's own grid. lightCells (tests): only that many.
+// as the database's own grid. lightCells (tests): only that many. The
+// record cap counts in the cells of the unrestricted choice
+// (CapRecordCount), whatever grid the index itself uses.
 GatherGrid ChooseGatherGrid(double dRef, const double pMin[2], const double pMax[2], uint64_t records,
                             const Light &light, const std::vector<GatherHint> &hints, uint32_t lightCells = 0);
 
@@ -111,7 +113,10 @@ inline void Pool2x2(const double *fine, int side, double *coarse) {
 
 // What every gather over one database shares, computed once.
 struct GatherContext {
-    // hints: the filters the gathers will serve, to size the index.
+    // hints: the filters the gathers will serve, to size the index;
+    // lightCells (tests): the index's light cells per axis (0: the cost
+    // model's choice). Neither the index's grid nor its light cells change
+    // any estimate: the record cap counts in the cells of capGrid.
     explicit GatherContext(const RayDatabase &db, const std::vector<GatherHint> &hints = {},
                            uint32_t lightCells = 0);
     const RayDatabase &db;
@@ -122,6 +127,13 @@ struct GatherContext {
     double strata12[144], strata6[36], strata3[9], strata1;
     double strataFineSum;  // strata's fine weights summed in order (CombineLayers' denominator)
     GatherGrid grid;
+    // The record cap's reference grid (ChooseGatherGrid's own choice for the
+    // hints) and, where it is not grid, the records before each of its
+    // cells (cells + 1 entries; empty: allStart's): what CapRecordCount
+    // counts. So a gather index laid out otherwise (a test's light cells,
+    // a future cost model) keeps every filter's subset, hence the image.
+    GatherGrid capGrid;
+    std::vector<uint32_t> capStart;
     // The grid's records in the grid's cell order and, within a cell, by
     // rank layer: one 32-byte record each, as a gather reads many runs of
     // them (a cell holds a few records).
@@ -154,11 +166,18 @@ struct VisitRanges {
     bool any[2][kGatherMaxLightCells];
 };
 VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q);
+VisitRanges ComputeVisitRanges(const GatherGrid &g, const Light &light, const FilterQuery &q);
 void MergeVisitRanges(VisitRanges *into, const VisitRanges &r, const GatherGrid &g);
 // Grid cells the ranges cover: the cost of collecting them.
 uint64_t VisitCellCount(const VisitRanges &r, const GatherGrid &g);
-// Records in the ranges' cells.
+// Records in the ranges' cells (of the index's grid).
 uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r);
+// What the record cap counts for filter q (KeepFraction): the records in
+// the cells q visits on the cap's reference grid (GatherContext::capGrid),
+// two to five times those inside q, whatever grid the index itself uses.
+// indexRanges: q's ranges on the index's grid (ComputeVisitRanges), the
+// count itself where that grid is the cap's.
+uint64_t CapRecordCount(const GatherContext &ctx, const FilterQuery &q, const VisitRanges &indexRanges);
 
 // Every record has a rank in [0, 1), a hash of its content (its ray: not
 // its place in the database, so builddb's layout changes no image): the

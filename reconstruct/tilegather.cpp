@@ -114,7 +114,7 @@ void TileGather::Prepare(uint32_t j, const FilterQuery &q) {
     ranges[j] = ComputeVisitRanges(ctx.gather(), q);
     cost[j] = VisitCellCount(ranges[j], ctx.gather().grid);
     keep[j] = ctx.params.gather.maxCandidates > 0
-                  ? KeepFraction(VisitRecordCount(ctx.gather(), ranges[j]), ctx.params.gather.maxCandidates)
+                  ? KeepFraction(CapRecordCount(ctx.gather(), q, ranges[j]), ctx.params.gather.maxCandidates)
                   : 1.0;
 }
 
@@ -222,6 +222,14 @@ void TileGather::Gather(uint32_t *members, size_t count, TileGather::Results *ou
     }
 }
 
+namespace {
+// Whether two shapes gather the same samples with the same weights.
+bool SameBox(const FilterShape &a, const FilterShape &b) {
+    return a.useFilter == b.useFilter && a.halfWidth[0] == b.halfWidth[0] && a.halfWidth[1] == b.halfWidth[1] &&
+           a.shear[0] == b.shear[0] && a.shear[1] == b.shear[1];
+}
+}  // namespace
+
 void TileGather::Widen() {
     const Light &L = ctx.db.Header().light;
     ShapeParams wide = ctx.params.shape;
@@ -229,12 +237,20 @@ void TileGather::Widen() {
         if (shortOf.empty()) break;
         wide.bandlimit = ctx.params.shape.bandlimit / factor;
         trial.Reset(jobPlan.size());
+        trialJobs.clear();  // Gather reorders and compacts its members
         for (uint32_t j : shortOf) {
+            const FilterShape before = query[j].shape;
+            const bool gathered = plane[j] < 0;
             FilterQuery q = JobQuery(j);
             q.shape = ComputeFilterShape(q.d1, (*plans)[jobPlan[j]].footprint, q.d2min, q.d2max, L, wide);
             Prepare(j, q);
+            // The same box and shear gathered again give the same sums: a
+            // filter already at its width cap (or 2 a / s) gains nothing
+            // here. Foliage 1024x1024, 1 spp: 96% of the short filters
+            // were, and their trials were two thirds of the records read.
+            if (gathered && plane[j] < 0 && SameBox(before, q.shape)) continue;
+            trialJobs.push_back(j);
         }
-        trialJobs = shortOf;  // Gather reorders and compacts its members
         Gather(trialJobs.data(), trialJobs.size(), &trial);
         size_t still = 0;
         for (uint32_t j : shortOf) {

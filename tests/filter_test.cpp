@@ -269,13 +269,14 @@ TEST(FilterTiles, SharedGatherEqualsPerPixel) {
 // it, whatever grid the hints choose and wherever the filter's depth is
 // against the reference: each filter's estimate and sample count equal
 // those over every record of the database.
-TEST(FilterTiles, GatherIndexMissesNoRecord) {
-    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+// Three rays per pixel of 32 x 32 with receivers anywhere in [-2, 2]^2 at
+// depths 1 to 6, half of them blocked, from a disc light of radius 0.5.
+SampleFile ScatteredRays(const Light &light, uint32_t seed) {
     SampleFile sf;
     sf.header.width = 32;
     sf.header.height = 32;
-    sf.header.light = f.light;
-    std::mt19937 rng(5);
+    sf.header.light = light;
+    std::mt19937 rng(seed);
     std::uniform_real_distribution<double> u(0, 1);
     for (uint32_t p = 0; p < 32 * 32; ++p)
         for (int k = 0; k < 3; ++k) {
@@ -291,7 +292,29 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
             sf.records.push_back(r);
         }
     sf.header.count = sf.records.size();
-    auto db = MakeDatabase(sf);
+    return sf;
+}
+
+// A filter over ScatteredRays' receivers, its footprint fpMin to fpMin +
+// 0.2 on each axis, shaped for occluders in [d2max / 2, d2max] (q.d2min is
+// left at 0).
+FilterQuery ScatteredQuery(std::mt19937 &rng, const Light &light, const ShapeParams &shape, double fpMin) {
+    std::uniform_real_distribution<double> u(0, 1);
+    FilterQuery q;
+    q.x0[0] = -1.5 + 3 * u(rng);
+    q.x0[1] = -1.5 + 3 * u(rng);
+    q.d1 = 1 + 5 * u(rng);
+    q.ownTolerance = 1e-4;
+    q.d2max = 0.9 * q.d1 * u(rng);
+    const double fp[2] = {fpMin + 0.2 * u(rng), fpMin + 0.2 * u(rng)};
+    q.shape = ComputeFilterShape(q.d1, fp, 0.5 * q.d2max, q.d2max, light, shape);
+    return q;
+}
+
+TEST(FilterTiles, GatherIndexMissesNoRecord) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    std::mt19937 rng(5);
+    auto db = MakeDatabase(ScatteredRays(f.light, 5));
     const RayDbHeader &h = db->Header();
     // Hints that choose coarse and fine light cells and cells.
     std::vector<std::vector<GatherHint>> hintSets(3);
@@ -318,14 +341,7 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
         params.shape.bandlimit = 1.5;
         params.localBounds = false;
         for (int trial = 0; trial < 200; ++trial) {
-            FilterQuery q;
-            q.x0[0] = -1.5 + 3 * u(rng);
-            q.x0[1] = -1.5 + 3 * u(rng);
-            q.d1 = 1 + 5 * u(rng);
-            q.ownTolerance = 1e-4;
-            q.d2max = 0.9 * q.d1 * u(rng);
-            const double fp[2] = {0.01 + 0.2 * u(rng), 0.01 + 0.2 * u(rng)};
-            q.shape = ComputeFilterShape(q.d1, fp, 0.5 * q.d2max, q.d2max, h.light, params.shape);
+            const FilterQuery q = ScatteredQuery(rng, h.light, params.shape, 0.01);
             if (!q.shape.useFilter) continue;
             CandidateBuffer indexed;
             CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &indexed);
@@ -344,6 +360,59 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
     // The hints did choose cells of different sizes.
     EXPECT_NE(*std::min_element(cellsSeen.begin(), cellsSeen.end()),
               *std::max_element(cellsSeen.begin(), cellsSeen.end()));
+}
+
+// How the gather index is laid out changes no filter's subset: the record
+// cap counts in the cells of its own reference grid (CapRecordCount), so
+// an index on other light cells keeps each filter's kept fraction, and with
+// it the estimate and the sample count. (Counted on the index's own cells,
+// as before, a finer index kept more: foliage 1024x1024, 1 spp, 1983
+// samples per filter on 2 x 2 light cells, 1413 on 8 x 8.)
+TEST(FilterTiles, IndexLayoutChangesNoSubset) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    auto db = MakeDatabase(ScatteredRays(f.light, 9));
+    std::vector<GatherHint> hints;
+    for (double d1 : {1.2, 2.0, 5.5}) hints.push_back({d1, {0.05, 0.3}});
+    const GatherContext reference(*db, hints);
+    std::mt19937 rng(13);
+    ReconstructParams params;
+    params.shape.bandlimit = 1.5;
+    constexpr uint64_t kCap = 24;  // below most filters' counts: a subset by rank
+    std::vector<FilterQuery> queries;
+    while (queries.size() < 200) {
+        FilterQuery q = ScatteredQuery(rng, db->Header().light, params.shape, 0.05);
+        q.d2min = 0.5 * q.d2max;
+        if (q.shape.useFilter) queries.push_back(q);
+    }
+    auto evaluate = [&](const GatherContext &ctx, const FilterQuery &q, double *keep, double *V, GatherStats *st) {
+        const VisitRanges r = ComputeVisitRanges(ctx, q);
+        *keep = KeepFraction(CapRecordCount(ctx, q, r), kCap);
+        CandidateBuffer c;
+        CollectCandidates(ctx, r, nullptr, &c);
+        return EvaluateFilter(ctx, c, q, *keep, params.estimator, V, st);
+    };
+    int subsets = 0, layouts = 0;
+    for (uint32_t lightCells : {1u, 2u, 4u, 8u}) {
+        const GatherContext ctx(*db, hints, lightCells);
+        ASSERT_EQ(ctx.grid.lightN[0], lightCells);
+        layouts += ctx.grid.lightN[0] != reference.grid.lightN[0] || ctx.grid.pN[0] != reference.grid.pN[0];
+        for (const FilterQuery &q : queries) {
+            double keepA, keepB, vA = -1, vB = -1;
+            GatherStats sA, sB;
+            const bool hA = evaluate(reference, q, &keepA, &vA, &sA);
+            const bool hB = evaluate(ctx, q, &keepB, &vB, &sB);
+            ASSERT_EQ(keepA, keepB) << lightCells << " light cells";
+            ASSERT_EQ(hA, hB);
+            ASSERT_EQ(sA.inside, sB.inside) << lightCells << " light cells";
+            if (hA) {
+                EXPECT_NEAR(vA, vB, 1e-12);
+            }
+            subsets += keepA < 1;
+        }
+    }
+    // Other layouts were tried, and most filters kept a subset.
+    EXPECT_GE(layouts, 3);
+    EXPECT_GT(subsets, 400);
 }
 
 // A depth layer's filters select their candidates from their tile's buffer
