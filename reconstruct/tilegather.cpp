@@ -246,8 +246,10 @@ void TileGather::Widen() {
             Prepare(j, q);
             // The same box and shear gathered again give the same sums: a
             // filter already at its width cap (or 2 a / s) gains nothing
-            // here. Foliage 1024x1024, 1 spp: 96% of the short filters
-            // were, and their trials were two thirds of the records read.
+            // here. Widening's trials read two thirds of the records on
+            // foliage 1024x1024, 1 spp, and these a third of those; at
+            // 512x512, 4 and 16 spp, skipping them cut trees', complex's and
+            // foliage's filter time by 19-26%.
             if (gathered && plane[j] < 0 && SameBox(before, q.shape)) continue;
             trialJobs.push_back(j);
         }
