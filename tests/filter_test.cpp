@@ -658,6 +658,28 @@ TEST(FilterTiles, FewSampleFiltersAreWidened) {
     EXPECT_LT(b.ours.rmse, a.ours.rmse);
 }
 
+// A filter already at its width cap (the parallel plane: one occluder
+// depth, an unbounded theoretical width) gathers the same samples however
+// low the bandlimit goes: widening it has nothing to try, and reads no
+// record (its trials once read three times what the filters themselves did).
+TEST(FilterTiles, FiltersAtTheirCapAreNotWidenedAgain) {
+    const Flatland f = ParallelPlane(LightProfile::Uniform);
+    ReconstructParams once, short_;
+    once.estimator.planeTables = short_.estimator.planeTables = false;  // every filter gathers
+    once.gather.minSamples = 0;
+    short_.gather.minSamples = 4096;  // more than any filter holds: every one is short
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    const Receivers rc = f.MakeReceivers();
+    ReconstructStats a, b;
+    const ReconstructOutput va = Reconstruct(*db, rc, once, DetectParams(), &a);
+    const ReconstructOutput vb = Reconstruct(*db, rc, short_, DetectParams(), &b);
+    ASSERT_GT(a.filtered, 0u);
+    ASSERT_LT(double(a.inside) / double(a.filtered), 4096.0);
+    EXPECT_EQ(b.read, a.read);
+    EXPECT_EQ(va.V, vb.V);
+    for (float w : vb.widened) EXPECT_EQ(w, 1.0f);
+}
+
 TEST(FilterFlatland, DISABLED_BandlimitScan) {
     for (LightProfile profile : {LightProfile::Uniform, LightProfile::Gaussian})
         for (bool local : {false, true})
