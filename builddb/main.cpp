@@ -42,10 +42,7 @@ int main(int argc, char **argv) {
         auto t1 = std::chrono::steady_clock::now();
         RayDbContent db = BuildRayDatabase(sf, opt);
         auto t2 = std::chrono::steady_clock::now();
-        std::vector<uint8_t> bytes = EncodeRayDatabase(db);
-        OutputFile out(output);
-        out.Write(bytes.data(), bytes.size());
-        out.Commit();
+        const uint64_t bytes = WriteRayDatabase(output, db);
         auto t3 = std::chrono::steady_clock::now();
         if (!quiet) {
             auto s = [](auto a, auto b) { return std::chrono::duration<double>(b - a).count(); };
@@ -57,7 +54,7 @@ int main(int argc, char **argv) {
                     "read %.3f s, build %.3f s (%.1f Msamples/s), write %.3f s, %.1f MB\n",
                     (unsigned long long)h.count, (unsigned long long)h.indexedCount,
                     (unsigned long long)(h.count - h.indexedCount), occluded, h.width, h.height, h.d2min, h.d2max,
-                    s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), bytes.size() / 1e6);
+                    s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), double(bytes) / 1e6);
         }
     } catch (const std::exception &e) {
         fprintf(stderr, "builddb: %s\n", e.what());

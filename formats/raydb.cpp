@@ -26,7 +26,14 @@ bool PlaceSections(uint64_t recordCount, uint64_t pixelCount, Sections *s) {
 }
 }  // namespace
 
-std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
+namespace {
+// The file's bytes in order, handed to sink(data, size) section by section
+// from the content's own arrays: no copy of the whole file in memory (at 16
+// spp a database is most of a gigabyte; building it in one vector first
+// cost builddb 1.7-2.3 s of its 4.3 s write on complex at 512x512, most of
+// it faulting in the fresh buffer's pages). Returns the bytes emitted.
+template <typename Sink>
+uint64_t EmitRayDatabase(const RayDbContent &db, Sink &&sink) {
     const RayDbHeader &h = db.header;
     const uint64_t pixels = uint64_t(h.width) * h.height;
     if (db.records.size() != h.count || h.indexedCount > h.count || db.pixelStart.size() != pixels + 1 ||
@@ -53,22 +60,42 @@ std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
     w.U64(s.own);
     w.U64(s.fileSize);
     if (w.bytes.size() != kRayDbHeaderSize) Fail("internal: ray database header is %zu bytes", w.bytes.size());
-    w.bytes.reserve(s.fileSize);
-    w.PadTo(s.records);
-    w.Bytes(db.records.data(), db.records.size() * sizeof(RayRecord));
-    w.PadTo(s.pixels);
-    for (uint64_t p : db.pixelStart) w.U64(p);
-    w.PadTo(s.own);
-    w.Bytes(db.ownIndex.data(), db.ownIndex.size() * 4);
-    if (w.bytes.size() != s.fileSize) Fail("internal: ray database size mismatch");
-    return w.bytes;
+    uint64_t at = 0;
+    auto put = [&](const void *data, uint64_t size) {
+        if (size > 0) sink(data, size);
+        at += size;
+    };
+    static const uint8_t kZeros[64] = {};
+    auto padTo = [&](uint64_t offset) {
+        while (at < offset) put(kZeros, std::min<uint64_t>(sizeof kZeros, offset - at));
+    };
+    put(w.bytes.data(), w.bytes.size());
+    // Little-endian host (io.h, ByteWriter): the arrays are the sections.
+    padTo(s.records);
+    put(db.records.data(), db.records.size() * sizeof(RayRecord));
+    padTo(s.pixels);
+    put(db.pixelStart.data(), db.pixelStart.size() * sizeof(uint64_t));
+    padTo(s.own);
+    put(db.ownIndex.data(), db.ownIndex.size() * sizeof(uint32_t));
+    if (at != s.fileSize) Fail("internal: ray database size mismatch");
+    return at;
+}
+}  // namespace
+
+std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db) {
+    std::vector<uint8_t> bytes;
+    EmitRayDatabase(db, [&](const void *data, uint64_t size) {
+        const uint8_t *b = static_cast<const uint8_t *>(data);
+        bytes.insert(bytes.end(), b, b + size);
+    });
+    return bytes;
 }
 
-void WriteRayDatabase(const std::string &path, const RayDbContent &db) {
-    std::vector<uint8_t> bytes = EncodeRayDatabase(db);
+uint64_t WriteRayDatabase(const std::string &path, const RayDbContent &db) {
     OutputFile out(path);
-    out.Write(bytes.data(), bytes.size());
+    const uint64_t size = EmitRayDatabase(db, [&](const void *data, uint64_t n) { out.Write(data, size_t(n)); });
     out.Commit();
+    return size;
 }
 
 std::unique_ptr<RayDatabase> RayDatabase::Load(const std::string &path) {

@@ -47,8 +47,11 @@ struct RayDbContent {
     std::vector<uint32_t> ownIndex;     // record indices, grouped by casting pixel
 };
 
+// The database file's bytes (RAYDB.md), in memory; written to path ("-":
+// stdout) atomically, section by section from db's arrays, returning the
+// file's size.
 std::vector<uint8_t> EncodeRayDatabase(const RayDbContent &db);
-void WriteRayDatabase(const std::string &path, const RayDbContent &db);
+uint64_t WriteRayDatabase(const std::string &path, const RayDbContent &db);
 
 // A loaded, validated database: a view over a mapped file (or a buffer).
 class RayDatabase {

@@ -787,7 +787,7 @@ TEST(FormatsRayDb, RoundTripInMemoryAndThroughAFile) {
     EXPECT_EQ(got->FileSize(), 468u);
 
     TempDir dir;
-    slf::WriteRayDatabase(dir / "h.raydb", db);
+    EXPECT_EQ(slf::WriteRayDatabase(dir / "h.raydb", db), 468u);  // written section by section
     EXPECT_EQ(ReadBytes(dir / "h.raydb"), bytes);
     auto loaded = slf::RayDatabase::Load(dir / "h.raydb");
     ExpectSameDb(*loaded, db);
