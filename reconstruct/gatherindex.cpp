@@ -304,20 +304,24 @@ void ForEachLayerRun(const GatherContext &ctx, const VisitRanges &r, int layers,
 }
 }  // namespace
 
-uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
+namespace {
+// Records in the ranges' cells of grid g, start holding the records before
+// each of its cells.
+uint64_t RecordsInRanges(const GatherGrid &g, const uint32_t *start, const VisitRanges &r) {
     uint64_t total = 0;
-    const uint32_t *all = ctx.allStart.data();
-    ForEachCellRun(ctx.grid, r, [&](uint64_t lo, uint64_t hi) { total += all[hi + 1] - all[lo]; });
+    ForEachCellRun(g, r, [&](uint64_t lo, uint64_t hi) { total += start[hi + 1] - start[lo]; });
     return total;
+}
+}  // namespace
+
+uint64_t VisitRecordCount(const GatherContext &ctx, const VisitRanges &r) {
+    return RecordsInRanges(ctx.grid, ctx.allStart.data(), r);
 }
 
 uint64_t CapRecordCount(const GatherContext &ctx, const FilterQuery &q, const VisitRanges &indexRanges) {
     if (ctx.capStart.empty()) return VisitRecordCount(ctx, indexRanges);
-    uint64_t total = 0;
-    const uint32_t *all = ctx.capStart.data();
-    ForEachCellRun(ctx.capGrid, ComputeVisitRanges(ctx.capGrid, ctx.db.Header().light, q),
-                   [&](uint64_t lo, uint64_t hi) { total += all[hi + 1] - all[lo]; });
-    return total;
+    return RecordsInRanges(ctx.capGrid, ctx.capStart.data(),
+                           ComputeVisitRanges(ctx.capGrid, ctx.db.Header().light, q));
 }
 
 float RecordRank(const RayRecord &record) {
