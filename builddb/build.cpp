@@ -76,6 +76,9 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     std::vector<uint64_t> fill(db.pixelStart.begin(), db.pixelStart.end() - 1);
     db.ownIndex.resize(sf.records.size());
     for (size_t i = 0; i < sf.records.size(); ++i) db.ownIndex[fill[sf.records[i].pixel]++] = position[i];
+    // Tallied own-only rays pass through as they are: only their own pixel's
+    // estimate uses them (SAMPLES.md 2.5).
+    db.tallies = sf.tallies;
     return db;
 }
 

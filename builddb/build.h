@@ -16,7 +16,8 @@ struct BuildOptions {
 };
 
 // Records: each pixel's first indexedPerPixel rays in sample file order,
-// then the others in sample file order. Deterministic: the database is a
+// then the others in sample file order; the sample file's own-ray tallies
+// as they are. Deterministic: the database is a
 // function of the sample file and the options.
 RayDbContent BuildRayDatabase(const SampleFile &samples, const BuildOptions &options);
 

@@ -14,8 +14,9 @@ int main(int argc, char **argv) {
         "Reads a sample file (formats/SAMPLES.md), computes each ray's light-field\n"
         "coordinates (v1, v2, y1, y2) and occluder depth d2, the global depth bounds\n"
         "[d2min, d2max] and each pixel's list of its own rays, and writes the ray\n"
-        "database (formats/RAYDB.md 2.0): every pixel's first rays, then the other\n"
-        "rays, each group in sample file order. It holds no spatial index;\n"
+        "database (formats/RAYDB.md 2.1): every pixel's first rays, then the other\n"
+        "rays, each group in sample file order, and the sample file's tallies of\n"
+        "own-only rays (counts, not rays). It holds no spatial index;\n"
         "reconstruct builds the one its filters need.",
         "builddb"};
     std::string input, output;
@@ -49,11 +50,15 @@ int main(int argc, char **argv) {
             const RayDbHeader &h = db.header;
             size_t occluded = 0;
             for (const RayRecord &r : db.records) occluded += r.d2 >= 0;
+            uint64_t tallied = 0;
+            for (const OwnTally &t : db.tallies) tallied += t.rays;
             fprintf(stderr,
-                    "builddb: %llu samples (%llu indexed, %llu own-only, %zu occluded), %ux%u image, d2 in [%g, %g]; "
+                    "builddb: %llu samples (%llu indexed, %llu own-only, %zu occluded) and %llu tallied own-only rays "
+                    "of %zu pixels, %ux%u image, d2 in [%g, %g]; "
                     "read %.3f s, build %.3f s (%.1f Msamples/s), write %.3f s, %.1f MB\n",
                     (unsigned long long)h.count, (unsigned long long)h.indexedCount,
-                    (unsigned long long)(h.count - h.indexedCount), occluded, h.width, h.height, h.d2min, h.d2max,
+                    (unsigned long long)(h.count - h.indexedCount), occluded, (unsigned long long)tallied,
+                    db.tallies.size(), h.width, h.height, h.d2min, h.d2max,
                     s(t0, t1), s(t1, t2), h.count / std::max(s(t1, t2), 1e-9) / 1e6, s(t2, t3), double(bytes) / 1e6);
         }
     } catch (const std::exception &e) {

@@ -1,5 +1,6 @@
 #include "raydb.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -10,10 +11,12 @@ uint64_t Align64(uint64_t x) { return (x + 63) & ~uint64_t(63); }
 
 struct Sections {
     uint64_t records, pixels, own, fileSize;
+    uint64_t tallies = 0;  // with kRayDbFlagTallies: the section's offset
 };
 
-// Section placement follows from the counts alone (RAYDB.md, "Sections").
-bool PlaceSections(uint64_t recordCount, uint64_t pixelCount, Sections *s) {
+// Section placement follows from the counts alone (RAYDB.md, "Sections");
+// tallyCount < 0: no tally section.
+bool PlaceSections(uint64_t recordCount, uint64_t pixelCount, int64_t tallyCount, Sections *s) {
     uint64_t bytes, end;
     s->records = Align64(kRayDbHeaderSize);
     if (MulOverflows(recordCount, kRayDbRecordSize, &bytes) || AddOverflows(s->records, bytes, &end)) return false;
@@ -21,6 +24,11 @@ bool PlaceSections(uint64_t recordCount, uint64_t pixelCount, Sections *s) {
     if (MulOverflows(pixelCount + 1, 8, &bytes) || AddOverflows(s->pixels, bytes, &end)) return false;
     s->own = Align64(end);
     if (MulOverflows(recordCount, 4, &bytes) || AddOverflows(s->own, bytes, &end)) return false;
+    if (tallyCount >= 0) {
+        s->tallies = Align64(end);
+        if (MulOverflows(uint64_t(tallyCount), kOwnTallySize, &bytes) || AddOverflows(s->tallies + 8, bytes, &end))
+            return false;
+    }
     s->fileSize = end;
     return end < (uint64_t(1) << 62);
 }
@@ -37,20 +45,23 @@ uint64_t EmitRayDatabase(const RayDbContent &db, Sink &&sink) {
     const RayDbHeader &h = db.header;
     const uint64_t pixels = uint64_t(h.width) * h.height;
     if (db.records.size() != h.count || h.indexedCount > h.count || db.pixelStart.size() != pixels + 1 ||
-        db.ownIndex.size() != h.count)
+        db.ownIndex.size() != h.count || db.tallies.size() > pixels)
         Fail("internal: ray database sections do not match the header counts");
+    const bool tallies = !db.tallies.empty();
     Sections s;
-    if (!PlaceSections(h.count, pixels, &s)) Fail("ray database too large");
+    if (!PlaceSections(h.count, pixels, tallies ? int64_t(db.tallies.size()) : -1, &s))
+        Fail("ray database too large");
     ByteWriter w;
     w.Bytes(kRayDbMagic, 8);
     w.U16(kRayDbVersionMajor);
-    w.U16(kRayDbVersionMinor);
+    // Without tallies the file is byte for byte a 2.0 file.
+    w.U16(tallies ? kRayDbVersionMinor : 0);
     w.U32(kRayDbHeaderSize);
     w.U32(h.width);
     w.U32(h.height);
     w.U64(h.count);
     w.U32(kRayDbRecordSize);
-    w.U32(0);
+    w.U32(tallies ? kRayDbFlagTallies : 0);
     WriteLightBlock(w, h.light);
     w.F64(h.d2min);
     w.F64(h.d2max);
@@ -77,6 +88,12 @@ uint64_t EmitRayDatabase(const RayDbContent &db, Sink &&sink) {
     put(db.pixelStart.data(), db.pixelStart.size() * sizeof(uint64_t));
     padTo(s.own);
     put(db.ownIndex.data(), db.ownIndex.size() * sizeof(uint32_t));
+    if (tallies) {
+        padTo(s.tallies);
+        const uint64_t n = db.tallies.size();
+        put(&n, 8);
+        put(db.tallies.data(), n * sizeof(OwnTally));
+    }
     if (at != s.fileSize) Fail("internal: ray database size mismatch");
     return at;
 }
@@ -96,6 +113,13 @@ uint64_t WriteRayDatabase(const std::string &path, const RayDbContent &db) {
     const uint64_t size = EmitRayDatabase(db, [&](const void *data, uint64_t n) { out.Write(data, size_t(n)); });
     out.Commit();
     return size;
+}
+
+const OwnTally *RayDatabase::Tally(uint32_t pixel) const {
+    const OwnTally *end = tallies_ + tallyCount_;
+    const OwnTally *it =
+        std::lower_bound(tallies_, end, pixel, [](const OwnTally &t, uint32_t p) { return t.pixel < p; });
+    return it != end && it->pixel == pixel ? it : nullptr;
 }
 
 std::unique_ptr<RayDatabase> RayDatabase::Load(const std::string &path) {
@@ -134,8 +158,11 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
     uint32_t recordSize = r.U32();
     if (recordSize != kRayDbRecordSize)
         r.FailAt(32, StringPrintf("record size %u; version 2 records are %u bytes", recordSize, kRayDbRecordSize));
-    uint32_t flags = r.U32();
-    if (flags != 0) r.FailAt(36, StringPrintf("reserved flags 0x%x must be zero", flags));
+    const uint32_t flags = r.U32();
+    if (flags & ~kRayDbFlagTallies)
+        r.FailAt(36, StringPrintf("reserved flags 0x%x must be zero (bit 0, own-ray tallies after the own index, "
+                                  "is the only one defined)",
+                                  flags & ~kRayDbFlagTallies));
     h.light = ReadLightBlock(r);
     h.d2min = r.F64();
     h.d2max = r.F64();
@@ -148,8 +175,28 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
         r.FailAt(192, StringPrintf("indexed count %llu exceeds the sample count %llu",
                                    (unsigned long long)h.indexedCount, (unsigned long long)h.count));
     const uint64_t pixels = uint64_t(h.width) * h.height;
+    // The tally count is the tally section's first field: where the
+    // sections before it put it, if the file reaches that far.
+    int64_t tallyCount = -1;
+    if (flags & kRayDbFlagTallies) {
+        Sections before;
+        if (!PlaceSections(h.count, pixels, -1, &before))
+            r.FailAt(24, "header counts describe an impossibly large file");
+        const uint64_t at = Align64(before.fileSize);
+        if (size < at + 8)
+            Fail("%s: offset 0x%llx: file is %llu bytes; flags promise an own-ray tally section at 0x%llx (truncated)",
+                 name.c_str(), (unsigned long long)std::min<uint64_t>(size, at), (unsigned long long)size,
+                 (unsigned long long)at);
+        uint64_t n;
+        std::memcpy(&n, data + at, 8);
+        if (n > pixels)
+            r.FailAt(at, StringPrintf("tally count %llu exceeds the %ux%u image's pixels (one tally per pixel at most)",
+                                      (unsigned long long)n, h.width, h.height));
+        tallyCount = int64_t(n);
+    }
     Sections s;
-    if (!PlaceSections(h.count, pixels, &s)) r.FailAt(24, "header counts describe an impossibly large file");
+    if (!PlaceSections(h.count, pixels, tallyCount, &s))
+        r.FailAt(24, "header counts describe an impossibly large file");
     uint64_t stored[4];
     for (uint64_t &v : stored) v = r.U64();
     const uint64_t expect[4] = {s.records, s.pixels, s.own, s.fileSize};
@@ -167,9 +214,10 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
     const struct {
         uint64_t begin, end;
         const char *before;
-    } gaps[3] = {{kRayDbHeaderSize, s.records, "the records"},
+    } gaps[4] = {{kRayDbHeaderSize, s.records, "the records"},
                  {s.records + h.count * kRayDbRecordSize, s.pixels, "the pixel table"},
-                 {s.pixels + (pixels + 1) * 8, s.own, "the own index"}};
+                 {s.pixels + (pixels + 1) * 8, s.own, "the own index"},
+                 {s.own + h.count * 4, tallyCount >= 0 ? s.tallies : s.own + h.count * 4, "the tallies"}};
     for (const auto &g : gaps)
         for (uint64_t i = g.begin; i < g.end; ++i)
             if (data[i] != 0)
@@ -178,6 +226,19 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
     records_ = reinterpret_cast<const RayRecord *>(data + s.records);
     pixelStart_ = reinterpret_cast<const uint64_t *>(data + s.pixels);
     ownIndex_ = reinterpret_cast<const uint32_t *>(data + s.own);
+    if (tallyCount >= 0) {
+        tallies_ = reinterpret_cast<const OwnTally *>(data + s.tallies + 8);
+        tallyCount_ = uint64_t(tallyCount);
+        SampleFileHeader asSamples;  // what CheckOwnTally needs: the image
+        asSamples.width = h.width;
+        asSamples.height = h.height;
+        for (uint64_t i = 0; i < tallyCount_; ++i) {
+            const std::string problem = CheckOwnTally(tallies_[i], asSamples, i ? int64_t(tallies_[i - 1].pixel) : -1);
+            if (!problem.empty())
+                r.FailAt(s.tallies + 8 + kOwnTallySize * i,
+                         StringPrintf("tally %llu: %s", (unsigned long long)i, problem.c_str()));
+        }
+    }
 
     // The pixel table must be monotone and end at the count, so every lookup
     // stays in bounds; records must be finite and consistent.

@@ -15,9 +15,11 @@ namespace slf {
 
 constexpr uint8_t kRayDbMagic[8] = {0x89, 'S', 'L', 'F', 'D', '\r', '\n', 0x1a};
 constexpr uint16_t kRayDbVersionMajor = 2;
-constexpr uint16_t kRayDbVersionMinor = 0;
+constexpr uint16_t kRayDbVersionMinor = 1;
 constexpr uint32_t kRayDbHeaderSize = 232;
 constexpr uint32_t kRayDbRecordSize = 24;
+// Header flag (RAYDB.md 2): an own-ray tally section follows the own index.
+constexpr uint32_t kRayDbFlagTallies = 1;
 
 struct RayRecord {
     float v1, v2;  // (x - y) / d1 per light axis
@@ -45,6 +47,7 @@ struct RayDbContent {
     std::vector<RayRecord> records;     // indexed ones, then own-only ones
     std::vector<uint64_t> pixelStart;   // width * height + 1 offsets into ownIndex
     std::vector<uint32_t> ownIndex;     // record indices, grouped by casting pixel
+    std::vector<OwnTally> tallies;      // the sample file's, ascending pixel
 };
 
 // The database file's bytes (RAYDB.md), in memory; written to path ("-":
@@ -65,6 +68,10 @@ class RayDatabase {
     // Record indices of the rays cast by one pixel's own receiver.
     const uint32_t *OwnBegin(uint32_t pixel) const { return ownIndex_ + pixelStart_[pixel]; }
     const uint32_t *OwnEnd(uint32_t pixel) const { return ownIndex_ + pixelStart_[pixel + 1]; }
+    // The pixel's tally of own-only rays not stored as records, or null.
+    const OwnTally *Tally(uint32_t pixel) const;
+    uint64_t TallyCount() const { return tallyCount_; }
+    const OwnTally *Tallies() const { return tallies_; }
     uint64_t FileSize() const { return size_; }
 
   private:
@@ -77,6 +84,8 @@ class RayDatabase {
     const RayRecord *records_ = nullptr;
     const uint64_t *pixelStart_ = nullptr;
     const uint32_t *ownIndex_ = nullptr;
+    const OwnTally *tallies_ = nullptr;
+    uint64_t tallyCount_ = 0;
 };
 
 }  // namespace slf

@@ -25,30 +25,58 @@ std::string CheckSampleRecord(const SampleRecord &r, const SampleFileHeader &h) 
     return {};
 }
 
+std::string CheckOwnTally(const OwnTally &t, const SampleFileHeader &h, int64_t previousPixel) {
+    if (uint64_t(t.pixel) >= uint64_t(h.width) * h.height)
+        return StringPrintf("pixel index %u outside the %ux%u image", t.pixel, h.width, h.height);
+    if (int64_t(t.pixel) <= previousPixel)
+        return StringPrintf("pixel %u follows the tally of pixel %lld (tallies go in ascending pixel order, one per "
+                            "pixel)",
+                            t.pixel, (long long)previousPixel);
+    if (t.rays == 0) return "a tally of 0 rays";
+    if (t.visibleRays > t.rays) return StringPrintf("%u visible rays of %u", t.visibleRays, t.rays);
+    // The profile is at most 1, so the weights lie within [0, rays]; allow
+    // float rounding of the sums.
+    const double slack = 1 + 1e-5;
+    if (!std::isfinite(t.weight) || !(t.weight >= 0 && t.weight <= t.rays * slack))
+        return StringPrintf("weight %g must be within [0, rays = %u]", t.weight, t.rays);
+    if (!std::isfinite(t.visibleWeight) || !(t.visibleWeight >= 0 && t.visibleWeight <= t.weight))
+        return StringPrintf("visible weight %g must be within [0, weight = %g]", t.visibleWeight, t.weight);
+    return {};
+}
+
 std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h) {
     ByteWriter w;
     w.Bytes(kSampleMagic, 8);
     w.U16(kSampleVersionMajor);
-    w.U16(kSampleVersionMinor);
+    // Without tallies the file is byte for byte a 1.0 file.
+    w.U16(h.flags & kSampleFlagTallies ? kSampleVersionMinor : 0);
     w.U32(kSampleHeaderSize);
     w.U32(h.width);
     w.U32(h.height);
     w.U64(h.count);
     w.U32(kSampleRecordSize);
-    w.U32(0);  // flags, reserved
+    w.U32(h.flags);
     WriteLightBlock(w, h.light);
     if (w.bytes.size() != kSampleHeaderSize) Fail("internal: sample header is %zu bytes", w.bytes.size());
     return w.bytes;
 }
 
-void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records) {
+void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records,
+                     const std::vector<OwnTally> &tallies) {
     OutputFile out(path);
-    WriteSampleFile(out, header, records);
+    WriteSampleFile(out, header, records, tallies);
     out.Commit();
 }
 
-void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records) {
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records,
+                     const std::vector<OwnTally> &tallies) {
     header.count = records.size();
+    header.flags = tallies.empty() ? 0 : kSampleFlagTallies;
+    for (size_t i = 0; i < tallies.size(); ++i) {
+        const std::string problem = CheckOwnTally(tallies[i], header, i ? int64_t(tallies[i - 1].pixel) : -1);
+        if (!problem.empty())
+            Fail("%s: refusing to write tally %zu: %s", DisplayName(out.Path(), true).c_str(), i, problem.c_str());
+    }
     std::string problem = header.light.Validate();
     if (!problem.empty()) Fail("%s: refusing to write: %s", DisplayName(out.Path(), true).c_str(), problem.c_str());
     std::vector<uint8_t> head = EncodeSampleHeader(header);
@@ -70,7 +98,75 @@ void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector
             used = 0;
         }
     }
+    if (tallies.empty()) return;
+    const uint64_t n = tallies.size();
+    out.Write(&n, 8);
+    static_assert(sizeof(OwnTally) == kOwnTallySize, "OwnTally must be packed");
+    out.Write(tallies.data(), tallies.size() * sizeof(OwnTally));
 }
+
+namespace {
+// Reads n items of itemSize bytes in chunks, so a vector grows only with the
+// data that arrived (pipes), calling decode(reader, index) per item; a short
+// read fails as "truncated: <promise> N <items>, data ends inside <item> K".
+template <typename Decode>
+void ReadInChunks(InputStream &in, uint64_t n, uint32_t itemSize, const char *promise, const char *items,
+                  const char *item, Decode &&decode) {
+    constexpr uint64_t kChunkItems = 65536;
+    std::vector<uint8_t> chunk(size_t(itemSize) * kChunkItems);
+    uint64_t index = 0;
+    while (index < n) {
+        const uint64_t want = std::min<uint64_t>(n - index, kChunkItems);
+        const uint64_t chunkStart = in.Offset();
+        const size_t got = in.Read(chunk.data(), size_t(want * itemSize));
+        if (got < want * itemSize)
+            Fail("%s: offset 0x%llx: truncated: %s %llu %s, data ends inside %s %llu", in.Name().c_str(),
+                 (unsigned long long)(chunkStart + got), promise, (unsigned long long)n, items, item,
+                 (unsigned long long)(index + got / itemSize));
+        ByteReader cr(chunk.data(), got, in.Name(), chunkStart);
+        for (uint64_t i = 0; i < want; ++i, ++index) decode(cr, index);
+    }
+}
+
+// The tally section (SAMPLES.md 2.5): u64 count, then the tallies.
+void ReadTallies(InputStream &in, const SampleFileHeader &h, std::vector<OwnTally> *out) {
+    const std::string &name = in.Name();
+    const uint64_t countAt = in.Offset();
+    uint64_t n;
+    if (in.Read(&n, 8) != 8)
+        Fail("%s: offset 0x%llx: truncated: flags promise an own-ray tally section after the records, the file ends "
+             "before its count",
+             name.c_str(), (unsigned long long)countAt);
+    // At most one tally per pixel: bounds the allocation by the image.
+    if (n > uint64_t(h.width) * h.height)
+        Fail("%s: offset 0x%llx: tally count %llu exceeds the %ux%u image's pixels (one tally per pixel at most)",
+             name.c_str(), (unsigned long long)countAt, (unsigned long long)n, h.width, h.height);
+    if (in.Size() >= 0) {
+        const uint64_t expect = countAt + 8 + n * kOwnTallySize;
+        if (uint64_t(in.Size()) != expect)
+            Fail("%s: offset 0x%llx: %llu records and %llu tallies need a file of %llu bytes, file has %lld",
+                 name.c_str(), (unsigned long long)countAt, (unsigned long long)h.count, (unsigned long long)n,
+                 (unsigned long long)expect, (long long)in.Size());
+        out->reserve(size_t(n));
+    }
+    int64_t previous = -1;
+    ReadInChunks(in, n, kOwnTallySize, "the section promises", "tallies", "tally",
+                 [&](ByteReader &cr, uint64_t index) {
+                     const uint64_t at = cr.Offset();
+                     OwnTally t;
+                     t.pixel = cr.U32();
+                     t.rays = cr.U32();
+                     t.visibleRays = cr.U32();
+                     t.weight = cr.F32();
+                     t.visibleWeight = cr.F32();
+                     const std::string problem = CheckOwnTally(t, h, previous);
+                     if (!problem.empty())
+                         cr.FailAt(at, StringPrintf("tally %llu: %s", (unsigned long long)index, problem.c_str()));
+                     previous = t.pixel;
+                     out->push_back(t);
+                 });
+}
+}  // namespace
 
 SampleFile ReadSampleFile(const std::string &path) {
     InputStream in(path);
@@ -86,53 +182,49 @@ SampleFile ReadSampleFile(const std::string &path) {
     uint32_t recordSize = r.U32();
     if (recordSize != kSampleRecordSize)
         r.FailAt(32, StringPrintf("record size %u; version 1 records are %u bytes", recordSize, kSampleRecordSize));
-    uint32_t flags = r.U32();
-    if (flags != 0) r.FailAt(36, StringPrintf("reserved flags 0x%x must be zero", flags));
+    h.flags = r.U32();
+    if (h.flags & ~kSampleFlagTallies)
+        r.FailAt(36, StringPrintf("reserved flags 0x%x must be zero (bit 0, own-ray tallies after the records, "
+                                  "is the only one defined)",
+                                  h.flags & ~kSampleFlagTallies));
     h.light = ReadLightBlock(r);
+    const bool hasTallies = h.flags & kSampleFlagTallies;
 
     uint64_t dataBytes;
     if (MulOverflows(h.count, kSampleRecordSize, &dataBytes) || dataBytes > (uint64_t(1) << 62))
         r.FailAt(24, StringPrintf("record count %llu is impossibly large", (unsigned long long)h.count));
     if (in.Size() >= 0) {
+        // With tallies the section's own count fixes the rest (ReadTallies).
         uint64_t expect = kSampleHeaderSize + dataBytes;
-        if (uint64_t(in.Size()) != expect)
-            r.FailAt(24, StringPrintf("record count %llu needs a file of %llu bytes, file has %lld",
-                                      (unsigned long long)h.count, (unsigned long long)expect,
-                                      (long long)in.Size()));
+        if (hasTallies ? uint64_t(in.Size()) < expect + 8 : uint64_t(in.Size()) != expect)
+            r.FailAt(24, StringPrintf("record count %llu needs a file of %s%llu bytes%s, file has %lld",
+                                      (unsigned long long)h.count, hasTallies ? "at least " : "",
+                                      (unsigned long long)(hasTallies ? expect + 8 : expect),
+                                      hasTallies ? " (with the tally section's count)" : "", (long long)in.Size()));
         sf.records.reserve(size_t(h.count));
     }
-    // Decode in chunks; for pipes the vector grows only with data that arrived.
-    std::vector<uint8_t> chunk(size_t(kSampleRecordSize) * 65536);
-    uint64_t index = 0;
-    while (index < h.count) {
-        uint64_t want = std::min<uint64_t>(h.count - index, 65536);
-        uint64_t chunkStart = in.Offset();
-        size_t n = in.Read(chunk.data(), size_t(want * kSampleRecordSize));
-        if (n < want * kSampleRecordSize)
-            Fail("%s: offset 0x%llx: truncated: header promises %llu records, data ends inside record %llu",
-                 name.c_str(), (unsigned long long)(chunkStart + n), (unsigned long long)h.count,
-                 (unsigned long long)(index + n / kSampleRecordSize));
-        ByteReader cr(chunk.data(), n, name, chunkStart);
-        for (uint64_t i = 0; i < want; ++i, ++index) {
-            uint64_t at = cr.Offset();
-            SampleRecord rec;
-            rec.pixel = cr.U32();
-            rec.x1 = cr.F32();
-            rec.x2 = cr.F32();
-            rec.d1 = cr.F32();
-            rec.y1 = cr.F32();
-            rec.y2 = cr.F32();
-            rec.d2 = cr.F32();
-            std::string problem = CheckSampleRecord(rec, h);
-            if (!problem.empty())
-                cr.FailAt(at, StringPrintf("record %llu: %s", (unsigned long long)index, problem.c_str()));
-            sf.records.push_back(rec);
-        }
-    }
+    ReadInChunks(in, h.count, kSampleRecordSize, "header promises", "records", "record",
+                 [&](ByteReader &cr, uint64_t index) {
+                     const uint64_t at = cr.Offset();
+                     SampleRecord rec;
+                     rec.pixel = cr.U32();
+                     rec.x1 = cr.F32();
+                     rec.x2 = cr.F32();
+                     rec.d1 = cr.F32();
+                     rec.y1 = cr.F32();
+                     rec.y2 = cr.F32();
+                     rec.d2 = cr.F32();
+                     const std::string problem = CheckSampleRecord(rec, h);
+                     if (!problem.empty())
+                         cr.FailAt(at, StringPrintf("record %llu: %s", (unsigned long long)index, problem.c_str()));
+                     sf.records.push_back(rec);
+                 });
+    if (hasTallies) ReadTallies(in, h, &sf.tallies);
     uint8_t extra;
     if (in.Read(&extra, 1) != 0)
-        Fail("%s: offset 0x%llx: unexpected data after the last of %llu records", name.c_str(),
-             (unsigned long long)(in.Offset() - 1), (unsigned long long)h.count);
+        Fail("%s: offset 0x%llx: unexpected data after the last of %llu %s", name.c_str(),
+             (unsigned long long)(in.Offset() - 1),
+             (unsigned long long)(hasTallies ? sf.tallies.size() : h.count), hasTallies ? "tallies" : "records");
     return sf;
 }
 

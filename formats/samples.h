@@ -11,9 +11,12 @@ namespace slf {
 
 constexpr uint8_t kSampleMagic[8] = {0x89, 'S', 'L', 'F', 'S', '\r', '\n', 0x1a};
 constexpr uint16_t kSampleVersionMajor = 1;
-constexpr uint16_t kSampleVersionMinor = 0;
+constexpr uint16_t kSampleVersionMinor = 1;
 constexpr uint32_t kSampleHeaderSize = 176;
 constexpr uint32_t kSampleRecordSize = 28;
+constexpr uint32_t kOwnTallySize = 20;
+// Header flag (SAMPLES.md 2.1): an own-ray tally section follows the records.
+constexpr uint32_t kSampleFlagTallies = 1;
 
 // Writers store d2 = -1 for a ray that reached the light unblocked.
 constexpr float kUnoccluded = -1.0f;
@@ -36,26 +39,45 @@ struct SampleRecord {
     float d2;        // depth of the blocking hit nearest the LIGHT, or -1
 };
 
+// Own-only rays of one pixel counted instead of recorded one by one
+// (SAMPLES.md section 2.5): a pixel's Monte Carlo estimate needs only
+// whether each ray reached the receiver and the light's profile at its
+// light point, not where it was blocked. Never gathered by filters.
+struct OwnTally {
+    uint32_t pixel;       // y * width + x
+    uint32_t rays;        // >= 1
+    uint32_t visibleRays;  // of them, those that reached the receiver
+    float weight;         // sum of the light profile at the rays' light points
+    float visibleWeight;  // the same over the rays that reached the receiver
+};
+
 struct SampleFileHeader {
     uint32_t width = 0, height = 0;
     uint64_t count = 0;
+    uint32_t flags = 0;  // kSampleFlagTallies; set by the writer from its tallies
     Light light;
 };
 
 struct SampleFile {
     SampleFileHeader header;
     std::vector<SampleRecord> records;
+    std::vector<OwnTally> tallies;  // ascending pixel, at most one per pixel
 };
 
 // Empty if the record is valid for the header, else what is wrong.
 std::string CheckSampleRecord(const SampleRecord &r, const SampleFileHeader &h);
+// The same for a tally; previousPixel: the one before it, or -1.
+std::string CheckOwnTally(const OwnTally &t, const SampleFileHeader &h, int64_t previousPixel);
 
 std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h);
 // Writes the whole file atomically (path "-" = stdout). header.count is set
-// from records.
-void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records);
+// from records; the tally section and its flag are written only where there
+// are tallies (a file without is a version 1.0 file).
+void WriteSampleFile(const std::string &path, SampleFileHeader header, const std::vector<SampleRecord> &records,
+                     const std::vector<OwnTally> &tallies = {});
 // Writes into an open output without committing it.
-void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records);
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records,
+                     const std::vector<OwnTally> &tallies = {});
 // Reads and validates the whole file (path "-" = stdin); never allocates more
 // than the data present.
 SampleFile ReadSampleFile(const std::string &path);

@@ -6,10 +6,16 @@
 namespace slf {
 
 bool HasExtraRays(const RayDatabase &db, uint32_t pixel) {
+    if (db.Tally(pixel)) return true;
     const uint64_t indexed = db.Header().indexedCount;
     for (const uint32_t *it = db.OwnBegin(pixel); it != db.OwnEnd(pixel); ++it)
         if (*it >= indexed) return true;
     return false;
+}
+
+uint64_t OwnRayCount(const RayDatabase &db, uint32_t pixel) {
+    const OwnTally *t = db.Tally(pixel);
+    return uint64_t(db.OwnEnd(pixel) - db.OwnBegin(pixel)) + (t ? t->rays : 0);
 }
 
 DetectStats DetectFailures(const Receivers &rc, const DetectParams &detect, const std::vector<uint8_t> &filtered,

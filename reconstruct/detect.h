@@ -30,6 +30,8 @@ struct DetectStats {
 // the filter or replaces it: at 16 rays per pixel every pixel has 16 rays
 // of its own, all filtered, and none of them was cast to check the filter.
 bool HasExtraRays(const RayDatabase &db, uint32_t pixel);
+// All the rays a pixel cast: its records and its tally's rays.
+uint64_t OwnRayCount(const RayDatabase &db, uint32_t pixel);
 
 // After every pixel has its V: flags the probes (filtered[i], ownV[i] >= 0:
 // its own estimate, own[i] its rays) that disagree with V, marks the pixels

@@ -15,9 +15,13 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
     // (Monte Carlo 64: 0.0143). Fewer (a writer's own layout), all count.
     constexpr uint64_t kOwnOnlyShare = 8;
     const uint64_t indexed = db.Header().indexedCount;
+    // Own-only rays the writer tallied instead of recording (SAMPLES.md 2.5).
+    const OwnTally *tally = db.Tally(pixel);
+    const uint64_t tallied = tally ? tally->rays : 0;
     uint64_t shared = 0;
     for (const uint32_t *it = begin; it != end; ++it) shared += *it < indexed;
-    const bool ownOnly = uint64_t(end - begin) - shared >= kOwnOnlyShare * shared && shared < uint64_t(end - begin);
+    const uint64_t ownOnlyRays = uint64_t(end - begin) - shared + tallied;
+    const bool ownOnly = ownOnlyRays >= kOwnOnlyShare * shared && ownOnlyRays > 0;
     for (const uint32_t *it = begin; it != end; ++it) {
         if (ownOnly && *it < indexed) continue;
         const RayRecord &r = db.Records()[*it];
@@ -26,6 +30,11 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
         // d2 = d1: the ray reached its receiver (SAMPLES.md section 4).
         if (!IsOccluderHit(r.d2, r.d1)) *weighted += w;
         ++*count;
+    }
+    if (tally) {
+        *total += tally->weight;
+        *weighted += tally->visibleWeight;
+        *count += tally->rays;
     }
     return *count > before;
 }

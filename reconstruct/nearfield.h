@@ -12,8 +12,8 @@ namespace slf {
 
 // Light-weighted visible fraction from the rays one pixel cast itself
 // (stratified Monte Carlo over the light), added to *weighted, *total and
-// *count: its own-only rays where they outnumber its indexed ones 8 to 1,
-// else all of them. False if the pixel has no ray.
+// *count: its own-only rays (records and tally) where they outnumber its
+// indexed ones 8 to 1, else all of them. False if the pixel has no ray.
 bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *weighted, double *total,
                  uint32_t *count);
 

@@ -73,6 +73,8 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
             const RayRecord &rec = ctx.db.Records()[*it];
             blocked |= IsOccluderHit(rec.d2, rec.d1) && rec.d2 < below;
         }
+        // A tally knows no depths: any blocked ray of it (SAMPLES.md 2.5).
+        if (const OwnTally *t = ctx.db.Tally(uint32_t(i))) blocked |= t->visibleRays < t->rays;
         double weighted = 0, total = 0;
         uint32_t count = 0;
         if (blocked && OwnEstimate(ctx.db, L, uint32_t(i), &weighted, &total, &count) && total > 0) {

@@ -30,6 +30,13 @@ void CheckCompatible(const RayDatabase &db, const Receivers &rc, const std::stri
     // What only the pair shows (formats/consistency.h): records cast from
     // other receivers, footprints not in world units, misplaced hits.
     if (pairChecks) CheckPair(RecordsOf(db, dbName), rc, rcName);
+    // A tally is some receiver's own rays: its pixel must have one.
+    for (uint64_t k = 0; k < db.TallyCount(); ++k) {
+        const uint32_t p = db.Tallies()[k].pixel;
+        if (!rc.Hit(p))
+            Fail("%s: tally %llu is of pixel (%u, %u), which has no receiver in %s", dbName.c_str(),
+                 (unsigned long long)k, p % h.width, p / h.width, rcName.c_str());
+    }
 }
 
 namespace {
@@ -68,7 +75,7 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
     r.blend = float(t);
     const uint32_t pixel = y * ctx.rc.width + x;
     if (r.kind == PixelKind::Filtered && detect.radius > 0 &&
-        uint64_t(ctx.db.OwnEnd(pixel) - ctx.db.OwnBegin(pixel)) >= detect.minRays && HasExtraRays(ctx.db, pixel)) {
+        OwnRayCount(ctx.db, pixel) >= detect.minRays && HasExtraRays(ctx.db, pixel)) {
         double weighted = 0, total = 0;
         uint32_t count = 0;
         OwnEstimate(ctx.db, ctx.db.Header().light, pixel, &weighted, &total, &count);

@@ -131,6 +131,14 @@ int main(int argc, char **argv) {
                    "in all, its shared rays included (the adaptive count of Mehta et al. 2012 from\n"
                    "that run's bounds), the rest from its own sequence. Same scene and --seed as\n"
                    "the run that reconstruct read, so its rays are the first of these");
+    std::string ownRays = "auto";
+    app.add_option("--own-rays", ownRays,
+                   "How the pixels' own rays (near-field, evidence, probe, refined, adaptive) are\n"
+                   "written: 'tally' counts them per pixel (rays, visible rays, light weights;\n"
+                   "formats/SAMPLES.md 2.5), traced as occlusion rays; 'records' writes each as a\n"
+                   "record with its nearest hit; 'auto' tallies unless more than half of the\n"
+                   "receivers get rays of their own (builddb's default would then index them)")
+        ->capture_default_str();
     app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
     app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");
     app.add_option("--seed", seed, "Seed of the light-position sequence")->capture_default_str();
@@ -159,6 +167,9 @@ int main(int argc, char **argv) {
     if (monteCarlo && (probeSpacing > 0 || !refinePath.empty() || !raysFromPath.empty()))
         return usage("--probe-spacing, --refine and --rays-from are for --spp, not --mc");
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
+    if (ownRays != "auto" && ownRays != "tally" && ownRays != "records")
+        return usage("--own-rays must be auto, tally or records");
+    if (monteCarlo && ownRays != "auto") return usage("--own-rays is for --spp, not --mc");
     if (receiversPath == "-") return usage("--receivers must be a file (stdout is kept for the samples)");
     if (!samplesPath.empty() && samplesPath != "-" && samplesPath == receiversPath)
         return usage("--samples and --receivers name the same file");
@@ -196,12 +207,16 @@ int main(int argc, char **argv) {
             opt.probeSpp = uint32_t(probeSpp);
             if (!refinePath.empty()) opt.refine = ReadSuspectMask(refinePath, rc.width, rc.height);
             if (!raysFromPath.empty()) opt.raysWanted = ReadRaysWanted(raysFromPath, rc.width, rc.height, scene.light);
-            std::vector<SampleRecord> records = TraceSparseSamples(tracer, traced, opt, &stats);
+            opt.ownRays = ownRays == "tally"     ? SparseOptions::OwnRays::Tally
+                          : ownRays == "records" ? SparseOptions::OwnRays::Records
+                                                 : SparseOptions::OwnRays::Auto;
+            std::vector<OwnTally> tallies;
+            std::vector<SampleRecord> records = TraceSparseSamples(tracer, traced, opt, &stats, &tallies);
             SampleFileHeader header;
             header.width = rc.width;
             header.height = rc.height;
             header.light = scene.light;
-            WriteSampleFile(dataOut, header, records);
+            WriteSampleFile(dataOut, header, records, tallies);
         } else {
             std::vector<float> V = TraceMonteCarlo(tracer, traced, uint32_t(mc), uint32_t(seed), &stats);
             FloatImage img;
@@ -234,9 +249,10 @@ int main(int argc, char **argv) {
                     stats.seconds, stats.shadowRays / std::max(stats.seconds, 1e-9) / 1e6);
             if (sparse)
                 fprintf(stderr,
-                        ", of which %llu own rays for %llu near-field, %llu probe, %llu refined, %llu adaptive and %llu "
-                        "lit-without-evidence pixels (%llu of them found blocked)",
-                        (unsigned long long)stats.extraRays, (unsigned long long)stats.nearFieldPixels,
+                        ", of which %llu own rays (%s) for %llu near-field, %llu probe, %llu refined, %llu adaptive "
+                        "and %llu lit-without-evidence pixels (%llu of them found blocked)",
+                        (unsigned long long)stats.extraRays, stats.tallied ? "tallied" : "records",
+                        (unsigned long long)stats.nearFieldPixels,
                         (unsigned long long)stats.probePixels, (unsigned long long)stats.refinedPixels,
                         (unsigned long long)stats.adaptivePixels, (unsigned long long)stats.evidencePixels, (unsigned long long)stats.evidenceBlocked);
             if (sparse)

@@ -235,10 +235,37 @@ void TraceOwnRays(const Tracer &tracer, const Light &L, const ReceiverPoint &r, 
         out->push_back(TraceOne(tracer, L, r, pixel, u, v));
     }
 }
+
+// The same points counted into a tally: an occlusion ray along the same
+// segment, light point to receiver (whether it is blocked is all a pixel's
+// own estimate uses), weighed by the profile at the light point rounded as
+// a record stores it, so the estimate is the records' (reconstruct's
+// OwnEstimate). Sums in double, rounded once when written.
+struct OwnSums {
+    uint32_t rays = 0, visible = 0;
+    double weight = 0, visibleWeight = 0;
+};
+void TallyOwnRays(const Tracer &tracer, const Light &L, const ReceiverPoint &r, uint32_t seed, uint32_t from,
+                  uint32_t to, OwnSums *sums) {
+    for (uint32_t j = from; j < to; ++j) {
+        double u, v, y1, y2;
+        SobolPoint2D(j, seed, &u, &v);
+        WarpToLight(L, u, v, &y1, &y2);
+        const Vec3 q = L.PointAt(y1, y2);
+        const double w = L.Profile(float(y1), float(y2));
+        ++sums->rays;
+        sums->weight += w;
+        if (!tracer.Occluded(q, r.origin - q, 1.0)) {
+            ++sums->visible;
+            sums->visibleWeight += w;
+        }
+    }
+}
 }  // namespace
 
 std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &traced,
-                                             const SparseOptions &opt, SampleStats *stats) {
+                                             const SparseOptions &opt, SampleStats *stats,
+                                             std::vector<OwnTally> *tallies) {
     const Receivers &rc = traced.gbuffer;
     auto start = std::chrono::steady_clock::now();
     const uint32_t W = rc.width, H = rc.height;
@@ -348,6 +375,33 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         });
     }
     const double nearSeconds = since(&phase);
+    // Own rays as tallies, unless (auto) more than half of the receivers
+    // get rays of their own: builddb's default K (the median count) would
+    // then make them indexed records that every filter gathers.
+    bool tally = opt.ownRays == SparseOptions::OwnRays::Tally;
+    if (opt.ownRays == SparseOptions::OwnRays::Auto) {
+        uint64_t receivers = 0, withOwn = 0;
+        for (uint32_t y = 0; y < H; ++y)
+            for (uint32_t x = 0; x < W; ++x) {
+                const size_t i = size_t(y) * W + x;
+                if (!ReceiverAt(tracer, traced, i).valid) continue;
+                ++receivers;
+                bool own = inNearField[i] || (!opt.refine.empty() && opt.refine[i]) ||
+                           (opt.probeSpacing > 0 && x % opt.probeSpacing == opt.probeSpacing / 2 &&
+                            y % opt.probeSpacing == opt.probeSpacing / 2) ||
+                           (evidence && emptyFrustum[i] && neighbourBlocked(x, y));
+                if (!own && !opt.raysWanted.empty()) {
+                    uint64_t first;
+                    uint32_t shared;
+                    SparseShare(MortonIndex(x, y), opt.spp, &first, &shared);
+                    own = opt.raysWanted[i] > shared;
+                }
+                withOwn += own;
+            }
+        tally = 2 * withOwn <= receivers;
+    }
+    std::vector<std::vector<OwnTally>> rowTallies(tally ? H : 0);
+    std::atomic<uint64_t> talliedRays{0};
     std::atomic<uint64_t> evidencePixels{0}, evidenceBlocked{0};
     if (nearField || opt.probeSpacing > 0 || !opt.refine.empty() || !opt.raysWanted.empty()) {
         Progress progress("sample: near-field rays", H);
@@ -357,7 +411,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             // Counted per block of rows and added once: an atomic per ray,
             // shared by the threads, cost more than the ray (complex
             // 512x512, 4 spp: 5.9 million own rays).
-            uint64_t rangeExtra = 0;
+            uint64_t rangeExtra = 0, rangeTallied = 0;
             std::vector<SampleRecord> own, merged;
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
                 for (uint32_t x = 0; x < W; ++x) {
@@ -402,17 +456,26 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     if (target == 0) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
                     const size_t first = own.size();
-                    TraceOwnRays(tracer, L, r, uint32_t(i), seed, 0, target, &own);
+                    OwnSums sums;
+                    if (tally) TallyOwnRays(tracer, L, r, seed, 0, target, &sums);
+                    else TraceOwnRays(tracer, L, r, uint32_t(i), seed, 0, target, &own);
                     if (unproven && target < opt.nearSpp) {
-                        bool blocked = false;
+                        bool blocked = sums.visible < sums.rays;
                         for (size_t k = first; k < own.size(); ++k) blocked |= IsOccluderHit(own[k].d2, own[k].d1);
                         // An occluder the shared rays missed: the near
                         // field's rays, the same sequence continued.
                         if (blocked) {
-                            TraceOwnRays(tracer, L, r, uint32_t(i), seed, target, opt.nearSpp, &own);
+                            if (tally) TallyOwnRays(tracer, L, r, seed, target, opt.nearSpp, &sums);
+                            else TraceOwnRays(tracer, L, r, uint32_t(i), seed, target, opt.nearSpp, &own);
                             target = opt.nearSpp;
                             ++evidenceBlocked;
                         }
+                    }
+                    if (tally) {
+                        rowTallies[y].push_back({uint32_t(i), sums.rays, sums.visible, float(sums.weight),
+                                                 // never above weight after rounding
+                                                 std::min(float(sums.visibleWeight), float(sums.weight))});
+                        rangeTallied += sums.rays;
                     }
                     rangeExtra += target;
                 }
@@ -431,6 +494,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                 progress.Add(1);
             }
             extra += rangeExtra;
+            talliedRays += rangeTallied;
         });
     }
     const double ownSeconds = since(&phase);
@@ -439,8 +503,11 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     for (const auto &row : rows) total += row.size();
     all.reserve(total);
     for (auto &row : rows) all.insert(all.end(), row.begin(), row.end());
+    tallies->clear();
+    for (const auto &row : rowTallies) tallies->insert(tallies->end(), row.begin(), row.end());
     if (stats) {
-        stats->shadowRays = all.size();
+        stats->shadowRays = all.size() + talliedRays;
+        stats->tallied = tally;
         stats->nearFieldPixels = nearPixels;
         stats->extraRays = extra;
         stats->probePixels = probePixels;

@@ -54,6 +54,7 @@ struct SampleStats {
     uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0, probePixels = 0, refinedPixels = 0;
     uint64_t evidencePixels = 0, evidenceBlocked = 0;  // lit without evidence; of them, found blocked
     uint64_t adaptivePixels = 0;  // pixels given more rays by SparseOptions::raysWanted
+    bool tallied = false;         // own rays written as tallies (SparseOptions::ownRays)
     double seconds = 0;
     // Of which (TraceSparseSamples): the shared rays, the depth bounds map
     // over their hits, the near-field decision, the pixels' own rays.
@@ -83,12 +84,21 @@ struct SparseOptions {
     // none. Every other count here is of a pixel's own rays, traced after
     // its shared ones.
     std::vector<uint32_t> raysWanted;
+    // How a pixel's own rays (all of the above) are written: as records, or
+    // counted in one tally per pixel (SAMPLES.md 2.5), traced as occlusion
+    // rays (no nearest hit needed). Auto: tallies, unless more than half
+    // of the receivers get rays of their own, where builddb's default (the
+    // median count) would make the own rays indexed records, gathered by
+    // every filter.
+    enum class OwnRays { Auto, Tally, Records } ownRays = OwnRays::Auto;
 };
 
 // The sparse shadow rays of every receiver, stratified across pixels; rays
 // go from the light point to the receiver so d2 is the hit nearest the light.
+// Own rays counted instead of recorded go to *tallies (ascending pixel).
 std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &receivers,
-                                             const SparseOptions &options, SampleStats *stats);
+                                             const SparseOptions &options, SampleStats *stats,
+                                             std::vector<OwnTally> *tallies);
 
 // Stratified Monte Carlo estimate of the light-weighted visible fraction V
 // with n rays per pixel (each pixel its own scrambled (0,2)-net).

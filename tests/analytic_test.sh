@@ -80,10 +80,12 @@ import sys
 import numpy as np
 sys.path.insert(0, "formats/python")
 import slfformats as slf
-records = slf.read_samples(sys.argv[1]).records
+f = slf.read_samples(sys.argv[1])
 channels, _ = slf.read_exr_channels(sys.argv[2])
 wanted = np.ceil(channels["diag.raysWanted"]).ravel()
-have = np.bincount(records["pixel"], minlength=wanted.size)
+# A pixel's rays: its records and its tally's (SAMPLES.md 2.5).
+have = np.bincount(f.records["pixel"], minlength=wanted.size)
+have += np.bincount(f.tallies["pixel"], weights=f.tallies["rays"], minlength=wanted.size).astype(have.dtype)
 short = int(np.sum(have < wanted))
 print("parallel plane: sample --rays-from: %d rays per pixel on average, %d pixels short of diag.raysWanted"
       % (round(have.mean()), short))

@@ -36,6 +36,16 @@ echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
 check "grids: 1-spp reconstruction under 0.45 times MC16's RMSE" \
     less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.45 * e }')"
 check "grids: 1-spp RMSE under 0.031" less_than "$ours" 0.031
+# Own rays tallied (the default) or written as records (--own-rays
+# records): the same estimate, up to the float rounding of the tallies'
+# light weights (SAMPLES.md 2.5), from a sample file a sixth the size.
+"$BIN/sample" $S --resolution $RES --spp 1 --own-rays records --receivers "$tmp/r.exr" --samples "$tmp/rec.slfs" -q
+"$BIN/builddb" "$tmp/rec.slfs" -o "$tmp/rec.raydb" -q
+"$BIN/reconstruct" "$tmp/rec.raydb" --receivers "$tmp/r.exr" -o "$tmp/vrec.exr" -q
+diffmax=$("$BIN/slf-compare" "$tmp/vrec.exr" "$tmp/v.exr" --csv | cut -d, -f3)
+echo "grids $RES: tallied against recorded own rays: max difference $diffmax"
+check "grids: tallied own rays give the recorded rays' image (max difference under 1e-6)" less_than "$diffmax" 1e-6
+
 # More rays, lower error, with default options only (issue 9).
 # E2E_CONVERGENCE=0 leaves it out: the sanitizer run (make test-sanitize)
 # checks memory, not accuracy, and reconstruction from 16 spp takes two

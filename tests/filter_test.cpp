@@ -1013,9 +1013,13 @@ TEST(FilterFlatland, LitReceiverBesideShadowsThroughTheFilter) {
 // its neighbours, without such rays, stay exactly lit. With 8 or more times
 // as many own-only rays as shared ones (bin/sample's own sequence from
 // point 0), the estimate is theirs alone; with fewer, all of the pixel's.
+// The same with the own-only rays as a tally (SAMPLES.md 2.5): the same
+// estimate, count and decision.
 TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
+    for (const bool asTally : {false, true})
     for (const uint32_t ownRays : {16u, 4u}) {
         SCOPED_TRACE(ownRays);
+        SCOPED_TRACE(asTally ? "tally" : "records");
         Flatland f(LightShape::Disc, LightProfile::Gaussian);  // no occluder: every shared ray unblocked
         SampleFile sf = f.Sparse(1, 7);
         const uint32_t p = f.width * (f.height / 2) + 100;
@@ -1025,6 +1029,8 @@ TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
         ASSERT_EQ(shared.pixel, p);
         const bool ownOnly = ownRays >= 8;
         double weighted = ownOnly ? 0 : f.light.Profile(shared.y1, shared.y2), total = weighted;
+        OwnTally tally{p, 0, 0, 0, 0};
+        double tallyWeight = 0, tallyVisible = 0;
         for (uint32_t k = 0; k < ownRays; ++k) {  // every other one blocked near the receiver
             double u, v, y1, y2;
             SobolPoint2D(k, 99, &u, &v);
@@ -1033,11 +1039,20 @@ TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
             r.y1 = float(y1);
             r.y2 = float(y2);
             r.d2 = k % 2 == 0 ? float(0.95 * f.d1) : kUnoccluded;
-            sf.records.push_back(r);
             const double w = f.light.Profile(r.y1, r.y2);
             total += w;
             if (r.d2 < 0) weighted += w;
+            if (!asTally) {
+                sf.records.push_back(r);
+                continue;
+            }
+            ++tally.rays;
+            tallyWeight += w;
+            if (r.d2 < 0) ++tally.visibleRays, tallyVisible += w;
         }
+        tally.weight = float(tallyWeight);
+        tally.visibleWeight = float(tallyVisible);
+        if (asTally) sf.tallies = {tally};
         sf.header.count = sf.records.size();
         auto db = MakeDatabase(sf);
         ASSERT_EQ(db->Header().indexedCount, uint64_t(f.width) * f.height);  // the extra rays are own-only

@@ -214,7 +214,10 @@ TEST(FormatsLayout, ConstantsMatchTheSpecs) {
     EXPECT_EQ(slf::kSampleRecordSize, 28u);
     EXPECT_EQ(slf::kLightBlockSize, 136u);
     EXPECT_EQ(slf::kRayDbVersionMajor, 2);
-    EXPECT_EQ(slf::kRayDbVersionMinor, 0);
+    EXPECT_EQ(slf::kRayDbVersionMinor, 1);
+    EXPECT_EQ(slf::kSampleVersionMinor, 1);
+    EXPECT_EQ(slf::kOwnTallySize, 20u);
+    EXPECT_EQ(sizeof(slf::OwnTally), 20u);
     EXPECT_EQ(slf::kRayDbHeaderSize, 232u);
     EXPECT_EQ(slf::kRayDbRecordSize, 24u);
     EXPECT_EQ(sizeof(slf::RayRecord), 24u);
@@ -620,11 +623,15 @@ TEST_F(FormatsSamplesReject, BadImageSizeRecordSizeFlags) {
     PutAt<uint32_t>(b, 32, 32);
     Expect(b, "record size 32; version 1 records are 28 bytes");
     b = tiny;
-    PutAt<uint32_t>(b, 36, 1);
-    Expect(b, "reserved flags 0x1 must be zero");
+    PutAt<uint32_t>(b, 36, 2);
+    Expect(b, "reserved flags 0x2 must be zero");
     b = tiny;
-    PutAt<uint32_t>(b, 36, 0x80000000u);
+    PutAt<uint32_t>(b, 36, 0x80000001u);
     Expect(b, "reserved flags 0x80000000 must be zero");
+    // Bit 0 promises a tally section the file does not have.
+    b = tiny;
+    PutAt<uint32_t>(b, 36, 1);
+    Expect(b, "record count 3 needs a file of at least 268 bytes (with the tally section's count), file has 260");
 }
 
 TEST_F(FormatsSamplesReject, NonFiniteInEveryRecordField) {
@@ -1231,11 +1238,214 @@ TEST_F(FormatsRayDbReject, BadRecords) {
 TEST_F(FormatsRayDbReject, MessagesNameTheFile) {
     TempDir dir;
     std::vector<uint8_t> b = tiny;
-    PutAt<uint32_t>(b, 36, 1);
+    PutAt<uint32_t>(b, 36, 4);
     WriteBytes(dir / "bad.raydb", b);
     EXPECT_SLF_ERROR(slf::RayDatabase::Load(dir / "bad.raydb"),
-                     dir / "bad.raydb" + ": offset 0x24: reserved flags 0x1 must be zero");
+                     dir / "bad.raydb" + ": offset 0x24: reserved flags 0x4 must be zero");
     EXPECT_SLF_ERROR(slf::RayDatabase::Load(dir / "missing.raydb"), "missing.raydb");
+}
+
+// ---------------------------------------------------------------------------
+// Own-ray tallies (SAMPLES.md 2.5, RAYDB.md 3): the optional section after
+// the records (sample file) or the own index (ray database).
+
+const std::vector<slf::OwnTally> kTinyTallies = {
+    {0, 64, 40, 50.5f, 31.25f},
+    {1, 181, 181, 120.0f, 120.0f},
+};
+
+void ExpectSameTallies(const std::vector<slf::OwnTally> &got, const std::vector<slf::OwnTally> &want) {
+    ASSERT_EQ(got.size(), want.size());
+    EXPECT_EQ(std::memcmp(got.data(), want.data(), want.size() * sizeof(slf::OwnTally)), 0);
+}
+
+TEST(FormatsTallies, SampleFileRoundTripThroughAFileAndAPipe) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 2;
+    h.height = 1;
+    h.light = TinyLight();
+    const std::vector<slf::SampleRecord> rs(kTinyRecords, kTinyRecords + 3);
+    slf::WriteSampleFile(dir / "t.slfs", h, rs, kTinyTallies);
+    const std::vector<uint8_t> b = ReadBytes(dir / "t.slfs");
+    // 176 + 3 x 28 = 260, the count (8), 2 x 20.
+    ASSERT_EQ(b.size(), 308u);
+    EXPECT_EQ(GetAt<uint16_t>(b, 10), 1u);  // minor 1: the file has a tally section
+    EXPECT_EQ(GetAt<uint32_t>(b, 36), slf::kSampleFlagTallies);
+    EXPECT_EQ(GetAt<uint64_t>(b, 260), 2u);
+    EXPECT_EQ(GetAt<uint32_t>(b, 268), 0u);    // pixel
+    EXPECT_EQ(GetAt<uint32_t>(b, 272), 64u);   // rays
+    EXPECT_EQ(GetAt<uint32_t>(b, 276), 40u);   // visible rays
+    EXPECT_EQ(GetAt<float>(b, 280), 50.5f);    // weight
+    EXPECT_EQ(GetAt<float>(b, 284), 31.25f);   // visible weight
+    slf::SampleFile sf = slf::ReadSampleFile(dir / "t.slfs");
+    EXPECT_EQ(sf.header.flags, slf::kSampleFlagTallies);
+    ASSERT_EQ(sf.records.size(), 3u);
+    ExpectSameTallies(sf.tallies, kTinyTallies);
+    slf::SampleFile piped = ReadSampleViaPipe(dir, b);
+    ExpectSameTallies(piped.tallies, kTinyTallies);
+    // Without tallies the writer's bytes are a 1.0 file's (the committed one).
+    slf::WriteSampleFile(dir / "n.slfs", h, rs, {});
+    EXPECT_EQ(ReadBytes(dir / "n.slfs"), ReadBytes(TinySamples()));
+}
+
+TEST(FormatsTallies, WriterRefusesBadTallies) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 2;
+    h.height = 1;
+    h.light = TinyLight();
+    std::vector<slf::OwnTally> t = {kTinyTallies[1], kTinyTallies[0]};
+    EXPECT_SLF_ERROR(slf::WriteSampleFile(dir / "bad.slfs", h, {}, t),
+                     "refusing to write tally 1: pixel 0 follows the tally of pixel 1");
+    EXPECT_FALSE(std::filesystem::exists(dir / "bad.slfs"));
+}
+
+class FormatsTalliesReject : public ::testing::Test {
+  protected:
+    void SetUp() override {
+        slf::SampleFileHeader h;
+        h.width = 2;
+        h.height = 1;
+        h.light = TinyLight();
+        slf::WriteSampleFile(dir / "t.slfs", h, std::vector<slf::SampleRecord>(kTinyRecords, kTinyRecords + 3),
+                             kTinyTallies);
+        bytes = ReadBytes(dir / "t.slfs");
+    }
+    // The same error through a regular file and through a pipe.
+    void Expect(const std::vector<uint8_t> &b, const std::string &phrase) {
+        EXPECT_SLF_ERROR(ReadSampleBytes(dir, b), phrase);
+        EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), phrase);
+    }
+    TempDir dir;
+    std::vector<uint8_t> bytes;
+    static constexpr size_t kTally0 = 268, kTally1 = 288;
+};
+
+TEST_F(FormatsTalliesReject, BadFields) {
+    std::vector<uint8_t> b = bytes;
+    PutAt<uint32_t>(b, kTally1, 2);
+    Expect(b, "offset 0x120: tally 1: pixel index 2 outside the 2x1 image");
+    b = bytes;
+    PutAt<uint32_t>(b, kTally1, 0);
+    Expect(b, "tally 1: pixel 0 follows the tally of pixel 0");
+    b = bytes;
+    PutAt<uint32_t>(b, kTally0 + 4, 0);
+    PutAt<uint32_t>(b, kTally0 + 8, 0);
+    Expect(b, "tally 0: a tally of 0 rays");
+    b = bytes;
+    PutAt<uint32_t>(b, kTally0 + 8, 65);
+    Expect(b, "tally 0: 65 visible rays of 64");
+    b = bytes;
+    PutAt<float>(b, kTally0 + 12, std::numeric_limits<float>::quiet_NaN());
+    Expect(b, "tally 0: weight nan must be within [0, rays = 64]");
+    b = bytes;
+    PutAt<float>(b, kTally0 + 12, 65.0f);
+    Expect(b, "tally 0: weight 65 must be within [0, rays = 64]");
+    b = bytes;
+    PutAt<float>(b, kTally0 + 16, 51.0f);
+    Expect(b, "tally 0: visible weight 51 must be within [0, weight = 50.5]");
+    b = bytes;
+    PutAt<float>(b, kTally0 + 16, -1.0f);
+    Expect(b, "visible weight -1 must be within");
+}
+
+TEST_F(FormatsTalliesReject, CountsAndTruncation) {
+    std::vector<uint8_t> b = bytes;
+    PutAt<uint64_t>(b, 260, 3);  // more tallies than the 2 pixels
+    Expect(b, "offset 0x104: tally count 3 exceeds the 2x1 image's pixels");
+    b = bytes;
+    PutAt<uint64_t>(b, 260, 1);
+    EXPECT_SLF_ERROR(ReadSampleBytes(dir, b), "3 records and 1 tallies need a file of 288 bytes, file has 308");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "unexpected data after the last of 1 tallies");
+    b = bytes;
+    b.push_back(0);
+    EXPECT_SLF_ERROR(ReadSampleBytes(dir, b), "need a file of 308 bytes, file has 309");
+    b.resize(300);
+    EXPECT_SLF_ERROR(ReadSampleBytes(dir, b), "need a file of 308 bytes, file has 300");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "the section promises 2 tallies, data ends inside tally 1");
+    b.resize(264);
+    EXPECT_SLF_ERROR(ReadSampleBytes(dir, b), "needs a file of at least 268 bytes");
+    EXPECT_SLF_ERROR(ReadSampleViaPipe(dir, b), "the file ends before its count");
+    // Every truncation is an error, never a short read taken as complete.
+    for (size_t n = 0; n < bytes.size(); ++n) {
+        std::vector<uint8_t> cut(bytes.begin(), bytes.begin() + long(n));
+        EXPECT_THROW(ReadSampleBytes(dir, cut), slf::Error) << "truncated to " << n << " bytes";
+    }
+}
+
+TEST(FormatsTallies, RayDbRoundTripAndLookup) {
+    slf::RayDbContent db = HandMadeDb();
+    db.tallies = {{1, 64, 10, 64.0f, 10.0f}, {5, 512, 500, 512.0f, 500.0f}};
+    std::vector<uint8_t> bytes = slf::EncodeRayDatabase(db);
+    // As RoundTripInMemoryAndThroughAFile up to 468, then tallies at
+    // align64(468) = 512: the count (8) and 2 x 20.
+    ASSERT_EQ(bytes.size(), 560u);
+    EXPECT_EQ(GetAt<uint16_t>(bytes, 10), 1u);  // minor 1
+    EXPECT_EQ(GetAt<uint32_t>(bytes, 36), slf::kRayDbFlagTallies);
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 224), 560u);  // file size
+    EXPECT_EQ(GetAt<uint64_t>(bytes, 512), 2u);
+    for (size_t i = 468; i < 512; ++i) EXPECT_EQ(bytes[i], 0) << i;
+    auto got = slf::RayDatabase::FromBytes(bytes, "hand-made");
+    ExpectSameDb(*got, db);
+    ASSERT_EQ(got->TallyCount(), 2u);
+    for (uint32_t p = 0; p < 6; ++p) {
+        const slf::OwnTally *t = got->Tally(p);
+        if (p == 1 || p == 5) {
+            ASSERT_NE(t, nullptr) << p;
+            EXPECT_EQ(std::memcmp(t, &db.tallies[p == 5], sizeof *t), 0);
+        } else {
+            EXPECT_EQ(t, nullptr) << p;
+        }
+    }
+    TempDir dir;
+    EXPECT_EQ(slf::WriteRayDatabase(dir / "t.raydb", db), 560u);
+    EXPECT_EQ(ReadBytes(dir / "t.raydb"), bytes);
+    EXPECT_EQ(slf::RayDatabase::Load(dir / "t.raydb")->Tally(5)->rays, 512u);
+    // Without tallies: a 2.0 file, no lookups.
+    db.tallies.clear();
+    auto plain = slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(db), "plain");
+    EXPECT_EQ(GetAt<uint16_t>(slf::EncodeRayDatabase(db), 10), 0u);
+    EXPECT_EQ(plain->TallyCount(), 0u);
+    EXPECT_EQ(plain->Tally(1), nullptr);
+}
+
+TEST(FormatsTallies, RayDbRejects) {
+    slf::RayDbContent db = HandMadeDb();
+    db.tallies = {{1, 64, 10, 64.0f, 10.0f}, {5, 512, 500, 512.0f, 500.0f}};
+    const std::vector<uint8_t> good = slf::EncodeRayDatabase(db);
+    auto expect = [](const std::vector<uint8_t> &b, const std::string &phrase) {
+        EXPECT_SLF_ERROR(slf::RayDatabase::FromBytes(b, "db"), phrase);
+    };
+    std::vector<uint8_t> b = good;
+    b.resize(515);
+    expect(b, "file is 515 bytes; flags promise an own-ray tally section at 0x200 (truncated)");
+    b = good;
+    b.resize(540);
+    expect(b, "file is 540 bytes; header counts (5 samples) need 560 (truncated)");
+    b = good;
+    b.push_back(0);
+    expect(b, "file is 561 bytes; header counts (5 samples) need 560");
+    b = good;
+    PutAt<uint64_t>(b, 512, 7);
+    expect(b, "offset 0x200: tally count 7 exceeds the 3x2 image's pixels");
+    b = good;
+    PutAt<uint64_t>(b, 512, 1);
+    expect(b, "file size 560, but the counts give 540");
+    b = good;
+    b[500] = 1;
+    expect(b, "offset 0x1f4: padding before the tallies must be zero");
+    b = good;
+    PutAt<uint32_t>(b, 520 + 20, 1);  // tally 1's pixel: 1 again
+    expect(b, "offset 0x21c: tally 1: pixel 1 follows the tally of pixel 1");
+    b = good;
+    PutAt<uint32_t>(b, 520 + 8, 65);  // visible rays of tally 0
+    expect(b, "tally 0: 65 visible rays of 64");
+    // Every truncation is an error.
+    for (size_t n = 0; n < good.size(); ++n)
+        EXPECT_THROW(slf::RayDatabase::FromBytes(std::vector<uint8_t>(good.begin(), good.begin() + long(n)), "db"),
+                     slf::Error)
+            << "truncated to " << n << " bytes";
 }
 
 // ---------------------------------------------------------------------------

@@ -55,6 +55,7 @@ int main(int argc, char **argv) {
                  "  counts       image sizes; records per pixel; pixels without receivers\n"
                  "  positions    every record's receiver (x1, x2, d1) is its pixel's P in the\n"
                  "               light frame (within float rounding)\n"
+                 "  tallies      every tally of own-only rays is of a pixel with a receiver\n"
                  "  footprint    footprint.U, .V against the spacing of neighbouring receivers\n"
                  "               (world units, not pixels)\n"
                  "  hits         rays crossing another ray's occluder hit are blocked there\n"
@@ -162,6 +163,28 @@ int main(int argc, char **argv) {
                                               "light frame)",
                                               (unsigned long long)records.count)});
         for (const Finding &f : positions) tally.Add(f);
+        {
+            // Own-only rays counted per pixel (SAMPLES.md 2.5).
+            const OwnTally *tallies = db ? db->Tallies() : samples.tallies.data();
+            const uint64_t n = db ? db->TallyCount() : samples.tallies.size();
+            uint64_t rays = 0, orphans = 0, first = 0;
+            for (uint64_t k = 0; k < n; ++k) {
+                rays += tallies[k].rays;
+                if (!rc.Hit(tallies[k].pixel) && orphans++ == 0) first = k;
+            }
+            if (orphans)
+                tally.Add({true, "tallies",
+                           StringPrintf("%llu of %llu tallies are of pixels without a receiver, the first tally %llu "
+                                        "of pixel (%u, %u)",
+                                        (unsigned long long)orphans, (unsigned long long)n,
+                                        (unsigned long long)first, tallies[first].pixel % width,
+                                        tallies[first].pixel / width)});
+            else
+                tally.Add({false, "tallies",
+                           n ? StringPrintf("%llu tallies of %llu own-only rays, each of a pixel with a receiver",
+                                            (unsigned long long)n, (unsigned long long)rays)
+                             : std::string("no tallied own-only rays")});
+        }
         for (const Finding &f : CheckFootprints(rc, rcPath)) tally.Add(f);
         for (const Finding &f : CheckHitConsistency(records, rc)) tally.Add(f);
         for (const Finding &f : CheckStratification(records, rc)) tally.Add(f);

@@ -1,4 +1,4 @@
-"""The ray database (.raydb) header, format 2.0: formats/RAYDB.md 2, 3.
+"""The ray database (.raydb) header, format 2.1: formats/RAYDB.md 2, 3.
 
 Reads and validates the 232-byte header, the section layout it implies and
 the padding after it (RayDatabase::Parse, up to the tables), and maps the
@@ -18,7 +18,9 @@ from .light import Light, decode_light_block
 from .samples import check_image_size, check_preamble
 
 MAGIC = bytes([0x89, 0x53, 0x4C, 0x46, 0x44, 0x0D, 0x0A, 0x1A])
-VERSION = (2, 0)
+VERSION = (2, 1)
+FLAG_TALLIES = 1  # header flags bit 0: an own-ray tally section follows the own index
+TALLY_SIZE = 20
 HEADER_SIZE = 232
 RECORD_SIZE = 24
 
@@ -44,6 +46,8 @@ class RayDbHeader:
     own_offset: int
     file_size: int
     minor: int = 0
+    tally_offset: int = -1  # the tally section (its u64 count first); -1: none
+    tally_count: int = 0
 
     @property
     def has_occluder(self):
@@ -80,8 +84,9 @@ def read_raydb_header(path):
         fail_at(name, 24, "sample count %d exceeds the format limit 2^32 - 1" % count)
     if record_size != RECORD_SIZE:
         fail_at(name, 32, "record size %u; version 2 records are %u bytes" % (record_size, RECORD_SIZE))
-    if flags != 0:
-        fail_at(name, 36, "reserved flags 0x%x must be zero" % flags)
+    if flags & ~FLAG_TALLIES:
+        fail_at(name, 36, "reserved flags 0x%x must be zero (bit 0, own-ray tallies after the own index, is the only "
+                "one defined)" % (flags & ~FLAG_TALLIES))
     light = decode_light_block(head, 40, name)
     d2min, d2max = struct.unpack_from("<dd", head, 176)
     no_occluder = d2min == -1 and d2max == -1
@@ -91,6 +96,20 @@ def read_raydb_header(path):
     if indexed > count:
         fail_at(name, 192, "indexed count %d exceeds the sample count %d" % (indexed, count))
     expect = place_sections(count, width * height)
+    tally_offset, tally_count = -1, 0
+    if flags & FLAG_TALLIES:
+        # The count is the tally section's first field (RAYDB.md 3).
+        tally_offset = align64(expect[-1])
+        if size < tally_offset + 8:
+            fail_at(name, min(size, tally_offset), "file is %d bytes; flags promise an own-ray tally section at 0x%x "
+                    "(truncated)" % (size, tally_offset))
+        with open(path, "rb") as f:
+            f.seek(tally_offset)
+            (tally_count,) = struct.unpack("<Q", f.read(8))
+        if tally_count > width * height:
+            fail_at(name, tally_offset, "tally count %d exceeds the %ux%u image's pixels (one tally per pixel at "
+                    "most)" % (tally_count, width, height))
+        expect = expect[:-1] + (tally_offset + 8 + TALLY_SIZE * tally_count,)
     if expect[-1] >= 1 << 62:
         fail_at(name, 24, "header counts describe an impossibly large file")
     stored = struct.unpack_from("<4Q", head, 200)
@@ -104,7 +123,20 @@ def read_raydb_header(path):
     for i in range(HEADER_SIZE, records_offset):
         if head[i] != 0:
             fail_at(name, i, "padding before the records must be zero (found 0x%02x)" % head[i])
-    return RayDbHeader(width, height, count, light, d2min, d2max, indexed, *expect, minor)
+    return RayDbHeader(width, height, count, light, d2min, d2max, indexed, *expect, minor, tally_offset, tally_count)
+
+
+TALLY_DTYPE = np.dtype([("pixel", "<u4"), ("rays", "<u4"), ("visible_rays", "<u4"), ("weight", "<f4"),
+                        ("visible_weight", "<f4")])
+
+
+def map_tallies(path, header=None):
+    """The database's own-ray tallies (RAYDB.md 3, SAMPLES.md 2.5) as a
+    read-only numpy memmap, after validating the header; empty without."""
+    header = header or read_raydb_header(path)
+    if header.tally_count == 0:
+        return np.zeros(0, dtype=TALLY_DTYPE)
+    return np.memmap(path, dtype=TALLY_DTYPE, mode="r", offset=header.tally_offset + 8, shape=(header.tally_count,))
 
 
 def map_records(path, header=None):

@@ -1,7 +1,8 @@
-"""The sample file (.slfs), format 1.0: formats/SAMPLES.md.
+"""The sample file (.slfs), format 1.1: formats/SAMPLES.md.
 
 Records are a numpy structured array of dtype SAMPLE_DTYPE (28 bytes, the
-on-disk layout), so a file is read and written without a Python loop.
+on-disk layout), so a file is read and written without a Python loop; the
+optional own-ray tallies (SAMPLES.md 2.5) one of TALLY_DTYPE (20 bytes).
 """
 
 import struct
@@ -15,9 +16,11 @@ from .errors import FormatError, fail_at
 from .light import LIGHT_BLOCK_SIZE, Light, decode_light_block, encode_light_block
 
 MAGIC = bytes([0x89, 0x53, 0x4C, 0x46, 0x53, 0x0D, 0x0A, 0x1A])
-VERSION = (1, 0)
+VERSION = (1, 1)
 HEADER_SIZE = 176
 RECORD_SIZE = 28
+TALLY_SIZE = 20
+FLAG_TALLIES = 1  # header flags bit 0: a tally section follows the records
 MAX_IMAGE_SIDE = 65536
 MAX_PIXELS = 1 << 26
 UNOCCLUDED = -1.0  # d2 of a ray that reached its receiver
@@ -32,6 +35,9 @@ def occluder_hit_mask(d2, d1):
 SAMPLE_DTYPE = np.dtype([("pixel", "<u4"), ("x1", "<f4"), ("x2", "<f4"), ("d1", "<f4"), ("y1", "<f4"),
                          ("y2", "<f4"), ("d2", "<f4")])
 assert SAMPLE_DTYPE.itemsize == RECORD_SIZE
+TALLY_DTYPE = np.dtype([("pixel", "<u4"), ("rays", "<u4"), ("visible_rays", "<u4"), ("weight", "<f4"),
+                        ("visible_weight", "<f4")])
+assert TALLY_DTYPE.itemsize == TALLY_SIZE
 
 _PREAMBLE = struct.Struct("<8sHHIIIQII")  # magic .. flags: 40 bytes
 _FIELDS = ("x1", "x2", "d1", "y1", "y2", "d2")
@@ -45,6 +51,11 @@ class SampleFile:
     light: Light
     records: np.ndarray  # SAMPLE_DTYPE
     minor: int = 0
+    tallies: np.ndarray = None  # TALLY_DTYPE, ascending pixel; empty without a tally section
+
+    def __post_init__(self):
+        if self.tallies is None:
+            self.tallies = np.zeros(0, dtype=TALLY_DTYPE)
 
 
 def empty_records(count):
@@ -103,7 +114,12 @@ def record_problems(records, width, height, light):
     bad_d2 = (d2 != np.float32(UNOCCLUDED)) & ~((d2 >= 0) & (d2 <= d1 * np.float32(_SLACK)))
     checks.append((bad_d2, lambda k: "occluder depth d2 = %g must be -1 (unoccluded) or within [0, d1 = %g]"
                    % (r["d2"][k], r["d1"][k])))
-    # The first bad record, then the first rule it breaks, as the C++ reader.
+    return _first_problem(checks)
+
+
+def _first_problem(checks):
+    """The first bad item, then the first rule it breaks, as the C++ reader:
+    checks are (mask of bad items, message of item k) pairs."""
     with np.errstate(invalid="ignore"):
         any_bad = np.logical_or.reduce([bad for bad, _ in checks])
     if not any_bad.any():
@@ -121,17 +137,31 @@ def read_samples(path):
     name = display_name(path)
     size = regular_file_size(path)
     if size is not None:
-        width, height, count, light, minor = _parse_header(read_input(path, HEADER_SIZE), name)
+        width, height, count, light, minor, has_tallies = _parse_header(read_input(path, HEADER_SIZE), name)
         expect = HEADER_SIZE + count * RECORD_SIZE
-        if size != expect:
+        if has_tallies and size < expect + 8:
+            fail_at(name, 24, "record count %d needs a file of at least %d bytes (with the tally section's count), "
+                    "file has %d" % (count, expect + 8, size))
+        if not has_tallies and size != expect:
             fail_at(name, 24, "record count %d needs a file of %d bytes, file has %d" % (count, expect, size))
         records = np.fromfile(path, dtype=SAMPLE_DTYPE, count=count, offset=HEADER_SIZE)
         _check_records(name, records, width, height, light)
-        return SampleFile(width, height, light, records, minor)
+        tallies = None
+        if has_tallies:
+            with open(path, "rb") as f:
+                f.seek(expect)
+                (n,) = struct.unpack("<Q", f.read(8))
+            _check_tally_count(name, expect, n, width, height)
+            if size != expect + 8 + n * TALLY_SIZE:
+                fail_at(name, expect, "%d records and %d tallies need a file of %d bytes, file has %d"
+                        % (count, n, expect + 8 + n * TALLY_SIZE, size))
+            tallies = np.fromfile(path, dtype=TALLY_DTYPE, count=n, offset=expect + 8)
+            _check_tallies(name, tallies, width, height, expect)
+        return SampleFile(width, height, light, records, minor, tallies)
     # A stream (stdin, a pipe): never read more than the header promises.
     stream = sys.stdin.buffer if path == "-" else open(path, "rb")
     try:
-        width, height, count, light, minor = _parse_header(_read_exact(stream, HEADER_SIZE), name)
+        width, height, count, light, minor, has_tallies = _parse_header(_read_exact(stream, HEADER_SIZE), name)
         want = count * RECORD_SIZE
         body = _read_exact(stream, want)
         if len(body) < want:
@@ -139,12 +169,35 @@ def read_samples(path):
                     "record %d" % (count, len(body) // RECORD_SIZE))
         records = np.frombuffer(body, dtype=SAMPLE_DTYPE, count=count).copy()
         _check_records(name, records, width, height, light)
+        at = HEADER_SIZE + want
+        tallies = None
+        if has_tallies:
+            head = _read_exact(stream, 8)
+            if len(head) < 8:
+                fail_at(name, at, "truncated: flags promise an own-ray tally section after the records, the file "
+                        "ends before its count")
+            (n,) = struct.unpack("<Q", head)
+            _check_tally_count(name, at, n, width, height)
+            data = _read_exact(stream, n * TALLY_SIZE)
+            if len(data) < n * TALLY_SIZE:
+                fail_at(name, at + 8 + len(data), "truncated: the section promises %d tallies, data ends inside "
+                        "tally %d" % (n, len(data) // TALLY_SIZE))
+            tallies = np.frombuffer(data, dtype=TALLY_DTYPE, count=n).copy()
+            _check_tallies(name, tallies, width, height, at)
         if stream.read(1):
-            fail_at(name, HEADER_SIZE + want, "unexpected data after the last of %d records" % count)
+            fail_at(name, at + (8 + n * TALLY_SIZE if has_tallies else 0), "unexpected data after the last of %d %s"
+                    % ((n, "tallies") if has_tallies else (count, "records")))
     finally:
         if stream is not sys.stdin.buffer:
             stream.close()
-    return SampleFile(width, height, light, records, minor)
+    return SampleFile(width, height, light, records, minor, tallies)
+
+
+def _check_tally_count(name, at, n, width, height):
+    # At most one tally per pixel: bounds the allocation by the image.
+    if n > width * height:
+        fail_at(name, at, "tally count %d exceeds the %ux%u image's pixels (one tally per pixel at most)"
+                % (n, width, height))
 
 
 def _check_records(name, records, width, height, light):
@@ -171,27 +224,63 @@ def _parse_header(head, name):
     check_image_size(name, 16, width, height)
     if record_size != RECORD_SIZE:
         fail_at(name, 32, "record size %u; version 1 records are %u bytes" % (record_size, RECORD_SIZE))
-    if flags != 0:
-        fail_at(name, 36, "reserved flags 0x%x must be zero" % flags)
+    if flags & ~FLAG_TALLIES:
+        fail_at(name, 36, "reserved flags 0x%x must be zero (bit 0, own-ray tallies after the records, is the only "
+                "one defined)" % (flags & ~FLAG_TALLIES))
     light = decode_light_block(head, 40, name)
     if count * RECORD_SIZE > (1 << 62):
         fail_at(name, 24, "record count %d is impossibly large" % count)
-    return width, height, count, light, minor
+    return width, height, count, light, minor, bool(flags & FLAG_TALLIES)
 
 
-def encode_header(width, height, count, light):
-    head = _PREAMBLE.pack(MAGIC, VERSION[0], VERSION[1], HEADER_SIZE, width, height, count, RECORD_SIZE, 0)
+def tally_problems(tallies, width, height):
+    """Index of the first tally that breaks SAMPLES.md 2.5 and what is wrong
+    with it (CheckOwnTally), or None."""
+    t = tallies
+    pixel = t["pixel"].astype(np.int64)
+    previous = np.concatenate(([-1], pixel[:-1]))
+    rays = t["rays"].astype(np.float64)
+    w, vw = t["weight"], t["visible_weight"]
+    with np.errstate(invalid="ignore"):
+        checks = [
+            (pixel >= width * height, lambda k: "pixel index %u outside the %ux%u image" % (pixel[k], width, height)),
+            (pixel <= previous, lambda k: "pixel %u follows the tally of pixel %d (tallies go in ascending pixel "
+             "order, one per pixel)" % (pixel[k], previous[k])),
+            (t["rays"] == 0, lambda k: "a tally of 0 rays"),
+            (t["visible_rays"] > t["rays"], lambda k: "%u visible rays of %u" % (t["visible_rays"][k], t["rays"][k])),
+            (~(np.isfinite(w) & (w >= 0) & (w.astype(np.float64) <= rays * _SLACK)),
+             lambda k: "weight %g must be within [0, rays = %u]" % (w[k], t["rays"][k])),
+            (~(np.isfinite(vw) & (vw >= 0) & (vw <= w)),
+             lambda k: "visible weight %g must be within [0, weight = %g]" % (vw[k], w[k])),
+        ]
+    return _first_problem(checks) if len(t) else None
+
+
+def _check_tallies(name, tallies, width, height, section):
+    problem = tally_problems(tallies, width, height)
+    if problem:
+        k, text = problem
+        fail_at(name, section + 8 + k * TALLY_SIZE, "tally %d: %s" % (k, text))
+
+
+def encode_header(width, height, count, light, flags=0):
+    # Without tallies the file is byte for byte a 1.0 file.
+    minor = VERSION[1] if flags & FLAG_TALLIES else 0
+    head = _PREAMBLE.pack(MAGIC, VERSION[0], minor, HEADER_SIZE, width, height, count, RECORD_SIZE, flags)
     head += encode_light_block(light)
     assert len(head) == HEADER_SIZE and LIGHT_BLOCK_SIZE == 136
     return head
 
 
-def write_samples(path, width, height, light, records, check=True):
+def write_samples(path, width, height, light, records, check=True, tallies=None):
     """Writes a sample file atomically ('-' for stdout): the file appears at
     its path only when complete. Refuses an invalid light, an image size out
-    of range and, with check=True (the default), any record that a reader
-    would reject. `records` is anything numpy turns into SAMPLE_DTYPE
-    (a structured array, or a list of 7-tuples)."""
+    of range and, with check=True (the default), any record or tally that a
+    reader would reject. `records` is anything numpy turns into SAMPLE_DTYPE
+    (a structured array, or a list of 7-tuples); `tallies`, optional, into
+    TALLY_DTYPE (5-tuples pixel, rays, visible rays, weight, visible
+    weight; SAMPLES.md 2.5)."""
+    tallies = np.ascontiguousarray(np.asarray([] if tallies is None else tallies, dtype=TALLY_DTYPE).reshape(-1))
     name = display_name(path)
     records = np.asarray(records, dtype=SAMPLE_DTYPE) if not (
         isinstance(records, np.ndarray) and records.dtype == SAMPLE_DTYPE) else records
@@ -205,6 +294,12 @@ def write_samples(path, width, height, light, records, check=True):
         bad = record_problems(records, width, height, light)
         if bad:
             raise FormatError(f"{name}: refusing to write: record {bad[0]}: {bad[1]}")
+        bad = tally_problems(tallies, width, height)
+        if bad:
+            raise FormatError(f"{name}: refusing to write: tally {bad[0]}: {bad[1]}")
     with AtomicOutput(path) as out:
-        out.write(encode_header(width, height, len(records), light))
+        out.write(encode_header(width, height, len(records), light, FLAG_TALLIES if len(tallies) else 0))
         out.write(records.astype(SAMPLE_DTYPE, copy=False).tobytes())
+        if len(tallies):
+            out.write(struct.pack("<Q", len(tallies)))
+            out.write(tallies.tobytes())

@@ -131,9 +131,9 @@ def test_rejects_like_the_cpp_reader(label, data, tmp_path):
     assert not (tmp_path / "never.raydb").exists()
 
 
-@pytest.mark.parametrize("label,cut", [("header", 60), ("mid-record", HEADER_SIZE + 40)])
-def test_rejects_a_truncated_stream_like_cpp(label, cut, data):
-    content = bytes(tiny_bytes(data))[:cut]
+def expect_the_same_stream_error(content):
+    """Python's and builddb's readers reject content arriving on stdin (size
+    unknown) with the same message."""
     code = ("import sys; sys.path.insert(0, %r); import slfformats as s\n"
             "try:\n    s.read_samples('-')\nexcept s.FormatError as e:\n    print(e); sys.exit(1)"
             % os.path.join(ROOT, "formats", "python"))
@@ -142,6 +142,11 @@ def test_rejects_a_truncated_stream_like_cpp(label, cut, data):
     rc, err = run_tool("builddb", "-", "-o", "/dev/null", "-q", stdin=content)
     assert rc != 0
     assert p.stdout.decode().strip() == err.strip().splitlines()[-1][len("builddb: "):]
+
+
+@pytest.mark.parametrize("label,cut", [("header", 60), ("mid-record", HEADER_SIZE + 40)])
+def test_rejects_a_truncated_stream_like_cpp(label, cut, data):
+    expect_the_same_stream_error(bytes(tiny_bytes(data))[:cut])
 
 
 def test_writer_refuses_bad_records_and_leaves_no_file(data, tmp_path):
@@ -173,3 +178,80 @@ def test_interrupted_write_leaves_no_file(data, tmp_path, monkeypatch):
     with pytest.raises(OSError):
         slf.write_samples(out, f.width, f.height, f.light, f.records)
     assert list(tmp_path.iterdir()) == []
+
+
+# Own-ray tallies (SAMPLES.md 2.5): the section after the records.
+TALLIES = [(0, 64, 40, 50.5, 31.25), (1, 181, 181, 120.0, 120.0)]
+
+
+def tallied_bytes(data):
+    b = tiny_bytes(data)
+    struct.pack_into("<H", b, 10, 1)
+    struct.pack_into("<I", b, 36, 1)
+    b += struct.pack("<Q", len(TALLIES))
+    for t in TALLIES:
+        b += struct.pack("<IIIff", *t)
+    return bytes(b)
+
+
+def test_tallies_round_trip_with_the_cpp_writer_and_reader(data, tmp_path):
+    f = slf.read_samples(os.path.join(data, "tiny.slfs"))
+    out = tmp_path / "t.slfs"
+    slf.write_samples(out, f.width, f.height, f.light, f.records, tallies=TALLIES)
+    assert out.read_bytes() == tallied_bytes(data)
+    g = slf.read_samples(out)
+    assert g.minor == 1 and [tuple(t) for t in g.tallies.tolist()] == TALLIES
+    # Through a pipe, and through builddb into a ray database.
+    code = ("import sys; sys.path.insert(0, %r); import slfformats as s; f = s.read_samples('-'); "
+            "s.write_samples('-', f.width, f.height, f.light, f.records, tallies=f.tallies)"
+            % os.path.join(ROOT, "formats", "python"))
+    p = subprocess.run([sys.executable, "-c", code], input=out.read_bytes(), capture_output=True)
+    assert p.returncode == 0, p.stderr.decode()
+    assert p.stdout == out.read_bytes()
+    db = tmp_path / "t.raydb"
+    rc, err = run_tool("builddb", out, "-o", db, "-q")
+    assert rc == 0, err
+    h = slf.read_raydb_header(db)
+    assert (h.minor, h.tally_count, h.tally_offset) == (1, 2, 512)
+    from slfformats.raydb import map_tallies
+    assert [tuple(t) for t in map_tallies(db, h).tolist()] == TALLIES
+    # Without tallies the writer's bytes are the committed 1.0 file's.
+    slf.write_samples(out, f.width, f.height, f.light, f.records, tallies=[])
+    assert out.read_bytes() == bytes(tiny_bytes(data))
+
+
+def tally_cases(t):
+    at = HEADER_SIZE + 3 * RECORD_SIZE  # the count; tally k at at + 8 + 20 k
+    yield "flag without a section", corrupt(t[:at], 10, "<H", 1)
+    yield "reserved flag", corrupt(t, 36, "<I", 3)
+    yield "tally count above the pixels", corrupt(t, at, "<Q", 3)
+    yield "tally count short", corrupt(t, at, "<Q", 1)
+    yield "truncated tally", t[:-5]
+    yield "trailing after the tallies", t + b"\0"
+    yield "tally pixel outside", corrupt(t, at + 28, "<I", 2)
+    yield "tallies out of order", corrupt(t, at + 28, "<I", 0)
+    yield "zero rays", corrupt(corrupt(t, at + 12, "<I", 0), at + 16, "<I", 0)
+    yield "visible rays above rays", corrupt(t, at + 16, "<I", 65)
+    yield "nan weight", corrupt(t, at + 20, "<f", float("nan"))
+    yield "weight above rays", corrupt(t, at + 20, "<f", 65.0)
+    yield "visible weight above weight", corrupt(t, at + 24, "<f", 51.0)
+
+
+@pytest.mark.parametrize("label", [c[0] for c in tally_cases(bytes(HEADER_SIZE + 3 * RECORD_SIZE + 48))])
+def test_rejects_bad_tallies_like_the_cpp_reader(label, data, tmp_path):
+    content = dict(tally_cases(tallied_bytes(data)))[label]
+    path = tmp_path / "bad.slfs"
+    path.write_bytes(content)
+    with pytest.raises(slf.FormatError) as e:
+        slf.read_samples(str(path))
+    expected = cpp_error("builddb", path, "-o", tmp_path / "never.raydb", "-q")
+    assert str(e.value) == expected
+    # The same message through a pipe, where the reader cannot know the size.
+    expect_the_same_stream_error(content)
+
+
+def test_writer_refuses_bad_tallies(data, tmp_path):
+    f = slf.read_samples(os.path.join(data, "tiny.slfs"))
+    with pytest.raises(slf.FormatError, match="refusing to write: tally 1: pixel 0 follows the tally of pixel 1"):
+        slf.write_samples(tmp_path / "bad.slfs", f.width, f.height, f.light, f.records, tallies=TALLIES[::-1])
+    assert not (tmp_path / "bad.slfs").exists()

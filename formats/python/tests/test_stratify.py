@@ -31,10 +31,52 @@ def test_known_values():
 def sampled(request, tmp_path_factory):
     spp = request.param
     d = tmp_path_factory.mktemp("strat")
+    # Own rays as records, so their light points can be checked one by one
+    # (test_tallies_count_the_recorded_rays checks the default, tallies).
     rc, err = run_tool("sample", os.path.join(ROOT, "scenes", "grids.toml"), "--resolution", "80x64",
-                       "--receivers", d / "r.exr", "--spp", spp, "--samples", d / "s.slfs", "--seed", 5, "-q")
+                       "--receivers", d / "r.exr", "--spp", spp, "--samples", d / "s.slfs", "--seed", 5, "-q",
+                       "--own-rays", "records")
     assert rc == 0, err
     return spp, slf.read_samples(str(d / "s.slfs")), d
+
+
+def test_tallies_count_the_recorded_rays(sampled, tmp_path):
+    """sample's default writes each pixel's own rays as one tally
+    (SAMPLES.md 2.5): the same shared records, and per pixel the number of
+    own rays, how many reached the receiver and their light weights, as
+    the recorded own rays give them."""
+    spp, f, d = sampled
+    rc, err = run_tool("sample", os.path.join(ROOT, "scenes", "grids.toml"), "--resolution", "80x64",
+                       "--receivers", tmp_path / "r.exr", "--spp", spp, "--samples", tmp_path / "t.slfs", "--seed",
+                       5, "-q")
+    assert rc == 0, err
+    t = slf.read_samples(str(tmp_path / "t.slfs"))
+    assert t.minor == 1 and len(t.tallies) > 0
+    rc_ = slf.read_receivers(str(d / "r.exr"))
+    pixels = np.nonzero(rc_.A.reshape(-1) == 1)[0]
+    owner, _, _ = stratify.shared_points(f.width, f.height, spp, 5, pixels)
+    r = f.records
+    shared_mask = np.zeros(len(r), dtype=bool)
+    start = np.searchsorted(r["pixel"], owner)
+    shared_mask[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
+    assert np.array_equal(t.records, r[shared_mask])
+    own = r[~shared_mask]
+    n = f.width * f.height
+    rays = np.bincount(own["pixel"], minlength=n)
+    visible = ~slf.samples.occluder_hit_mask(own["d2"], own["d1"])
+    vis = np.bincount(own["pixel"][visible], minlength=n)
+    w = rc_.light.profile_at(own["y1"].astype(np.float64), own["y2"].astype(np.float64))
+    weight = np.bincount(own["pixel"], weights=w, minlength=n)
+    vweight = np.bincount(own["pixel"][visible], weights=w[visible], minlength=n)
+    tp = t.tallies["pixel"]
+    assert np.array_equal(tp, np.nonzero(rays)[0])
+    assert np.array_equal(t.tallies["rays"], rays[tp])
+    # Occlusion rays against nearest hits: a hit within float rounding of
+    # the receiver may count differently; allow one such pixel.
+    assert (t.tallies["visible_rays"] != vis[tp]).sum() <= 1
+    same = t.tallies["visible_rays"] == vis[tp]
+    assert np.allclose(t.tallies["weight"], weight[tp], rtol=1e-6)
+    assert np.allclose(t.tallies["visible_weight"][same], vweight[tp][same], rtol=1e-6, atol=1e-6)
 
 
 def test_shared_points_match_sample(sampled):
@@ -58,7 +100,9 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     pixels = np.nonzero(rc.A.reshape(-1) == 1)[0]
     owner, _, _ = stratify.shared_points(f.width, f.height, spp, 5, pixels)
     have = np.bincount(owner, minlength=f.width * f.height)
+    # All of a pixel's rays: its records and its tally's (SAMPLES.md 2.5).
     total = np.bincount(r["pixel"], minlength=f.width * f.height)
+    total += np.bincount(f.tallies["pixel"], weights=f.tallies["rays"], minlength=f.width * f.height).astype(total.dtype)
     shared_mask = np.zeros(len(r), dtype=bool)
     start = np.searchsorted(r["pixel"], owner)
     shared_mask[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
@@ -87,6 +131,7 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     own_blocked = np.zeros(f.width * f.height, dtype=bool)
     own = ~shared_mask & slf.samples.occluder_hit_mask(r["d2"], r["d1"])
     own_blocked[r["pixel"][own]] = True
+    own_blocked[f.tallies["pixel"][f.tallies["visible_rays"] < f.tallies["rays"]]] = True
     ev = cand[evidence]
     expect = have[ev] + np.where(own_blocked[ev], near_spp, 16)
     assert (total[ev] != expect).sum() <= max(2, ev.size // 100)
