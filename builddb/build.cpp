@@ -77,7 +77,7 @@ RayDbContent BuildRayDatabase(const SampleFile &sf, const BuildOptions &opt) {
     db.ownIndex.resize(sf.records.size());
     for (size_t i = 0; i < sf.records.size(); ++i) db.ownIndex[fill[sf.records[i].pixel]++] = position[i];
     // Tallied own-only rays pass through as they are: only their own pixel's
-    // estimate uses them (SAMPLES.md 2.5).
+    // estimate uses them (SAMPLES.md 2.6).
     db.tallies = sf.tallies;
     return db;
 }

@@ -128,7 +128,7 @@ void ReadInChunks(InputStream &in, uint64_t n, uint32_t itemSize, const char *pr
     }
 }
 
-// The tally section (SAMPLES.md 2.5): u64 count, then the tallies.
+// The tally section (SAMPLES.md 2.6): u64 count, then the tallies.
 void ReadTallies(InputStream &in, const SampleFileHeader &h, std::vector<OwnTally> *out) {
     const std::string &name = in.Name();
     const uint64_t countAt = in.Offset();

@@ -40,7 +40,7 @@ struct SampleRecord {
 };
 
 // Own-only rays of one pixel counted instead of recorded one by one
-// (SAMPLES.md section 2.5): a pixel's Monte Carlo estimate needs only
+// (SAMPLES.md section 2.6): a pixel's Monte Carlo estimate needs only
 // whether each ray reached the receiver and the light's profile at its
 // light point, not where it was blocked. Never gathered by filters.
 struct OwnTally {

@@ -15,7 +15,7 @@ bool OwnEstimate(const RayDatabase &db, const Light &L, uint32_t pixel, double *
     // (Monte Carlo 64: 0.0143). Fewer (a writer's own layout), all count.
     constexpr uint64_t kOwnOnlyShare = 8;
     const uint64_t indexed = db.Header().indexedCount;
-    // Own-only rays the writer tallied instead of recording (SAMPLES.md 2.5).
+    // Own-only rays the writer tallied instead of recording (SAMPLES.md 2.6).
     const OwnTally *tally = db.Tally(pixel);
     const uint64_t tallied = tally ? tally->rays : 0;
     uint64_t shared = 0;

@@ -73,7 +73,7 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
             const RayRecord &rec = ctx.db.Records()[*it];
             blocked |= IsOccluderHit(rec.d2, rec.d1) && rec.d2 < below;
         }
-        // A tally knows no depths: any blocked ray of it (SAMPLES.md 2.5).
+        // A tally knows no depths: any blocked ray of it (SAMPLES.md 2.6).
         if (const OwnTally *t = ctx.db.Tally(uint32_t(i))) blocked |= t->visibleRays < t->rays;
         double weighted = 0, total = 0;
         uint32_t count = 0;

@@ -135,7 +135,7 @@ int main(int argc, char **argv) {
     app.add_option("--own-rays", ownRays,
                    "How the pixels' own rays (near-field, evidence, probe, refined, adaptive) are\n"
                    "written: 'tally' counts them per pixel (rays, visible rays, light weights;\n"
-                   "formats/SAMPLES.md 2.5), traced as occlusion rays; 'records' writes each as a\n"
+                   "formats/SAMPLES.md 2.6), traced as occlusion rays; 'records' writes each as a\n"
                    "record with its nearest hit; 'auto' tallies unless more than half of the\n"
                    "receivers get rays of their own (builddb's default would then index them)")
         ->capture_default_str();

@@ -85,7 +85,7 @@ struct SparseOptions {
     // its shared ones.
     std::vector<uint32_t> raysWanted;
     // How a pixel's own rays (all of the above) are written: as records, or
-    // counted in one tally per pixel (SAMPLES.md 2.5), traced as occlusion
+    // counted in one tally per pixel (SAMPLES.md 2.6), traced as occlusion
     // rays (no nearest hit needed). Auto: tallies, unless more than half
     // of the receivers get rays of their own, where builddb's default (the
     // median count) would make the own rays indexed records, gathered by

@@ -83,7 +83,7 @@ import slfformats as slf
 f = slf.read_samples(sys.argv[1])
 channels, _ = slf.read_exr_channels(sys.argv[2])
 wanted = np.ceil(channels["diag.raysWanted"]).ravel()
-# A pixel's rays: its records and its tally's (SAMPLES.md 2.5).
+# A pixel's rays: its records and its tally's (SAMPLES.md 2.6).
 have = np.bincount(f.records["pixel"], minlength=wanted.size)
 have += np.bincount(f.tallies["pixel"], weights=f.tallies["rays"], minlength=wanted.size).astype(have.dtype)
 short = int(np.sum(have < wanted))

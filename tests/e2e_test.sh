@@ -38,7 +38,7 @@ check "grids: 1-spp reconstruction under 0.45 times MC16's RMSE" \
 check "grids: 1-spp RMSE under 0.031" less_than "$ours" 0.031
 # Own rays tallied (the default) or written as records (--own-rays
 # records): the same estimate, up to the float rounding of the tallies'
-# light weights (SAMPLES.md 2.5), from a sample file a sixth the size.
+# light weights (SAMPLES.md 2.6), from a sample file a sixth the size.
 "$BIN/sample" $S --resolution $RES --spp 1 --own-rays records --receivers "$tmp/r.exr" --samples "$tmp/rec.slfs" -q
 "$BIN/builddb" "$tmp/rec.slfs" -o "$tmp/rec.raydb" -q
 "$BIN/reconstruct" "$tmp/rec.raydb" --receivers "$tmp/r.exr" -o "$tmp/vrec.exr" -q

@@ -1013,7 +1013,7 @@ TEST(FilterFlatland, LitReceiverBesideShadowsThroughTheFilter) {
 // its neighbours, without such rays, stay exactly lit. With 8 or more times
 // as many own-only rays as shared ones (bin/sample's own sequence from
 // point 0), the estimate is theirs alone; with fewer, all of the pixel's.
-// The same with the own-only rays as a tally (SAMPLES.md 2.5): the same
+// The same with the own-only rays as a tally (SAMPLES.md 2.6): the same
 // estimate, count and decision.
 TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
     for (const bool asTally : {false, true})

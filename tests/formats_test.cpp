@@ -1246,7 +1246,7 @@ TEST_F(FormatsRayDbReject, MessagesNameTheFile) {
 }
 
 // ---------------------------------------------------------------------------
-// Own-ray tallies (SAMPLES.md 2.5, RAYDB.md 3): the optional section after
+// Own-ray tallies (SAMPLES.md 2.6, RAYDB.md 3): the optional section after
 // the records (sample file) or the own index (ray database).
 
 const std::vector<slf::OwnTally> kTinyTallies = {

@@ -164,7 +164,7 @@ int main(int argc, char **argv) {
                                               (unsigned long long)records.count)});
         for (const Finding &f : positions) tally.Add(f);
         {
-            // Own-only rays counted per pixel (SAMPLES.md 2.5).
+            // Own-only rays counted per pixel (SAMPLES.md 2.6).
             const OwnTally *tallies = db ? db->Tallies() : samples.tallies.data();
             const uint64_t n = db ? db->TallyCount() : samples.tallies.size();
             uint64_t rays = 0, orphans = 0, first = 0;

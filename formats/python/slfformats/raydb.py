@@ -131,7 +131,7 @@ TALLY_DTYPE = np.dtype([("pixel", "<u4"), ("rays", "<u4"), ("visible_rays", "<u4
 
 
 def map_tallies(path, header=None):
-    """The database's own-ray tallies (RAYDB.md 3, SAMPLES.md 2.5) as a
+    """The database's own-ray tallies (RAYDB.md 3, SAMPLES.md 2.6) as a
     read-only numpy memmap, after validating the header; empty without."""
     header = header or read_raydb_header(path)
     if header.tally_count == 0:

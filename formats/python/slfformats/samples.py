@@ -2,7 +2,7 @@
 
 Records are a numpy structured array of dtype SAMPLE_DTYPE (28 bytes, the
 on-disk layout), so a file is read and written without a Python loop; the
-optional own-ray tallies (SAMPLES.md 2.5) one of TALLY_DTYPE (20 bytes).
+optional own-ray tallies (SAMPLES.md 2.6) one of TALLY_DTYPE (20 bytes).
 """
 
 import struct
@@ -234,7 +234,7 @@ def _parse_header(head, name):
 
 
 def tally_problems(tallies, width, height):
-    """Index of the first tally that breaks SAMPLES.md 2.5 and what is wrong
+    """Index of the first tally that breaks SAMPLES.md 2.6 and what is wrong
     with it (CheckOwnTally), or None."""
     t = tallies
     pixel = t["pixel"].astype(np.int64)
@@ -279,7 +279,7 @@ def write_samples(path, width, height, light, records, check=True, tallies=None)
     reader would reject. `records` is anything numpy turns into SAMPLE_DTYPE
     (a structured array, or a list of 7-tuples); `tallies`, optional, into
     TALLY_DTYPE (5-tuples pixel, rays, visible rays, weight, visible
-    weight; SAMPLES.md 2.5)."""
+    weight; SAMPLES.md 2.6)."""
     tallies = np.ascontiguousarray(np.asarray([] if tallies is None else tallies, dtype=TALLY_DTYPE).reshape(-1))
     name = display_name(path)
     records = np.asarray(records, dtype=SAMPLE_DTYPE) if not (

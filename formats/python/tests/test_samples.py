@@ -180,7 +180,7 @@ def test_interrupted_write_leaves_no_file(data, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-# Own-ray tallies (SAMPLES.md 2.5): the section after the records.
+# Own-ray tallies (SAMPLES.md 2.6): the section after the records.
 TALLIES = [(0, 64, 40, 50.5, 31.25), (1, 181, 181, 120.0, 120.0)]
 
 

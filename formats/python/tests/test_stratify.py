@@ -42,7 +42,7 @@ def sampled(request, tmp_path_factory):
 
 def test_tallies_count_the_recorded_rays(sampled, tmp_path):
     """sample's default writes each pixel's own rays as one tally
-    (SAMPLES.md 2.5): the same shared records, and per pixel the number of
+    (SAMPLES.md 2.6): the same shared records, and per pixel the number of
     own rays, how many reached the receiver and their light weights, as
     the recorded own rays give them."""
     spp, f, d = sampled
@@ -100,7 +100,7 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
     pixels = np.nonzero(rc.A.reshape(-1) == 1)[0]
     owner, _, _ = stratify.shared_points(f.width, f.height, spp, 5, pixels)
     have = np.bincount(owner, minlength=f.width * f.height)
-    # All of a pixel's rays: its records and its tally's (SAMPLES.md 2.5).
+    # All of a pixel's rays: its records and its tally's (SAMPLES.md 2.6).
     total = np.bincount(r["pixel"], minlength=f.width * f.height)
     total += np.bincount(f.tallies["pixel"], weights=f.tallies["rays"], minlength=f.width * f.height).astype(total.dtype)
     shared_mask = np.zeros(len(r), dtype=bool)
