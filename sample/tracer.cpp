@@ -384,7 +384,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         for (uint32_t y = 0; y < H; ++y)
             for (uint32_t x = 0; x < W; ++x) {
                 const size_t i = size_t(y) * W + x;
-                if (!ReceiverAt(tracer, traced, i).valid) continue;
+                if (!rc.Hit(i)) continue;
                 ++receivers;
                 bool own = inNearField[i] || (!opt.refine.empty() && opt.refine[i]) ||
                            (opt.probeSpacing > 0 && x % opt.probeSpacing == opt.probeSpacing / 2 &&
