@@ -48,6 +48,15 @@ uint64_t EmitRayDatabase(const RayDbContent &db, Sink &&sink) {
         db.ownIndex.size() != h.count || db.tallies.size() > pixels)
         Fail("internal: ray database sections do not match the header counts");
     const bool tallies = !db.tallies.empty();
+    {
+        SampleFileHeader image;  // what CheckOwnTally needs: the image
+        image.width = h.width;
+        image.height = h.height;
+        for (size_t i = 0; i < db.tallies.size(); ++i) {
+            const std::string problem = CheckOwnTally(db.tallies[i], image, i ? int64_t(db.tallies[i - 1].pixel) : -1);
+            if (!problem.empty()) Fail("refusing to write a ray database: tally %zu: %s", i, problem.c_str());
+        }
+    }
     Sections s;
     if (!PlaceSections(h.count, pixels, tallies ? int64_t(db.tallies.size()) : -1, &s))
         Fail("ray database too large");

@@ -33,6 +33,9 @@ std::string CheckOwnTally(const OwnTally &t, const SampleFileHeader &h, int64_t 
                             "pixel)",
                             t.pixel, (long long)previousPixel);
     if (t.rays == 0) return "a tally of 0 rays";
+    // A bound that keeps every sum of a pixel's rays in 32 bits and a
+    // tally's weights exact to f32 rounding (sample gives at most 65536).
+    if (t.rays > kMaxTallyRays) return StringPrintf("a tally of %u rays; at most %u", t.rays, kMaxTallyRays);
     if (t.visibleRays > t.rays) return StringPrintf("%u visible rays of %u", t.visibleRays, t.rays);
     // The profile is at most 1, so the weights lie within [0, rays]; allow
     // float rounding of the sums.

@@ -15,6 +15,7 @@ constexpr uint16_t kSampleVersionMinor = 1;
 constexpr uint32_t kSampleHeaderSize = 176;
 constexpr uint32_t kSampleRecordSize = 28;
 constexpr uint32_t kOwnTallySize = 20;
+constexpr uint32_t kMaxTallyRays = 1u << 24;  // rays in one tally
 // Header flag (SAMPLES.md 2.1): an own-ray tally section follows the records.
 constexpr uint32_t kSampleFlagTallies = 1;
 

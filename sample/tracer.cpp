@@ -375,37 +375,77 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         });
     }
     const double nearSeconds = since(&phase);
-    // Own rays as tallies, unless (auto) more than half of the receivers
-    // get rays of their own: builddb's default K (the median count) would
-    // then make them indexed records that every filter gathers.
+    // A pixel's own rays, whatever asked for them, are the first `target`
+    // points of its own sequence, after its shared rays: from point 0, so
+    // they are a net of their own (the shared ray, a point of another
+    // sequence, is left out of the pixel's own estimate, OwnEstimate in
+    // reconstruct/nearfield.cpp).
+    struct OwnTarget {
+        uint32_t shared = 0, target = 0;
+        bool probe = false, refined = false, adaptive = false, near = false, unproven = false;
+    };
+    const uint32_t S = opt.probeSpacing, half = S / 2;
+    auto ownTarget = [&](uint32_t x, uint32_t y, size_t i) {
+        OwnTarget o;
+        uint64_t first;
+        SparseShare(MortonIndex(x, y), opt.spp, &first, &o.shared);
+        if (S > 0 && x % S == half && y % S == half) {
+            o.target = opt.probeSpp;
+            o.probe = true;
+        }
+        if (!opt.refine.empty() && opt.refine[i]) {
+            o.target = std::max(o.target, opt.nearSpp);
+            o.refined = true;
+        }
+        // Counted in all, shared rays included (the axis-aligned filter's
+        // estimate uses all of them).
+        if (!opt.raysWanted.empty() && opt.raysWanted[i] > o.shared + o.target) {
+            o.target = opt.raysWanted[i] - o.shared;
+            o.adaptive = true;
+        }
+        if (inNearField[i]) {
+            o.target = std::max(o.target, opt.nearSpp);
+            o.near = true;
+        }
+        o.unproven = evidence && emptyFrustum[i] && neighbourBlocked(x, y);
+        if (o.unproven) o.target = std::max(o.target, opt.evidenceSpp);
+        return o;
+    };
+    // Own rays as tallies (always own-only), unless (auto) builddb's
+    // default K, the median ray count over the pixels with rays, would make
+    // some of them indexed records: where it exceeds the shared rays of a
+    // pixel with own rays (more than half of the pixels have own rays, or
+    // a fractional --spp leaves some without shared ones). Counted with an
+    // unproven pixel's near-field continuation, the most it can get.
     bool tally = opt.ownRays == SparseOptions::OwnRays::Tally;
     if (opt.ownRays == SparseOptions::OwnRays::Auto) {
-        uint64_t receivers = 0, withOwn = 0;
-        for (uint32_t y = 0; y < H; ++y)
-            for (uint32_t x = 0; x < W; ++x) {
-                const size_t i = size_t(y) * W + x;
-                if (!rc.Hit(i)) continue;
-                ++receivers;
-                bool own = inNearField[i] || (!opt.refine.empty() && opt.refine[i]) ||
-                           (opt.probeSpacing > 0 && x % opt.probeSpacing == opt.probeSpacing / 2 &&
-                            y % opt.probeSpacing == opt.probeSpacing / 2) ||
-                           (evidence && emptyFrustum[i] && neighbourBlocked(x, y));
-                if (!own && !opt.raysWanted.empty()) {
-                    uint64_t first;
-                    uint32_t shared;
-                    SparseShare(MortonIndex(x, y), opt.spp, &first, &shared);
-                    own = opt.raysWanted[i] > shared;
+        std::vector<std::vector<uint32_t>> rowCounts(H);
+        std::vector<uint32_t> rowLeastShared(H, UINT32_MAX);
+        tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
+            for (uint32_t y = range.begin(); y < range.end(); ++y)
+                for (uint32_t x = 0; x < W; ++x) {
+                    const size_t i = size_t(y) * W + x;
+                    if (!ReceiverAt(tracer, traced, i).valid) continue;
+                    const OwnTarget o = ownTarget(x, y, i);
+                    const uint32_t own = o.unproven ? std::max(o.target, opt.nearSpp) : o.target;
+                    if (own > 0) rowLeastShared[y] = std::min(rowLeastShared[y], o.shared);
+                    if (o.shared + own > 0) rowCounts[y].push_back(o.shared + own);
                 }
-                withOwn += own;
-            }
-        tally = 2 * withOwn <= receivers;
+        });
+        std::vector<uint32_t> counts;
+        for (const auto &row : rowCounts) counts.insert(counts.end(), row.begin(), row.end());
+        const uint32_t leastShared = *std::min_element(rowLeastShared.begin(), rowLeastShared.end());
+        tally = true;
+        if (!counts.empty() && leastShared != UINT32_MAX) {
+            std::nth_element(counts.begin(), counts.begin() + counts.size() / 2, counts.end());
+            tally = counts[counts.size() / 2] <= leastShared;  // builddb/build.cpp's K
+        }
     }
     std::vector<std::vector<OwnTally>> rowTallies(tally ? H : 0);
     std::atomic<uint64_t> talliedRays{0};
     std::atomic<uint64_t> evidencePixels{0}, evidenceBlocked{0};
     if (nearField || opt.probeSpacing > 0 || !opt.refine.empty() || !opt.raysWanted.empty()) {
         Progress progress("sample: near-field rays", H);
-        const uint32_t S = opt.probeSpacing, half = S / 2;
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
             SetFloatModes();
             // Counted per block of rows and added once: an atomic per ray,
@@ -418,41 +458,14 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     const size_t i = size_t(y) * W + x;
                     ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     if (!r.valid) continue;
-                    // A pixel's own rays, whatever asked for them, are the
-                    // first `target` points of its own sequence, after its
-                    // shared rays: from point 0, so they are a net of their
-                    // own (the shared ray, a point of another sequence, is
-                    // left out of the pixel's own estimate, OwnEstimate in
-                    // reconstruct/nearfield.cpp).
-                    uint32_t target = 0;
-                    if (S > 0 && x % S == half && y % S == half) {
-                        target = opt.probeSpp;
-                        ++probePixels;
-                    }
-                    if (!opt.refine.empty() && opt.refine[i]) {
-                        target = std::max(target, opt.nearSpp);
-                        ++refinedPixels;
-                    }
-                    if (!opt.raysWanted.empty()) {
-                        // Counted in all, shared rays included (the
-                        // axis-aligned filter's estimate uses all of them).
-                        uint64_t first;
-                        uint32_t shared;
-                        SparseShare(MortonIndex(x, y), opt.spp, &first, &shared);
-                        if (opt.raysWanted[i] > shared + target) {
-                            target = opt.raysWanted[i] - shared;
-                            ++adaptivePixels;
-                        }
-                    }
-                    if (inNearField[i]) {
-                        target = std::max(target, opt.nearSpp);
-                        ++nearPixels;
-                    }
-                    const bool unproven = evidence && emptyFrustum[i] && neighbourBlocked(x, y);
-                    if (unproven) {
-                        target = std::max(target, opt.evidenceSpp);
-                        ++evidencePixels;
-                    }
+                    const OwnTarget o = ownTarget(x, y, i);
+                    if (o.probe) ++probePixels;
+                    if (o.refined) ++refinedPixels;
+                    if (o.adaptive) ++adaptivePixels;
+                    if (o.near) ++nearPixels;
+                    if (o.unproven) ++evidencePixels;
+                    uint32_t target = o.target;
+                    const bool unproven = o.unproven;
                     if (target == 0) continue;
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
                     const size_t first = own.size();

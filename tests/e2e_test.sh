@@ -36,15 +36,26 @@ echo "grids $RES: ours (1 spp) rmse $ours, Monte Carlo 16 spp rmse $mc16"
 check "grids: 1-spp reconstruction under 0.45 times MC16's RMSE" \
     less_than "$ours" "$(awk -v e="$mc16" 'BEGIN { print 0.45 * e }')"
 check "grids: 1-spp RMSE under 0.031" less_than "$ours" 0.031
-# Own rays tallied (the default) or written as records (--own-rays
-# records): the same estimate, up to the float rounding of the tallies'
-# light weights (SAMPLES.md 2.6), from a sample file a sixth the size.
-"$BIN/sample" $S --resolution $RES --spp 1 --own-rays records --receivers "$tmp/r.exr" --samples "$tmp/rec.slfs" -q
-"$BIN/builddb" "$tmp/rec.slfs" -o "$tmp/rec.raydb" -q
-"$BIN/reconstruct" "$tmp/rec.raydb" --receivers "$tmp/r.exr" -o "$tmp/vrec.exr" -q
-diffmax=$("$BIN/slf-compare" "$tmp/vrec.exr" "$tmp/v.exr" --csv | cut -d, -f3)
-echo "grids $RES: tallied against recorded own rays: max difference $diffmax"
+# Own rays tallied or written as records (--own-rays): the same estimate,
+# up to the float rounding of the tallies' light weights (SAMPLES.md 2.6),
+# from a sample file a third the size. The default (auto) tallies at 1 spp
+# (header flags bit 0) and writes records at 0.25 spp, where builddb's
+# median would index some own rays.
+flags() { od -An -tu4 -j36 -N4 "$1" | tr -d ' '; }
+for mode in records tally; do
+    "$BIN/sample" $S --resolution $RES --spp 1 --own-rays $mode --receivers "$tmp/r.exr" --samples "$tmp/$mode.slfs" -q
+    "$BIN/builddb" "$tmp/$mode.slfs" -o "$tmp/$mode.raydb" -q
+    "$BIN/reconstruct" "$tmp/$mode.raydb" --receivers "$tmp/r.exr" -o "$tmp/v$mode.exr" -q
+done
+diffmax=$("$BIN/slf-compare" "$tmp/vrecords.exr" "$tmp/vtally.exr" --csv | cut -d, -f3)
+echo "grids $RES: tallied against recorded own rays: max difference $diffmax;" \
+    "sample files $(stat -c %s "$tmp/tally.slfs") and $(stat -c %s "$tmp/records.slfs") bytes"
 check "grids: tallied own rays give the recorded rays' image (max difference under 1e-6)" less_than "$diffmax" 1e-6
+check "grids: the tally file is the smaller" test "$(stat -c %s "$tmp/tally.slfs")" -lt "$(stat -c %s "$tmp/records.slfs")"
+"$BIN/sample" $S --resolution $RES --spp 1 --receivers "$tmp/r.exr" --samples "$tmp/auto1.slfs" -q
+"$BIN/sample" $S --resolution $RES --spp 0.25 --receivers "$tmp/r.exr" --samples "$tmp/auto025.slfs" -q
+check "grids: own rays tallied by default at 1 spp" test "$(flags "$tmp/tally.slfs")" = 1 -a "$(flags "$tmp/auto1.slfs")" = 1
+check "grids: own rays recorded by default at 0.25 spp" test "$(flags "$tmp/auto025.slfs")" = 0
 
 # More rays, lower error, with default options only (issue 9).
 # E2E_CONVERGENCE=0 leaves it out: the sanitizer run (make test-sanitize)

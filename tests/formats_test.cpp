@@ -29,6 +29,7 @@
 #include "io.h"
 #include "light.h"
 #include "raydb.h"
+#include "reconstruct.h"
 #include "samples.h"
 
 namespace {
@@ -1334,6 +1335,9 @@ TEST_F(FormatsTalliesReject, BadFields) {
     PutAt<uint32_t>(b, kTally0 + 8, 0);
     Expect(b, "tally 0: a tally of 0 rays");
     b = bytes;
+    PutAt<uint32_t>(b, kTally0 + 4, (1u << 24) + 1);
+    Expect(b, "tally 0: a tally of 16777217 rays; at most 16777216");
+    b = bytes;
     PutAt<uint32_t>(b, kTally0 + 8, 65);
     Expect(b, "tally 0: 65 visible rays of 64");
     b = bytes;
@@ -1441,6 +1445,11 @@ TEST(FormatsTallies, RayDbRejects) {
     b = good;
     PutAt<uint32_t>(b, 520 + 8, 65);  // visible rays of tally 0
     expect(b, "tally 0: 65 visible rays of 64");
+    // The writer refuses what its reader would.
+    slf::RayDbContent bad = db;
+    bad.tallies[1].pixel = 1;
+    EXPECT_SLF_ERROR(slf::EncodeRayDatabase(bad),
+                     "refusing to write a ray database: tally 1: pixel 1 follows the tally of pixel 1");
     // Every truncation is an error.
     for (size_t n = 0; n < good.size(); ++n)
         EXPECT_THROW(slf::RayDatabase::FromBytes(std::vector<uint8_t>(good.begin(), good.begin() + long(n)), "db"),
@@ -1471,6 +1480,21 @@ slf::Receivers SomeReceivers() {
         r.footprint[1][i] = 0.02f;
     }
     return r;
+}
+
+// A tally is some receiver's own rays: reconstruct refuses one of a pixel
+// without a receiver (reconstruct/reconstruct.cpp CheckCompatible).
+TEST(FormatsTallies, ReconstructRefusesATallyOfAPixelWithoutReceiver) {
+    slf::RayDbContent content = HandMadeDb();
+    content.header.light = TinyLight();
+    content.tallies = {{5, 16, 8, 16.0f, 8.0f}};
+    const slf::Receivers rc = SomeReceivers();  // pixel 4 has none
+    auto ok = slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(content), "db");
+    EXPECT_NO_THROW(slf::CheckCompatible(*ok, rc, "db", "rc.exr", false));
+    content.tallies = {{1, 16, 8, 16.0f, 8.0f}, {4, 16, 8, 16.0f, 8.0f}};
+    auto bad = slf::RayDatabase::FromBytes(slf::EncodeRayDatabase(content), "db");
+    EXPECT_SLF_ERROR(slf::CheckCompatible(*bad, rc, "db", "rc.exr", false),
+                     "db: tally 1 is of pixel (1, 1), which has no receiver in rc.exr");
 }
 
 // The same channels WriteReceivers writes, as a plain image.

@@ -119,8 +119,11 @@ int main(int argc, char **argv) {
             return 1;
         }
         tally.Add({false, "light", "both files describe the same light: " + Describe(rc.light)});
-        // Counts per pixel.
-        std::vector<uint32_t> perPixel(uint64_t(width) * height, 0);
+        // Own-only rays counted per pixel (SAMPLES.md 2.6).
+        const OwnTally *tallies = db ? db->Tallies() : samples.tallies.data();
+        const uint64_t tallyCount = db ? db->TallyCount() : samples.tallies.size();
+        // Counts per pixel: records and tallied rays.
+        std::vector<uint64_t> perPixel(uint64_t(width) * height, 0);
         uint64_t occluded = 0, reached = 0;
         for (uint64_t k = 0; k < records.count; ++k) {
             const SampleRecord r = records.get(k);
@@ -128,8 +131,9 @@ int main(int argc, char **argv) {
             if (r.d2 >= 0 && ReachedReceiver(r.d2, r.d1)) ++reached;
             else occluded += r.d2 >= 0;
         }
+        for (uint64_t k = 0; k < tallyCount; ++k) perPixel[tallies[k].pixel] += tallies[k].rays;
         uint64_t casting = 0, silent = 0;
-        std::vector<uint32_t> counts;
+        std::vector<uint64_t> counts;
         for (size_t i = 0; i < perPixel.size(); ++i) {
             if (perPixel[i] > 0) ++casting, counts.push_back(perPixel[i]);
             else if (rc.Hit(i)) ++silent;
@@ -137,8 +141,9 @@ int main(int argc, char **argv) {
         std::string spread = "no pixel casts a ray";
         if (!counts.empty()) {
             std::sort(counts.begin(), counts.end());
-            spread = StringPrintf("%u / %u / %u rays per casting pixel (min / median / max)", counts.front(),
-                                  counts[counts.size() / 2], counts.back());
+            spread = StringPrintf("%llu / %llu / %llu rays per casting pixel (min / median / max%s)",
+                                  (unsigned long long)counts.front(), (unsigned long long)counts[counts.size() / 2],
+                                  (unsigned long long)counts.back(), tallyCount ? ", tallied rays included" : "");
         }
         tally.Add({false, "counts",
                    StringPrintf("%llu of %llu receivers cast rays; %s; %.1f%% of the records blocked by an "
@@ -164,9 +169,7 @@ int main(int argc, char **argv) {
                                               (unsigned long long)records.count)});
         for (const Finding &f : positions) tally.Add(f);
         {
-            // Own-only rays counted per pixel (SAMPLES.md 2.6).
-            const OwnTally *tallies = db ? db->Tallies() : samples.tallies.data();
-            const uint64_t n = db ? db->TallyCount() : samples.tallies.size();
+            const uint64_t n = tallyCount;
             uint64_t rays = 0, orphans = 0, first = 0;
             for (uint64_t k = 0; k < n; ++k) {
                 rays += tallies[k].rays;

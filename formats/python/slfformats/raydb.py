@@ -15,7 +15,7 @@ import numpy as np
 from ._io import display_name, read_input, regular_file_size
 from .errors import FormatError, fail_at
 from .light import Light, decode_light_block
-from .samples import check_image_size, check_preamble
+from .samples import check_image_size, check_preamble, tally_problems
 
 MAGIC = bytes([0x89, 0x53, 0x4C, 0x46, 0x44, 0x0D, 0x0A, 0x1A])
 VERSION = (2, 1)
@@ -132,11 +132,17 @@ TALLY_DTYPE = np.dtype([("pixel", "<u4"), ("rays", "<u4"), ("visible_rays", "<u4
 
 def map_tallies(path, header=None):
     """The database's own-ray tallies (RAYDB.md 3, SAMPLES.md 2.6) as a
-    read-only numpy memmap, after validating the header; empty without."""
+    read-only numpy memmap, after validating the header and the tallies
+    (check 17b's rules, with the C++ reader's message); empty without."""
     header = header or read_raydb_header(path)
     if header.tally_count == 0:
         return np.zeros(0, dtype=TALLY_DTYPE)
-    return np.memmap(path, dtype=TALLY_DTYPE, mode="r", offset=header.tally_offset + 8, shape=(header.tally_count,))
+    tallies = np.memmap(path, dtype=TALLY_DTYPE, mode="r", offset=header.tally_offset + 8, shape=(header.tally_count,))
+    problem = tally_problems(tallies, header.width, header.height)
+    if problem:
+        k, text = problem
+        fail_at(display_name(path), header.tally_offset + 8 + TALLY_SIZE * k, "tally %d: %s" % (k, text))
+    return tallies
 
 
 def map_records(path, header=None):

@@ -20,6 +20,7 @@ VERSION = (1, 1)
 HEADER_SIZE = 176
 RECORD_SIZE = 28
 TALLY_SIZE = 20
+MAX_TALLY_RAYS = 1 << 24  # rays in one tally
 FLAG_TALLIES = 1  # header flags bit 0: a tally section follows the records
 MAX_IMAGE_SIDE = 65536
 MAX_PIXELS = 1 << 26
@@ -247,6 +248,7 @@ def tally_problems(tallies, width, height):
             (pixel <= previous, lambda k: "pixel %u follows the tally of pixel %d (tallies go in ascending pixel "
              "order, one per pixel)" % (pixel[k], previous[k])),
             (t["rays"] == 0, lambda k: "a tally of 0 rays"),
+            (t["rays"] > MAX_TALLY_RAYS, lambda k: "a tally of %u rays; at most %u" % (t["rays"][k], MAX_TALLY_RAYS)),
             (t["visible_rays"] > t["rays"], lambda k: "%u visible rays of %u" % (t["visible_rays"][k], t["rays"][k])),
             (~(np.isfinite(w) & (w >= 0) & (w.astype(np.float64) <= rays * _SLACK)),
              lambda k: "weight %g must be within [0, rays = %u]" % (w[k], t["rays"][k])),

@@ -83,7 +83,8 @@ CASES = {
     "image size": lambda t: put(t, 16, "<I", 0),
     "count limit": lambda t: put(t, 24, "<Q", 1 << 32),
     "record size": lambda t: put(t, 32, "<I", 28),
-    "flags": lambda t: put(t, 36, "<I", 1),
+    "flags": lambda t: put(t, 36, "<I", 4),
+    "tally flag without a section": lambda t: put(t, 36, "<I", 1),
     "light": lambda t: put(t, 120, "<d", 0.5),
     "depth bounds": lambda t: put(t, 176, "<d", 3.0),
     "indexed count": lambda t: put(t, 192, "<Q", 4),
@@ -119,3 +120,39 @@ def test_a_format_1_database_is_refused_with_how_to_rebuild(data):
 def test_a_pipe_is_refused(tmp_path):
     with pytest.raises(slf.FormatError, match="must be a regular file"):
         slf.read_raydb_header("-")
+
+
+TALLY_CASES = {
+    # tallyOffset = align64(ownOffset + 4 N) = 512, the count there, tally k at 520 + 20 k
+    "tally count above the pixels": lambda t: put(t, 512, "<Q", 3),
+    "tally count short": lambda t: put(t, 512, "<Q", 1),
+    "truncated in the count": lambda t: t[:515],
+    "truncated tally": lambda t: t[:-4],
+}
+
+
+@pytest.mark.parametrize("label", list(TALLY_CASES) + ["tallies out of order", "tally visible rays"])
+def test_rejects_bad_tallies_like_the_cpp_reader(label, data, tmp_path):
+    from test_samples import tallied_bytes
+    s = tmp_path / "t.slfs"
+    s.write_bytes(tallied_bytes(data))
+    db = tmp_path / "t.raydb"
+    rc, err = run_tool("builddb", s, "-o", db, "-q")
+    assert rc == 0, err
+    good = db.read_bytes()
+    h = slf.read_raydb_header(str(db))
+    assert (h.tally_offset, h.tally_count, h.file_size) == (512, 2, 560)
+    from slfformats.raydb import map_tallies
+    assert len(map_tallies(str(db), h)) == 2
+    path = tmp_path / "bad.raydb"
+    if label in TALLY_CASES:
+        path.write_bytes(TALLY_CASES[label](good))
+        read = lambda: slf.read_raydb_header(str(path))
+    else:
+        bad = put(good, 540, "<I", 0) if label == "tallies out of order" else put(good, 528, "<I", 65)
+        path.write_bytes(bad)
+        read = lambda: map_tallies(str(path))
+    with pytest.raises(slf.FormatError) as e:
+        read()
+    expected = cpp_error("reconstruct", path, "--receivers", tmp_path / "none.exr", "-o", tmp_path / "v.exr")
+    assert str(e.value) == expected

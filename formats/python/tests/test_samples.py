@@ -222,7 +222,7 @@ def test_tallies_round_trip_with_the_cpp_writer_and_reader(data, tmp_path):
 
 def tally_cases(t):
     at = HEADER_SIZE + 3 * RECORD_SIZE  # the count; tally k at at + 8 + 20 k
-    yield "flag without a section", corrupt(t[:at], 10, "<H", 1)
+    yield "flag without a section", t[:at]
     yield "reserved flag", corrupt(t, 36, "<I", 3)
     yield "tally count above the pixels", corrupt(t, at, "<Q", 3)
     yield "tally count short", corrupt(t, at, "<Q", 1)

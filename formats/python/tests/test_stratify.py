@@ -48,10 +48,17 @@ def test_tallies_count_the_recorded_rays(sampled, tmp_path):
     spp, f, d = sampled
     rc, err = run_tool("sample", os.path.join(ROOT, "scenes", "grids.toml"), "--resolution", "80x64",
                        "--receivers", tmp_path / "r.exr", "--spp", spp, "--samples", tmp_path / "t.slfs", "--seed",
-                       5, "-q")
+                       5, "-q", "--own-rays", "tally")
     assert rc == 0, err
     t = slf.read_samples(str(tmp_path / "t.slfs"))
     assert t.minor == 1 and len(t.tallies) > 0
+    # The default tallies at a whole --spp; at a fractional one builddb's
+    # median would index some own rays, so it writes records (SAMPLES.md 2.5).
+    rc, err = run_tool("sample", os.path.join(ROOT, "scenes", "grids.toml"), "--resolution", "80x64",
+                       "--receivers", tmp_path / "r.exr", "--spp", spp, "--samples", tmp_path / "a.slfs", "--seed",
+                       5, "-q")
+    assert rc == 0, err
+    assert len(slf.read_samples(str(tmp_path / "a.slfs")).tallies) == (len(t.tallies) if spp == int(spp) else 0)
     rc_ = slf.read_receivers(str(d / "r.exr"))
     pixels = np.nonzero(rc_.A.reshape(-1) == 1)[0]
     owner, _, _ = stratify.shared_points(f.width, f.height, spp, 5, pixels)
