@@ -136,8 +136,9 @@ int main(int argc, char **argv) {
                    "How the pixels' own rays (near-field, evidence, probe, refined, adaptive) are\n"
                    "written: 'tally' counts them per pixel (rays, visible rays, light weights;\n"
                    "formats/SAMPLES.md 2.6), traced as occlusion rays; 'records' writes each as a\n"
-                   "record with its nearest hit; 'auto' tallies unless more than half of the\n"
-                   "receivers get rays of their own (builddb's default would then index them)")
+                   "record with its nearest hit; 'auto' tallies unless builddb's default (the median\n"
+                   "ray count) would index some of them: more than half of the pixels with own rays,\n"
+                   "or a fractional --spp")
         ->capture_default_str();
     app.add_option("--mc", mc, "Instead of sparse rays: Monte Carlo with N stratified rays per pixel");
     app.add_option("-o,--output", outPath, "Output with --mc: V and shaded RGB (OpenEXR), '-' for stdout");

@@ -86,10 +86,9 @@ struct SparseOptions {
     std::vector<uint32_t> raysWanted;
     // How a pixel's own rays (all of the above) are written: as records, or
     // counted in one tally per pixel (SAMPLES.md 2.6), traced as occlusion
-    // rays (no nearest hit needed). Auto: tallies, unless more than half
-    // of the receivers get rays of their own, where builddb's default (the
-    // median count) would make the own rays indexed records, gathered by
-    // every filter.
+    // rays (no nearest hit needed). Auto: tallies, unless builddb's
+    // default K (the median count) would make some of them indexed records,
+    // gathered by every filter (TraceSparseSamples).
     enum class OwnRays { Auto, Tally, Records } ownRays = OwnRays::Auto;
 };
 
