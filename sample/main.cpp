@@ -188,7 +188,12 @@ int main(int argc, char **argv) {
         if (!resolution.empty() && !ParseResolution(resolution, &scene.camera.width, &scene.camera.height))
             return usage(StringPrintf("--resolution must be WxH with 1 <= W, H and W * H <= %llu",
                                       (unsigned long long)kMaxPixels));
-        Tracer tracer(scene);
+        // Shadow rays to expect: --mc's, or --spp's with the near field's
+        // and other own rays (at 1 spp 3.6-12 per pixel on the scenes).
+        const double expectedRays =
+            double(scene.camera.width) * scene.camera.height * (monteCarlo ? double(mc) : 8 * spp);
+        const Tracer::BvhQuality quality = BvhQualityFor(expectedRays, scene.TriangleCount());
+        Tracer tracer(scene, quality);
         double tLoad = Seconds(t0);
         auto t1 = std::chrono::steady_clock::now();
         const TracedReceivers traced = tracer.TraceReceivers(scene.camera, scene.light);
@@ -244,8 +249,11 @@ int main(int argc, char **argv) {
         receiversOut.Commit();
         dataOut.Commit();
         if (!quiet) {
-            fprintf(stderr, "sample: %s: %zu triangles, %ux%u, %zu receivers; load+BVH %.3f s, camera rays %.3f s\n",
-                    scenePath.c_str(), scene.TriangleCount(), rc.width, rc.height, hits, tLoad, tPrimary);
+            fprintf(stderr,
+                    "sample: %s: %zu triangles, %ux%u, %zu receivers; load+BVH %.3f s (%s quality), camera rays "
+                    "%.3f s\n",
+                    scenePath.c_str(), scene.TriangleCount(), rc.width, rc.height, hits, tLoad,
+                    quality == Tracer::BvhQuality::High ? "high" : "medium", tPrimary);
             fprintf(stderr, "sample: %llu shadow rays in %.3f s (%.2f Mrays/s)", (unsigned long long)stats.shadowRays,
                     stats.seconds, stats.shadowRays / std::max(stats.seconds, 1e-9) / 1e6);
             if (sparse)

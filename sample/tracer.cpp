@@ -54,12 +54,12 @@ RTCRay MakeRay(Vec3 org, Vec3 dir, double tnear, double tfar) {
 
 }  // namespace
 
-Tracer::Tracer(const Scene &scene) {
+Tracer::Tracer(const Scene &scene, BvhQuality quality) {
     device_ = rtcNewDevice(nullptr);
     if (!device_) Fail("cannot create an Embree device (error %d)", int(rtcGetDeviceError(nullptr)));
     rtcSetDeviceErrorFunction(device_, EmbreeError, nullptr);
     scene_ = rtcNewScene(device_);
-    rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
+    rtcSetSceneBuildQuality(scene_, quality == BvhQuality::High ? RTC_BUILD_QUALITY_HIGH : RTC_BUILD_QUALITY_MEDIUM);
     Vec3 lo, hi;
     scene.Bounds(&lo, &hi);
     // Offsets must scale with the scene and with its distance from the origin
@@ -86,6 +86,10 @@ Tracer::Tracer(const Scene &scene) {
     rtcCommitScene(scene_);
     RTCError err = rtcGetDeviceError(device_);
     if (err != RTC_ERROR_NONE) Fail("Embree failed to build the scene (error %d)", int(err));
+}
+
+Tracer::BvhQuality BvhQualityFor(double rays, size_t triangles) {
+    return rays > 64.0 * double(triangles) ? Tracer::BvhQuality::High : Tracer::BvhQuality::Medium;
 }
 
 Tracer::~Tracer() {

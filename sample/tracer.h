@@ -24,7 +24,10 @@ struct TracedReceivers {
 
 class Tracer {
   public:
-    explicit Tracer(const Scene &scene);
+    // Embree's BVH build quality: high (spatial splits) traces a few per
+    // cent faster and costs more to build (BvhQualityFor).
+    enum class BvhQuality { Medium, High };
+    explicit Tracer(const Scene &scene, BvhQuality quality = BvhQuality::High);
     ~Tracer();
     Tracer(const Tracer &) = delete;
     Tracer &operator=(const Tracer &) = delete;
@@ -49,6 +52,15 @@ class Tracer {
     Vec3 origin_;               // world position of the traced frame's origin: the scene's centre
     double sceneScale_ = 1;
 };
+
+// The build quality worth its time for about `rays` rays through a scene of
+// `triangles`: high only past 64 rays per triangle. Measured at 512x512
+// (the same hits either way: sample files and V identical): foliage (1.2
+// million triangles) builds in 0.70-0.86 s at medium, 2.05-2.61 s at high,
+// and traces within 2% of high's speed; complex (395,000) 0.22 against
+// 0.36 s, tracing 6-9% slower (`--mc 256`: 5.8-6.0 against 6.2-6.5
+// Mrays/s).
+Tracer::BvhQuality BvhQualityFor(double rays, size_t triangles);
 
 struct SampleStats {
     uint64_t shadowRays = 0, nearFieldPixels = 0, extraRays = 0, probePixels = 0, refinedPixels = 0;
