@@ -186,6 +186,10 @@ expect "missing arguments: slf-check without receivers" 2 --err required --no-ou
 # ---------------------------------------------------------------- contradictory options
 expect "contradiction: sample --spp with --mc" 2 --err --spp --err --mc --no-output -- \
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --spp 1 --mc 4 --samples "$O/s.bin" -o "$O/v.exr"
+expect "bad value: sample --own-rays" 2 --err --own-rays --err "auto, tally or records" --no-output -- \
+    "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --spp 1 --own-rays some --samples "$O/s.bin"
+expect "contradiction: sample --own-rays with --mc" 2 --err --own-rays --no-output -- \
+    "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --mc 4 --own-rays tally -o "$O/v.exr"
 expect "contradiction: sample --spp without --samples" 2 --err --samples --no-output -- \
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --spp 1
 expect "contradiction: sample --mc without -o" 2 --err -o --no-output -- \
