@@ -48,15 +48,10 @@ uint64_t EmitRayDatabase(const RayDbContent &db, Sink &&sink) {
         db.ownIndex.size() != h.count || db.tallies.size() > pixels)
         Fail("internal: ray database sections do not match the header counts");
     const bool tallies = !db.tallies.empty();
-    {
-        SampleFileHeader image;  // what CheckOwnTally needs: the image
-        image.width = h.width;
-        image.height = h.height;
-        for (size_t i = 0; i < db.tallies.size(); ++i) {
-            const std::string problem = CheckOwnTally(db.tallies[i], image, i ? int64_t(db.tallies[i - 1].pixel) : -1);
-            if (!problem.empty()) Fail("refusing to write a ray database: tally %zu: %s", i, problem.c_str());
-        }
-    }
+    uint64_t bad = 0;
+    const std::string badTally = CheckOwnTallies(db.tallies.data(), db.tallies.size(), h.width, h.height, &bad);
+    if (!badTally.empty())
+        Fail("refusing to write a ray database: tally %llu: %s", (unsigned long long)bad, badTally.c_str());
     Sections s;
     if (!PlaceSections(h.count, pixels, tallies ? int64_t(db.tallies.size()) : -1, &s))
         Fail("ray database too large");
@@ -238,15 +233,11 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
     if (tallyCount >= 0) {
         tallies_ = reinterpret_cast<const OwnTally *>(data + s.tallies + 8);
         tallyCount_ = uint64_t(tallyCount);
-        SampleFileHeader asSamples;  // what CheckOwnTally needs: the image
-        asSamples.width = h.width;
-        asSamples.height = h.height;
-        for (uint64_t i = 0; i < tallyCount_; ++i) {
-            const std::string problem = CheckOwnTally(tallies_[i], asSamples, i ? int64_t(tallies_[i - 1].pixel) : -1);
-            if (!problem.empty())
-                r.FailAt(s.tallies + 8 + kOwnTallySize * i,
-                         StringPrintf("tally %llu: %s", (unsigned long long)i, problem.c_str()));
-        }
+        uint64_t bad = 0;
+        const std::string problem = CheckOwnTallies(tallies_, tallyCount_, h.width, h.height, &bad);
+        if (!problem.empty())
+            r.FailAt(s.tallies + 8 + kOwnTallySize * bad,
+                     StringPrintf("tally %llu: %s", (unsigned long long)bad, problem.c_str()));
     }
 
     // The pixel table must be monotone and end at the count, so every lookup

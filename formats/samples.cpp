@@ -25,9 +25,20 @@ std::string CheckSampleRecord(const SampleRecord &r, const SampleFileHeader &h) 
     return {};
 }
 
-std::string CheckOwnTally(const OwnTally &t, const SampleFileHeader &h, int64_t previousPixel) {
-    if (uint64_t(t.pixel) >= uint64_t(h.width) * h.height)
-        return StringPrintf("pixel index %u outside the %ux%u image", t.pixel, h.width, h.height);
+std::string CheckOwnTallies(const OwnTally *t, uint64_t n, uint32_t width, uint32_t height, uint64_t *bad) {
+    for (uint64_t i = 0; i < n; ++i) {
+        std::string problem = CheckOwnTally(t[i], width, height, i ? int64_t(t[i - 1].pixel) : -1);
+        if (!problem.empty()) {
+            *bad = i;
+            return problem;
+        }
+    }
+    return {};
+}
+
+std::string CheckOwnTally(const OwnTally &t, uint32_t width, uint32_t height, int64_t previousPixel) {
+    if (uint64_t(t.pixel) >= uint64_t(width) * height)
+        return StringPrintf("pixel index %u outside the %ux%u image", t.pixel, width, height);
     if (int64_t(t.pixel) <= previousPixel)
         return StringPrintf("pixel %u follows the tally of pixel %lld (tallies go in ascending pixel order, one per "
                             "pixel)",
@@ -75,11 +86,11 @@ void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector
                      const std::vector<OwnTally> &tallies) {
     header.count = records.size();
     header.flags = tallies.empty() ? 0 : kSampleFlagTallies;
-    for (size_t i = 0; i < tallies.size(); ++i) {
-        const std::string problem = CheckOwnTally(tallies[i], header, i ? int64_t(tallies[i - 1].pixel) : -1);
-        if (!problem.empty())
-            Fail("%s: refusing to write tally %zu: %s", DisplayName(out.Path(), true).c_str(), i, problem.c_str());
-    }
+    uint64_t bad = 0;
+    const std::string badTally = CheckOwnTallies(tallies.data(), tallies.size(), header.width, header.height, &bad);
+    if (!badTally.empty())
+        Fail("%s: refusing to write tally %llu: %s", DisplayName(out.Path(), true).c_str(), (unsigned long long)bad,
+             badTally.c_str());
     std::string problem = header.light.Validate();
     if (!problem.empty()) Fail("%s: refusing to write: %s", DisplayName(out.Path(), true).c_str(), problem.c_str());
     std::vector<uint8_t> head = EncodeSampleHeader(header);
@@ -162,7 +173,7 @@ void ReadTallies(InputStream &in, const SampleFileHeader &h, std::vector<OwnTall
                      t.visibleRays = cr.U32();
                      t.weight = cr.F32();
                      t.visibleWeight = cr.F32();
-                     const std::string problem = CheckOwnTally(t, h, previous);
+                     const std::string problem = CheckOwnTally(t, h.width, h.height, previous);
                      if (!problem.empty())
                          cr.FailAt(at, StringPrintf("tally %llu: %s", (unsigned long long)index, problem.c_str()));
                      previous = t.pixel;

@@ -67,8 +67,12 @@ struct SampleFile {
 
 // Empty if the record is valid for the header, else what is wrong.
 std::string CheckSampleRecord(const SampleRecord &r, const SampleFileHeader &h);
-// The same for a tally; previousPixel: the one before it, or -1.
-std::string CheckOwnTally(const OwnTally &t, const SampleFileHeader &h, int64_t previousPixel);
+// The same for a tally of a width x height image; previousPixel: the one
+// before it, or -1.
+std::string CheckOwnTally(const OwnTally &t, uint32_t width, uint32_t height, int64_t previousPixel);
+// The first of n tallies that breaks a rule (its index in *bad and what is
+// wrong), or empty: every writer and reader checks a whole array so.
+std::string CheckOwnTallies(const OwnTally *t, uint64_t n, uint32_t width, uint32_t height, uint64_t *bad);
 
 std::vector<uint8_t> EncodeSampleHeader(const SampleFileHeader &h);
 // Writes the whole file atomically (path "-" = stdout). header.count is set

@@ -55,7 +55,9 @@ class Tracer {
 
 // The build quality worth its time for about `rays` rays through a scene of
 // `triangles`: high only past 64 rays per triangle. Measured at 512x512
-// (the same hits either way: sample files and V identical): foliage (1.2
+// (the same rays blocked either way; foliage's sample files identical,
+// complex's hit depths within 3e-6 of d1 at 2,321 of 3.09 million rays,
+// its RMSE the same to five digits): foliage (1.2
 // million triangles) builds in 0.70-0.86 s at medium, 2.05-2.61 s at high,
 // and traces within 2% of high's speed; complex (395,000) 0.22 against
 // 0.36 s, tracing 6-9% slower (`--mc 256`: 5.8-6.0 against 6.2-6.5
