@@ -418,9 +418,20 @@ bool DepthBoundsMap::Query(const GroupRuns &group, const double x0[2], double d1
 void DepthBoundsMap::NearFieldGroup(const Receiver *receivers, size_t count, double factor, uint8_t *near) const {
     std::fill(near, near + count, uint8_t(0));
     if (depth_.empty()) return;
-    const GroupFrustum g = MakeGroupFrustum(receivers, count);
-    // No hit at all is deep enough (grids: the floor below every grid).
-    if (g.valid == 0 || !(g.d1min < factor * globalMax_)) return;
+    // Only receivers some hit is deep enough for: the others (grids: the
+    // floor below every grid) would widen the walk to their depth.
+    thread_local std::vector<Receiver> candidates;
+    thread_local std::vector<uint32_t> index;
+    candidates.clear();
+    index.clear();
+    for (size_t i = 0; i < count; ++i)
+        if (receivers[i].d1 > 0 && receivers[i].d1 < factor * globalMax_) {
+            candidates.push_back(receivers[i]);
+            index.push_back(uint32_t(i));
+        }
+    if (candidates.empty()) return;
+    const GroupFrustum g = MakeGroupFrustum(candidates.data(), candidates.size());
+    if (g.valid == 0) return;
     const double d1min = g.d1min;
     // Depths up to hi put no receiver in its near field when even the
     // shallowest one has d1 >= factor * hi.
@@ -432,20 +443,30 @@ void DepthBoundsMap::NearFieldGroup(const Receiver *receivers, size_t count, dou
             runs.push_back({uint16_t(c0), uint16_t(c1), from, to, float(a), float(z)});
         });
     if (runs.empty()) return;
-    std::sort(runs.begin(), runs.end(), [](const Run &x, const Run &y) { return x.hi > y.hi; });
-    for (size_t i = 0; i < count; ++i) {
-        const Receiver &r = receivers[i];
-        if (!(r.d1 > 0)) continue;
+    // By depth, so each receiver tests only the runs that may start in
+    // front of its surface and reach within its factor: lo in [d1 / factor
+    // - the longest run, below). Sorted by hi, a shallow receiver among
+    // deeper ones (a bar's top in a tile beside the floor) tested every
+    // deeper run (grids at 1024x1024, 1 spp: 136 runs per receiver).
+    std::sort(runs.begin(), runs.end(), [](const Run &x, const Run &y) { return x.lo < y.lo; });
+    float longest = 0;
+    for (const Run &run : runs) longest = std::max(longest, run.hi - run.lo);
+    for (size_t k = 0; k < candidates.size(); ++k) {
+        const Receiver &r = candidates[k];
+        const size_t i = index[k];
         const float belowI = float(r.d1 * (1 - r.ownTolerance));
         const Frustum frustum = MakeFrustum(r.x0, r.d1, r.margin);
+        // (With a margin for rounding: the test below decides.)
+        const double from = r.d1 / factor * (1 - 1e-6) - double(longest) * (1 + 1e-6);
+        auto run = std::lower_bound(runs.begin(), runs.end(), from,
+                                    [](const Run &x, double v) { return double(x.lo) < v; });
         double z = 0;
-        for (const Run &run : runs) {
-            if (!(r.d1 < factor * run.hi)) break;  // the rest are shallower
-            if (InFront(run, belowI, &z) && r.d1 < factor * z && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum)) {
+        for (; run != runs.end() && run->lo < belowI; ++run)
+            if (r.d1 < factor * run->hi && InFront(*run, belowI, &z) && r.d1 < factor * z &&
+                CellsMeet(run->c0, run->c1, 1, run->lo, z, frustum)) {
                 near[i] = 1;
                 break;
             }
-        }
     }
 }
 

@@ -82,9 +82,11 @@ void WriteSampleFile(const std::string &path, SampleFileHeader header, const std
     out.Commit();
 }
 
-void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records,
-                     const std::vector<OwnTally> &tallies) {
-    header.count = records.size();
+namespace {
+void WriteSamplePieces(OutputFile &out, SampleFileHeader header, const SampleRecord *const *pieces,
+                       const size_t *sizes, size_t pieceCount, const std::vector<OwnTally> &tallies) {
+    header.count = 0;
+    for (size_t k = 0; k < pieceCount; ++k) header.count += sizes[k];
     header.flags = tallies.empty() ? 0 : kSampleFlagTallies;
     uint64_t bad = 0;
     const std::string badTally = CheckOwnTallies(tallies.data(), tallies.size(), header.width, header.height, &bad);
@@ -100,23 +102,41 @@ void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector
     constexpr size_t kChunk = 4096;
     std::vector<uint8_t> buf(kSampleRecordSize * kChunk);
     size_t used = 0;
-    for (size_t i = 0; i < records.size(); ++i) {
-        const SampleRecord &r = records[i];
-        uint8_t *p = buf.data() + used;
-        const float f[6] = {r.x1, r.x2, r.d1, r.y1, r.y2, r.d2};
-        std::memcpy(p, &r.pixel, 4);
-        std::memcpy(p + 4, f, sizeof f);
-        used += kSampleRecordSize;
-        if (used == buf.size() || i + 1 == records.size()) {
-            out.Write(buf.data(), used);
-            used = 0;
+    for (size_t k = 0; k < pieceCount; ++k)
+        for (size_t i = 0; i < sizes[k]; ++i) {
+            const SampleRecord &r = pieces[k][i];
+            uint8_t *p = buf.data() + used;
+            const float f[6] = {r.x1, r.x2, r.d1, r.y1, r.y2, r.d2};
+            std::memcpy(p, &r.pixel, 4);
+            std::memcpy(p + 4, f, sizeof f);
+            used += kSampleRecordSize;
+            if (used == buf.size()) {
+                out.Write(buf.data(), used);
+                used = 0;
+            }
         }
-    }
+    if (used > 0) out.Write(buf.data(), used);
     if (tallies.empty()) return;
     const uint64_t n = tallies.size();
     out.Write(&n, 8);
     static_assert(sizeof(OwnTally) == kOwnTallySize, "OwnTally must be packed");
     out.Write(tallies.data(), tallies.size() * sizeof(OwnTally));
+}
+}  // namespace
+
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records,
+                     const std::vector<OwnTally> &tallies) {
+    const SampleRecord *piece = records.data();
+    const size_t size = records.size();
+    WriteSamplePieces(out, header, &piece, &size, 1, tallies);
+}
+
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<std::vector<SampleRecord>> &pieces,
+                     const std::vector<OwnTally> &tallies) {
+    std::vector<const SampleRecord *> data(pieces.size());
+    std::vector<size_t> sizes(pieces.size());
+    for (size_t k = 0; k < pieces.size(); ++k) data[k] = pieces[k].data(), sizes[k] = pieces[k].size();
+    WriteSamplePieces(out, header, data.data(), sizes.data(), pieces.size(), tallies);
 }
 
 namespace {

@@ -83,6 +83,11 @@ void WriteSampleFile(const std::string &path, SampleFileHeader header, const std
 // Writes into an open output without committing it.
 void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<SampleRecord> &records,
                      const std::vector<OwnTally> &tallies = {});
+// The same with the records in pieces, written one after another as one
+// array (a tracer's rows: no copy of them all into one vector, which cost
+// sample a fifth of its time outside tracing at 1024x1024, 1 spp).
+void WriteSampleFile(OutputFile &out, SampleFileHeader header, const std::vector<std::vector<SampleRecord>> &pieces,
+                     const std::vector<OwnTally> &tallies = {});
 // Reads and validates the whole file (path "-" = stdin); never allocates more
 // than the data present.
 SampleFile ReadSampleFile(const std::string &path);

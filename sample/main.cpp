@@ -217,12 +217,12 @@ int main(int argc, char **argv) {
                           : ownRays == "records" ? SparseOptions::OwnRays::Records
                                                  : SparseOptions::OwnRays::Auto;
             std::vector<OwnTally> tallies;
-            std::vector<SampleRecord> records = TraceSparseSamples(tracer, traced, opt, &stats, &tallies);
+            const std::vector<std::vector<SampleRecord>> rows = TraceSparseSamples(tracer, traced, opt, &stats, &tallies);
             SampleFileHeader header;
             header.width = rc.width;
             header.height = rc.height;
             header.light = scene.light;
-            WriteSampleFile(dataOut, header, records, tallies);
+            WriteSampleFile(dataOut, header, rows, tallies);
         } else {
             std::vector<float> V = TraceMonteCarlo(tracer, traced, uint32_t(mc), uint32_t(seed), &stats);
             FloatImage img;

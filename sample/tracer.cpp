@@ -267,14 +267,22 @@ void TallyOwnRays(const Tracer &tracer, const Light &L, const ReceiverPoint &r, 
 }
 }  // namespace
 
-std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &traced,
-                                             const SparseOptions &opt, SampleStats *stats,
-                                             std::vector<OwnTally> *tallies) {
+std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &traced,
+                                                          const SparseOptions &opt, SampleStats *stats,
+                                                          std::vector<OwnTally> *tallies) {
     const Receivers &rc = traced.gbuffer;
     auto start = std::chrono::steady_clock::now();
     const uint32_t W = rc.width, H = rc.height;
     const Light &L = rc.light;
     std::vector<std::vector<SampleRecord>> rows(H);
+    // The shared rays' occluder hits by row (for the bounds map) and the
+    // pixels with a blocked shared ray (for the lit-without-evidence test),
+    // found as the rows are traced.
+    std::vector<std::vector<OccluderHit>> rowHits(H);
+    std::vector<uint8_t> sharedBlocked(size_t(W) * H, 0);
+    // Which pixels have a receiver that gets rays (ReceiverPoint::valid),
+    // for the passes below that need no more of it.
+    std::vector<uint8_t> hasRays(size_t(W) * H, 0);
     {
         Progress progress("sample: sparse rays", H);
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H), [&](const tbb::blocked_range<uint32_t> &range) {
@@ -284,6 +292,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     const size_t i = size_t(y) * W + x;
                     ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     if (!r.valid) continue;
+                    hasRays[i] = 1;
                     uint64_t first;
                     uint32_t count;
                     SparseShare(MortonIndex(x, y), opt.spp, &first, &count);
@@ -293,6 +302,9 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                         rows[y].push_back(TraceOne(tracer, L, r, uint32_t(i), u, v));
                     }
                 }
+                rowHits[y] = OccluderHits(rows[y]);
+                for (const SampleRecord &s : rows[y])
+                    if (IsOccluderHit(s.d2, s.d1)) sharedBlocked[s.pixel] = 1;
                 progress.Add(1);
             }
         });
@@ -310,10 +322,15 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     };
     auto phase = start;
     const double sharedSeconds = since(&phase);
-    std::vector<SampleRecord> sparse;
-    for (const auto &row : rows) sparse.insert(sparse.end(), row.begin(), row.end());
-    const DepthBoundsMap bounds(L, OccluderHits(sparse));
-    sparse = {};
+    std::vector<OccluderHit> hits;
+    {
+        size_t n = 0;
+        for (const auto &row : rowHits) n += row.size();
+        hits.reserve(n);
+        for (auto &row : rowHits) hits.insert(hits.end(), row.begin(), row.end()), row = {};
+    }
+    const DepthBoundsMap bounds(L, hits);
+    hits = {};
     const double mapSeconds = since(&phase);
     std::atomic<uint64_t> nearPixels{0}, extra{0}, probePixels{0}, refinedPixels{0}, adaptivePixels{0};
     const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
@@ -325,14 +342,9 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
     // runs too shallow for the tile's near field (NearFieldGroup) and the
     // empty-frustum test runs only beside blocked shared rays.
     std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
-    // Lit without evidence (SparseOptions::evidenceSpp): the pixels whose
-    // shared rays met an occluder, for their neighbours' test.
-    std::vector<uint8_t> sharedBlocked(size_t(W) * H, 0);
+    // Lit without evidence (SparseOptions::evidenceSpp): sharedBlocked, for
+    // the neighbours' test.
     const bool evidence = nearField && opt.evidenceSpp > 0;
-    if (evidence)
-        for (const auto &row : rows)
-            for (const SampleRecord &s : row)
-                if (IsOccluderHit(s.d2, s.d1)) sharedBlocked[s.pixel] = 1;
     auto neighbourBlocked = [&](uint32_t x, uint32_t y) {
         for (uint32_t yy = y > 0 ? y - 1 : 0; yy <= std::min(H - 1, y + 1); ++yy)
             for (uint32_t xx = x > 0 ? x - 1 : 0; xx <= std::min(W - 1, x + 1); ++xx)
@@ -353,8 +365,8 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     for (uint32_t y = ty * kTile; y < std::min(H, ty * kTile + kTile); ++y)
                         for (uint32_t x = x0; x < std::min(W, x0 + kTile); ++x) {
                             const size_t i = size_t(y) * W + x;
+                            if (!hasRays[i]) continue;
                             const ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                            if (!r.valid) continue;
                             group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
                                              {PixelFrustumMargin(rc.footprint[0][i]),
                                               PixelFrustumMargin(rc.footprint[1][i])}});
@@ -429,7 +441,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             for (uint32_t y = range.begin(); y < range.end(); ++y)
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
-                    if (!ReceiverAt(tracer, traced, i).valid) continue;
+                    if (!hasRays[i]) continue;
                     const OwnTarget o = ownTarget(x, y, i);
                     const uint32_t own = o.unproven ? std::max(o.target, opt.nearSpp) : o.target;
                     if (own > 0) rowLeastShared[y] = std::min(rowLeastShared[y], o.shared);
@@ -460,8 +472,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
             for (uint32_t y = range.begin(); y < range.end(); ++y) {
                 for (uint32_t x = 0; x < W; ++x) {
                     const size_t i = size_t(y) * W + x;
-                    ReceiverPoint r = ReceiverAt(tracer, traced, i);
-                    if (!r.valid) continue;
+                    if (!hasRays[i]) continue;
                     const OwnTarget o = ownTarget(x, y, i);
                     if (o.probe) ++probePixels;
                     if (o.refined) ++refinedPixels;
@@ -471,6 +482,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
                     uint32_t target = o.target;
                     const bool unproven = o.unproven;
                     if (target == 0) continue;
+                    const ReceiverPoint r = ReceiverAt(tracer, traced, i);
                     const uint32_t seed = Hash32(uint32_t(i) ^ Hash32(opt.seed + 0x51ed27u));
                     const size_t first = own.size();
                     OwnSums sums;
@@ -515,15 +527,12 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         });
     }
     const double ownSeconds = since(&phase);
-    std::vector<SampleRecord> all;
-    size_t total = 0;
-    for (const auto &row : rows) total += row.size();
-    all.reserve(total);
-    for (auto &row : rows) all.insert(all.end(), row.begin(), row.end());
+    uint64_t recorded = 0;
+    for (const auto &row : rows) recorded += row.size();
     tallies->clear();
     for (const auto &row : rowTallies) tallies->insert(tallies->end(), row.begin(), row.end());
     if (stats) {
-        stats->shadowRays = all.size() + talliedRays;
+        stats->shadowRays = recorded + talliedRays;
         stats->tallied = tally;
         stats->nearFieldPixels = nearPixels;
         stats->extraRays = extra;
@@ -538,7 +547,7 @@ std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedR
         stats->nearSeconds = nearSeconds;
         stats->ownSeconds = ownSeconds;
     }
-    return all;
+    return rows;
 }
 
 std::vector<float> TraceMonteCarlo(const Tracer &tracer, const TracedReceivers &traced, uint32_t n, uint32_t seed,

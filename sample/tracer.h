@@ -108,10 +108,12 @@ struct SparseOptions {
 
 // The sparse shadow rays of every receiver, stratified across pixels; rays
 // go from the light point to the receiver so d2 is the hit nearest the light.
-// Own rays counted instead of recorded go to *tallies (ascending pixel).
-std::vector<SampleRecord> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &receivers,
-                                             const SparseOptions &options, SampleStats *stats,
-                                             std::vector<OwnTally> *tallies);
+// The records by image row (each in pixel order: the file's records are
+// the rows one after another); own rays counted instead of recorded go to
+// *tallies (ascending pixel).
+std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, const TracedReceivers &receivers,
+                                                          const SparseOptions &options, SampleStats *stats,
+                                                          std::vector<OwnTally> *tallies);
 
 // Stratified Monte Carlo estimate of the light-weighted visible fraction V
 // with n rays per pixel (each pixel its own scrambled (0,2)-net).

@@ -85,6 +85,19 @@ std::vector<DepthBoundsMap::Receiver> TileOfReceivers(double cx, double cy) {
     return group;
 }
 
+// The same tile with every other row much deeper or much shallower than
+// the rest (a bar's top beside the floor): receivers far apart in depth in
+// one group.
+std::vector<DepthBoundsMap::Receiver> MixedTileOfReceivers(double cx, double cy) {
+    std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
+    for (size_t k = 0; k < group.size(); ++k) {
+        const size_t row = k / 8;
+        if (row % 4 == 1) group[k].d1 = 3.6 + 0.01 * double(k % 8);  // behind every hit, even at factor 1.5
+        if (row % 4 == 3) group[k].d1 = 1.03 + 0.04 * double(k % 8);  // just below the shallow grid
+    }
+    return group;
+}
+
 TEST(DepthBounds, GroupQueriesEqualAlone) {
     const Light L = TestLight();
     std::mt19937 rng(12);
@@ -159,9 +172,10 @@ TEST(DepthBounds, NearFieldGroupAndEmptyFrustumsAgreeWithQuery) {
     const DepthBoundsMap map(L, hits);
     size_t near = 0, far = 0, empty = 0, nonEmpty = 0;
     std::vector<uint8_t> nearOf, want, emptyOf;
-    for (int tile = 0; tile < 60; ++tile) {
+    for (int tile = 0; tile < 120; ++tile) {
         const double cx = u(rng), cy = u(rng);
-        const std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
+        const std::vector<DepthBoundsMap::Receiver> group =
+            tile % 2 ? MixedTileOfReceivers(cx, cy) : TileOfReceivers(cx, cy);
         want.assign(group.size(), 0);
         for (size_t k = 0; k < group.size(); k += 2) want[k] = 1;  // every other receiver
         nearOf.resize(group.size());

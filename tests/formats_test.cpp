@@ -1290,6 +1290,35 @@ TEST(FormatsTallies, SampleFileRoundTripThroughAFileAndAPipe) {
     EXPECT_EQ(ReadBytes(dir / "n.slfs"), ReadBytes(TinySamples()));
 }
 
+// sample writes its records by image row: the pieces (empty ones, and more
+// records than a chunk of the writer) give the bytes of one vector.
+TEST(FormatsTallies, RecordsInPiecesWriteTheBytesOfOneVector) {
+    TempDir dir;
+    slf::SampleFileHeader h;
+    h.width = 100;
+    h.height = 100;
+    h.light = TinyLight();
+    std::vector<slf::SampleRecord> all;
+    std::vector<std::vector<slf::SampleRecord>> pieces(5);
+    for (uint32_t i = 0; i < 9000; ++i) {
+        slf::SampleRecord r = kTinyRecords[i % 3];
+        r.pixel = i;
+        r.y1 = float(i) * 1e-4f;
+        all.push_back(r);
+        pieces[i < 10 ? 0 : i < 5000 ? 2 : 4].push_back(r);  // 1 and 3 stay empty
+    }
+    const std::vector<slf::OwnTally> tallies = {{7, 64, 40, 50.5f, 31.25f}};
+    slf::WriteSampleFile(dir / "one.slfs", h, all, tallies);
+    {
+        slf::OutputFile out(dir / "pieces.slfs");
+        slf::WriteSampleFile(out, h, pieces, tallies);
+        out.Commit();
+    }
+    const std::vector<uint8_t> one = ReadBytes(dir / "one.slfs");
+    EXPECT_EQ(one.size(), 176u + 9000u * 28u + 8u + 20u);
+    EXPECT_EQ(ReadBytes(dir / "pieces.slfs"), one);
+}
+
 TEST(FormatsTallies, WriterRefusesBadTallies) {
     TempDir dir;
     slf::SampleFileHeader h;
