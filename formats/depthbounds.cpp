@@ -359,10 +359,11 @@ void DepthBoundsMap::CollectGroupRuns(const Receiver *receivers, size_t count, G
     out->runs.erase(std::remove_if(out->runs.begin(), out->runs.end(),
                                    [&](const Run &run) { return inCommon(run.lo, run.hi); }),
                     out->runs.end());
-    if (!sortForQuery) return;
-    // Sorted for Query's early exits.
-    out->sorted = true;
+    // By lo, for Query's early exits and QueryIntervals': a receiver's scan
+    // ends at the first run that starts behind its surface.
     std::sort(out->runs.begin(), out->runs.end(), [](const Run &x, const Run &y) { return x.lo < y.lo; });
+    if (!sortForQuery) return;
+    out->sorted = true;
     out->byHi.resize(out->runs.size());
     for (uint32_t i = 0; i < out->byHi.size(); ++i) out->byHi[i] = i;
     std::sort(out->byHi.begin(), out->byHi.end(),
@@ -508,9 +509,11 @@ void DepthBoundsMap::QueryIntervals(const GroupRuns &group, const double x0[2], 
     const Frustum frustum = MakeFrustum(x0, d1, margin);
     const IntervalSkip skip{out};
     double z = 0;
-    for (const Run &run : group.runs)
+    for (const Run &run : group.runs) {
+        if (!(run.lo < below)) break;  // this one and the rest start behind the receiver
         if (InFront(run, below, &z) && !skip(run.lo, z) && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum))
             AddInterval(out, run.lo, z, runGap_);
+    }
 }
 
 }  // namespace slf

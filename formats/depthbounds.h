@@ -87,13 +87,14 @@ class DepthBoundsMap {
         bool any = false;                    // false: no receiver of the group had a frustum
         double lo = INFINITY, hi = -INFINITY;  // the common runs' depth range
         std::vector<Interval> intervals;     // the common runs' intervals
-        std::vector<Run> runs;               // the others, by lo (if sorted)
+        std::vector<Run> runs;               // the others, by lo
         std::vector<uint32_t> byHi;          // indices into runs, by hi descending (if sorted)
-        bool sorted = false;
+        bool sorted = false;                 // byHi is there
     };
-    // sortForQuery: sort the runs for Query's early exits (QueryIntervals
-    // needs no order; a caller that takes its bounds from the intervals'
-    // span, which are Query's bounds, skips the two sorts).
+    // sortForQuery: also order the runs by hi, for Query's early exits
+    // (QueryIntervals needs only the order by lo; a caller that takes its
+    // bounds from the intervals' span, which are Query's bounds, skips that
+    // sort).
     void CollectGroupRuns(const Receiver *receivers, size_t count, GroupRuns *out, bool sortForQuery = true) const;
     // Query and QueryIntervals of one receiver of the group. Query scans
     // every run where the group was collected unsorted.
