@@ -143,6 +143,11 @@ class DepthBoundsMap {
     // hit of its canopy a run of its own); 0.1 gives 0.0159 and 0.0126 in
     // 8.7 s; 0.2 loses trees (0.0174). Grids are the same at all three.
     static constexpr double kRunGap = 0.1;
+    // Merged intervals lie more than kRunGap of the depth range apart, so
+    // the cap on intervals never binds and they do not depend on the order
+    // the runs are added in (QueryIntervals adds a group's runs by depth,
+    // a lone receiver's in walk order: the same intervals).
+    static_assert(kRunGap * (kMaxIntervals - 1) >= 1, "the interval cap must never bind");
     double runGap_ = 0;
     std::vector<uint32_t> runStart_, runEnd_;
     // A query's frustum: along light axis k its section at depth z is

@@ -173,7 +173,8 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32
             r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
             receivers->push_back(r);
         }
-    // Sorted only for Query, which the depth layers do without.
+    // The runs by depth serve QueryIntervals (the depth layers); the order
+    // by their deepest hit only Query, which the depth layers do without.
     ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out, ctx.params.layers.maxLayers <= 1);
     return out;
 }

@@ -92,7 +92,7 @@ std::vector<DepthBoundsMap::Receiver> MixedTileOfReceivers(double cx, double cy)
     std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
     for (size_t k = 0; k < group.size(); ++k) {
         const size_t row = k / 8;
-        if (row % 4 == 1) group[k].d1 = 3.6 + 0.01 * double(k % 8);  // behind every hit, even at factor 1.5
+        if (row % 4 == 1) group[k].d1 = 3.8 + 0.01 * double(k % 8);  // behind every hit: never near at 1.1 or 1.5
         if (row % 4 == 3) group[k].d1 = 1.03 + 0.04 * double(k % 8);  // just below the shallow grid
     }
     return group;
@@ -108,10 +108,11 @@ TEST(DepthBounds, GroupQueriesEqualAlone) {
     for (int i = 0; i < 3000; ++i) hits.push_back({float(u(rng)), float(u(rng)), float(1 + 2.5 * (u(rng) + 3) / 6)});
     const DepthBoundsMap map(L, hits);
     size_t compared = 0, found = 0, withCommon = 0, withOthers = 0;
-    std::vector<DepthBoundsMap::Interval> alone, grouped;
+    std::vector<DepthBoundsMap::Interval> alone, grouped, groupedUnsorted;
     for (int tile = 0; tile < 40; ++tile) {
         const double cx = u(rng), cy = u(rng);
-        const std::vector<DepthBoundsMap::Receiver> group = TileOfReceivers(cx, cy);
+        const std::vector<DepthBoundsMap::Receiver> group =
+            tile % 2 ? MixedTileOfReceivers(cx, cy) : TileOfReceivers(cx, cy);
         DepthBoundsMap::GroupRuns runs, unsorted;
         map.CollectGroupRuns(group.data(), group.size(), &runs);
         map.CollectGroupRuns(group.data(), group.size(), &unsorted, false);
@@ -133,7 +134,10 @@ TEST(DepthBounds, GroupQueriesEqualAlone) {
             }
             map.QueryIntervals(r.x0, r.d1, r.ownTolerance, r.margin, &alone);
             map.QueryIntervals(runs, r.x0, r.d1, r.ownTolerance, r.margin, &grouped);
+            // reconstruct's depth layers query the unsorted group.
+            map.QueryIntervals(unsorted, r.x0, r.d1, r.ownTolerance, r.margin, &groupedUnsorted);
             ASSERT_EQ(alone.size(), grouped.size());
+            ASSERT_EQ(alone.size(), groupedUnsorted.size());
             // reconstruct takes its bounds from the intervals' span.
             ASSERT_EQ(f0, !alone.empty());
             if (f0) {
@@ -143,6 +147,8 @@ TEST(DepthBounds, GroupQueriesEqualAlone) {
             for (size_t k = 0; k < alone.size(); ++k) {
                 EXPECT_EQ(alone[k].lo, grouped[k].lo);
                 EXPECT_EQ(alone[k].hi, grouped[k].hi);
+                EXPECT_EQ(alone[k].lo, groupedUnsorted[k].lo);
+                EXPECT_EQ(alone[k].hi, groupedUnsorted[k].hi);
             }
             ++compared;
         }

@@ -1299,13 +1299,14 @@ TEST(FormatsTallies, RecordsInPiecesWriteTheBytesOfOneVector) {
     h.height = 100;
     h.light = TinyLight();
     std::vector<slf::SampleRecord> all;
+    // A piece ends at 4096 records, the writer's chunk; 1 and 3 stay empty.
     std::vector<std::vector<slf::SampleRecord>> pieces(5);
     for (uint32_t i = 0; i < 9000; ++i) {
         slf::SampleRecord r = kTinyRecords[i % 3];
         r.pixel = i;
-        r.y1 = float(i) * 1e-4f;
+        r.y1 *= 1 - float(i % 1000) * 1e-4f;  // inside the light, different bytes
         all.push_back(r);
-        pieces[i < 10 ? 0 : i < 5000 ? 2 : 4].push_back(r);  // 1 and 3 stay empty
+        pieces[i < 10 ? 0 : i < 4096 ? 2 : 4].push_back(r);
     }
     const std::vector<slf::OwnTally> tallies = {{7, 64, 40, 50.5f, 31.25f}};
     slf::WriteSampleFile(dir / "one.slfs", h, all, tallies);
@@ -1317,6 +1318,23 @@ TEST(FormatsTallies, RecordsInPiecesWriteTheBytesOfOneVector) {
     const std::vector<uint8_t> one = ReadBytes(dir / "one.slfs");
     EXPECT_EQ(one.size(), 176u + 9000u * 28u + 8u + 20u);
     EXPECT_EQ(ReadBytes(dir / "pieces.slfs"), one);
+    // And the records read back are the ones written, in order.
+    const slf::SampleFile back = slf::ReadSampleFile(dir / "pieces.slfs");
+    ASSERT_EQ(back.records.size(), all.size());
+    for (size_t i = 0; i < all.size(); ++i) {
+        ASSERT_EQ(back.records[i].pixel, all[i].pixel) << i;
+        ASSERT_EQ(back.records[i].y1, all[i].y1) << i;
+        ASSERT_EQ(back.records[i].d2, all[i].d2) << i;
+    }
+    // No pieces, or only empty ones: a file of no records.
+    for (const auto &none : {std::vector<std::vector<slf::SampleRecord>>{},
+                             std::vector<std::vector<slf::SampleRecord>>(3)}) {
+        slf::OutputFile out(dir / "none.slfs");
+        slf::WriteSampleFile(out, h, none, tallies);
+        out.Commit();
+        EXPECT_EQ(slf::ReadSampleFile(dir / "none.slfs").records.size(), 0u);
+        EXPECT_EQ(ReadBytes(dir / "none.slfs").size(), 176u + 8u + 20u);
+    }
 }
 
 TEST(FormatsTallies, WriterRefusesBadTallies) {
