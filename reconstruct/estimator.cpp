@@ -95,6 +95,14 @@ void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
 
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const FilterQuery &q, double keep,
                     const EstimatorParams &params, double *V, GatherStats *stats, FilterCells *cells) {
+    const std::pair<uint32_t, uint32_t> all{0, uint32_t(c.Prefix(keep))};
+    return EvaluateFilterRanges(ctx, c, &all, 1, q, keep, params, V, stats, cells);
+}
+
+bool EvaluateFilterRanges(const GatherContext &ctx, const CandidateBuffer &c,
+                          const std::pair<uint32_t, uint32_t> *ranges, size_t rangeCount, const FilterQuery &q,
+                          double keep, const EstimatorParams &params, double *V, GatherStats *stats,
+                          FilterCells *cells) {
     const Light &L = ctx.db.Header().light;
     const FilterShape &f = q.shape;
     // Float: lateral coordinates are relative to the light's centre, so
@@ -113,7 +121,7 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
     const float toCell0 = kFine / (2 * a0), toCell1 = kFine / (2 * a1);
     typedef double Double2 __attribute__((vector_size(16)));
     Double2 acc[kFine * kFine] = {};  // per fine cell: sum of w, sum of wv
-    uint64_t inside = 0;
+    uint64_t inside = 0, visited = 0;
     const size_t n = c.Prefix(keep);
     const float *v1 = c.v1.data(), *v2 = c.v2.data(), *y1 = c.y1.data(), *y2 = c.y2.data(), *d1 = c.d1.data(),
                 *d2 = c.d2.data(), *sampleWeight = c.w.data(), *rank = c.rank.data();
@@ -128,8 +136,11 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
                            // float bounds are the hits' own float depths: a
                            // relative 1e-6 keeps the bounding hits inside.
                            float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f)};
-    for (size_t base = 0; base < n; base += kBlock) {
-        const size_t len = std::min(kBlock, n - base);
+    for (size_t range = 0; range < rangeCount; ++range)
+    for (size_t base = ranges[range].first, end = std::min<size_t>(ranges[range].second, n); base < end;
+         base += kBlock) {
+        const size_t len = std::min(kBlock, end - base);
+        visited += len;
         WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
                        sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
         // Both sums of a cell in one 16-byte vector: one load, add and
@@ -155,7 +166,7 @@ bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &c, const Fi
         inside += count;
     }
     if (stats) {
-        stats->visited += n;
+        stats->visited += visited;
         stats->inside += inside;
     }
     FilterCells local;

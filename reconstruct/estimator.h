@@ -60,6 +60,15 @@ struct FilterCells {
 };
 bool EvaluateFilter(const GatherContext &ctx, const CandidateBuffer &candidates, const FilterQuery &q, double keep,
                     const EstimatorParams &params, double *V, GatherStats *stats, FilterCells *cells = nullptr);
+// The same over only the candidates in the given ranges of the buffer
+// [first, second) (a buffer in cells of lateral position, CandidateCells:
+// the ranges of the cells the filter's box can reach; the others weigh
+// zero). The sums are the same: the weights are floats summed in double,
+// exactly, in any order.
+bool EvaluateFilterRanges(const GatherContext &ctx, const CandidateBuffer &candidates,
+                          const std::pair<uint32_t, uint32_t> *ranges, size_t rangeCount, const FilterQuery &q,
+                          double keep, const EstimatorParams &params, double *V, GatherStats *stats,
+                          FilterCells *cells = nullptr);
 
 // V from one filter's sums per fine light cell, post-stratified over the
 // light (EstimatorParams::lightStrata): CombineLayers of one layer. False if

@@ -561,4 +561,78 @@ void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const
     out->read = 0;
 }
 
+void SortIntoCells(const CandidateBuffer &in, double dRef, double width, CandidateCells *out) {
+    const size_t n = in.size;
+    double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY};
+    float vmax[2] = {0, 0};
+    for (size_t i = 0; i < n; ++i) {
+        const double p0 = double(in.y1[i]) + double(in.v1[i]) * dRef, p1 = double(in.y2[i]) + double(in.v2[i]) * dRef;
+        lo[0] = std::min(lo[0], p0), hi[0] = std::max(hi[0], p0);
+        lo[1] = std::min(lo[1], p1), hi[1] = std::max(hi[1], p1);
+        vmax[0] = std::max(vmax[0], std::fabs(in.v1[i]));
+        vmax[1] = std::max(vmax[1], std::fabs(in.v2[i]));
+    }
+    out->dRef = dRef;
+    for (int a = 0; a < 2; ++a) {
+        if (!(hi[a] >= lo[a])) lo[a] = hi[a] = 0;
+        // At most 256 cells per axis: wider cells where the candidates
+        // spread farther.
+        width = std::max(width, (hi[a] - lo[a]) / 255.0 * (1 + 1e-9));
+    }
+    out->width = width;
+    for (int a = 0; a < 2; ++a) {
+        out->origin[a] = lo[a];
+        out->n[a] = uint32_t(std::clamp(std::floor((hi[a] - lo[a]) / width) + 1, 1.0, 256.0));
+        out->vmax[a] = vmax[a];
+    }
+    const uint32_t n0 = out->n[0], n1 = out->n[1];
+    out->start.assign(size_t(n0) * n1 + 1, 0);
+    out->cellOf.resize(n);
+    for (size_t i = 0; i < n; ++i) {
+        const double p0 = double(in.y1[i]) + double(in.v1[i]) * dRef, p1 = double(in.y2[i]) + double(in.v2[i]) * dRef;
+        const uint32_t c0 = std::min(n0 - 1, uint32_t(std::max(0.0, (p0 - lo[0]) / width)));
+        const uint32_t c1 = std::min(n1 - 1, uint32_t(std::max(0.0, (p1 - lo[1]) / width)));
+        out->cellOf[i] = c1 * n0 + c0;
+        ++out->start[out->cellOf[i] + 1];
+    }
+    for (size_t c = 1; c < out->start.size(); ++c) out->start[c] += out->start[c - 1];
+    CandidateBuffer &b = out->buffer;
+    for (std::vector<float> *a : {&b.v1, &b.v2, &b.y1, &b.y2, &b.d1, &b.d2, &b.w, &b.rank})
+        if (a->size() < n) a->resize(n);
+    thread_local std::vector<uint32_t> next;
+    next.assign(out->start.begin(), out->start.end() - 1);
+    for (size_t i = 0; i < n; ++i) {
+        const uint32_t o = next[out->cellOf[i]]++;
+        b.v1[o] = in.v1[i], b.v2[o] = in.v2[i], b.y1[o] = in.y1[i], b.y2[o] = in.y2[i];
+        b.d1[o] = in.d1[i], b.d2[o] = in.d2[i], b.w[o] = in.w[i], b.rank[o] = in.rank[i];
+    }
+    b.size = n;
+    b.sorted = false;
+    b.read = 0;
+}
+
+void CellRanges(const CandidateCells &cells, const double x0[2], const double hw[2], double d1,
+                std::vector<std::pair<uint32_t, uint32_t>> *ranges) {
+    // A candidate's position at d1 is its position at dRef moved by v (d1 -
+    // dRef); the filter tests it in float (a relative 1e-6 of the
+    // coordinates covers that rounding).
+    uint32_t c0[2], c1[2];
+    for (int a = 0; a < 2; ++a) {
+        const double extent = std::fabs(cells.origin[a]) + cells.width * cells.n[a] + std::fabs(x0[a]) + hw[a];
+        const double slack = double(cells.vmax[a]) * std::fabs(d1 - cells.dRef) * (1 + 1e-6) + 1e-5 * (1 + extent);
+        const double lo = (x0[a] - hw[a] - slack - cells.origin[a]) / cells.width;
+        const double hi = (x0[a] + hw[a] + slack - cells.origin[a]) / cells.width;
+        if (hi < 0 || lo >= double(cells.n[a])) return;
+        c0[a] = uint32_t(std::max(0.0, std::floor(lo)));
+        c1[a] = std::min(cells.n[a] - 1, uint32_t(std::floor(hi)));
+    }
+    const uint32_t n0 = cells.n[0];
+    for (uint32_t r = c0[1]; r <= c1[1]; ++r) {
+        const uint32_t from = cells.start[r * n0 + c0[0]], to = cells.start[r * n0 + c1[0] + 1];
+        if (to <= from) continue;
+        if (!ranges->empty() && ranges->back().second == from) ranges->back().second = to;
+        else ranges->push_back({from, to});
+    }
+}
+
 }  // namespace slf

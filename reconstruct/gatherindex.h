@@ -243,6 +243,26 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, cons
 // instead of collecting them from the index again.
 void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,
                       CandidateBuffer *out);
+// A buffer's candidates (not in rank order: every filter reads them all)
+// sorted into square cells of their lateral position at depth dRef, by row
+// and within a row by column, so a filter reads only the runs of cells its
+// box can reach: a tile's boxes are offset by up to its width, so each
+// box holds about half of the tile's candidates (grids 1024x1024, 16 spp:
+// 53% inside).
+struct CandidateCells {
+    double dRef = 0, origin[2] = {0, 0}, width = 1;
+    uint32_t n[2] = {0, 0};
+    float vmax[2] = {0, 0};       // the candidates' largest |v| per axis
+    std::vector<uint32_t> start;  // cell (c0, c1): [start[c1 n0 + c0], start[c1 n0 + c0 + 1])
+    std::vector<uint32_t> cellOf;  // scratch
+    CandidateBuffer buffer;
+};
+void SortIntoCells(const CandidateBuffer &in, double dRef, double width, CandidateCells *out);
+// The runs of cells (one per row) a box of half-widths hw around x0 at depth
+// d1 can reach (conservative: the float rounding of the filter's own test
+// included), appended to *ranges.
+void CellRanges(const CandidateCells &cells, const double x0[2], const double hw[2], double d1,
+                std::vector<std::pair<uint32_t, uint32_t>> *ranges);
 // The fraction of every stride-th candidate of `in` that passes bounds:
 // what SelectCandidates would keep, estimated.
 double SelectedFraction(const GatherContext &ctx, const CandidateBuffer &in, const TileBounds &bounds,

@@ -9,6 +9,10 @@ namespace {
 // A depth layer's filters select their own candidates from the tile's
 // buffer when an estimate says fewer than this fraction of them pass.
 constexpr double kSelectBelow = 0.8;
+// Filters of one buffer read it by cells of lateral position (SortIntoCells)
+// from this many on, the cells this fraction of their smallest half-width.
+constexpr size_t kCellsFromFilters = 8;
+constexpr double kCellsPerHalfWidth = 4;
 }  // namespace
 
 void BuildGather(PixelContext *ctx) {
@@ -211,11 +215,32 @@ void TileGather::Gather(uint32_t *members, size_t count, TileGather::Results *ou
                 candidates = &layerBuffer;
             }
         }
+        // Many filters over one buffer not in rank order: each reads only
+        // the cells of lateral position its box reaches.
+        const bool byCells = !candidates->sorted && end - first >= kCellsFromFilters;
+        if (byCells) {
+            double d1 = 0, hw = INFINITY;
+            for (size_t k = first; k < end; ++k) {
+                const FilterQuery &q = query[members[k]];
+                d1 += q.d1;
+                hw = std::min({hw, q.shape.halfWidth[0], q.shape.halfWidth[1]});
+            }
+            SortIntoCells(*candidates, d1 / double(end - first), std::max(hw / kCellsPerHalfWidth, 1e-9), &lateralCells);
+        }
         for (size_t k = first; k < end; ++k) {
             const uint32_t j = members[k];
             double v = 0;
-            out->have[j] = EvaluateFilter(ctx.gather(), *candidates, query[j], keep[j], ctx.params.estimator, &v,
-                                          &out->stats[j], Layered(j) ? &out->cells[j] : nullptr);
+            FilterCells *layerCells = Layered(j) ? &out->cells[j] : nullptr;
+            if (byCells) {
+                cellRanges.clear();
+                CellRanges(lateralCells, query[j].x0, query[j].shape.halfWidth, query[j].d1, &cellRanges);
+                out->have[j] = EvaluateFilterRanges(ctx.gather(), lateralCells.buffer, cellRanges.data(), cellRanges.size(),
+                                                    query[j], keep[j], ctx.params.estimator, &v, &out->stats[j],
+                                                    layerCells);
+            } else {
+                out->have[j] = EvaluateFilter(ctx.gather(), *candidates, query[j], keep[j], ctx.params.estimator, &v,
+                                              &out->stats[j], layerCells);
+            }
             out->V[j] = v;
         }
         first = end;

@@ -82,6 +82,8 @@ class TileGather {
     std::vector<int32_t> plane;
     Results result, trial;
     CandidateBuffer buffer, layerBuffer;
+    CandidateCells lateralCells;  // a buffer by cells of lateral position (SortIntoCells)
+    std::vector<std::pair<uint32_t, uint32_t>> cellRanges;
     std::vector<uint32_t> shortOf;  // jobs with fewer than minSamples samples
     std::vector<uint32_t> trialJobs;
     std::vector<uint32_t> jobs;

@@ -415,19 +415,14 @@ TEST(FilterTiles, IndexLayoutChangesNoSubset) {
     EXPECT_GT(subsets, 400);
 }
 
-// A depth layer's filters select their candidates from their tile's buffer
-// (SelectCandidates, with the layer's bounds: box, shears on the light,
-// blocked before the layer): every filter of the layer must find each
-// record it holds, in the rank order its kept prefix reads, so its estimate
-// and count equal those over the tile's whole buffer.
-TEST(FilterTiles, LayerSelectionMissesNoRecord) {
-    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+// Four rays per pixel of a 32 x 32 image, receivers 3 to 3.5 deep, 60%
+// blocked between 0.3 and 0.9 of their depth: the tile tests' database.
+SampleFile TileTestSamples(const Light &light, std::mt19937 &rng) {
+    std::uniform_real_distribution<double> u(0, 1);
     SampleFile sf;
     sf.header.width = 32;
     sf.header.height = 32;
-    sf.header.light = f.light;
-    std::mt19937 rng(9);
-    std::uniform_real_distribution<double> u(0, 1);
+    sf.header.light = light;
     for (uint32_t p = 0; p < 32 * 32; ++p)
         for (int k = 0; k < 4; ++k) {
             SampleRecord r;
@@ -442,7 +437,19 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
             sf.records.push_back(r);
         }
     sf.header.count = sf.records.size();
-    auto db = MakeDatabase(sf);
+    return sf;
+}
+
+// A depth layer's filters select their candidates from their tile's buffer
+// (SelectCandidates, with the layer's bounds: box, shears on the light,
+// blocked before the layer): every filter of the layer must find each
+// record it holds, in the rank order its kept prefix reads, so its estimate
+// and count equal those over the tile's whole buffer.
+TEST(FilterTiles, LayerSelectionMissesNoRecord) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    std::mt19937 rng(9);
+    std::uniform_real_distribution<double> u(0, 1);
+    auto db = MakeDatabase(TileTestSamples(f.light, rng));
     const RayDbHeader &h = db->Header();
     const GatherContext ctx(*db, {{3.2, {0.3, 0.3}}});
     ReconstructParams params;
@@ -501,6 +508,76 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
     // test is not vacuous).
     EXPECT_GT(dropped, kept / 4);
     EXPECT_GT(estimated, 500u);
+}
+
+// A tile's filters read its buffer by cells of lateral position
+// (SortIntoCells, CellRanges): each must find every candidate its box holds,
+// so its count and estimate are those over the whole buffer, bit for bit
+// (float weights summed in double: exact in any order). Cells of a tenth
+// of a filter's half-width, and cells so small that the 256 per axis no
+// longer cover the candidates (wider cells then).
+TEST(FilterTiles, LateralCellsMissNoRecord) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    std::mt19937 rng(17);
+    std::uniform_real_distribution<double> u(0, 1);
+    auto db = MakeDatabase(TileTestSamples(f.light, rng));
+    const RayDbHeader &h = db->Header();
+    const GatherContext ctx(*db, {{3.2, {0.3, 0.3}}});
+    ReconstructParams params;
+    params.shape.bandlimit = 1.5;
+    size_t skipped = 0, visited = 0, estimated = 0;
+    std::vector<std::pair<uint32_t, uint32_t>> ranges;
+    for (int trial = 0; trial < 40; ++trial) {
+        // A tile: receivers close together at different depths.
+        const double cx = -0.5 + u(rng), cy = -0.5 + u(rng);
+        std::vector<FilterQuery> tile;
+        for (int m = 0; m < 12; ++m) {
+            FilterQuery q;
+            q.x0[0] = cx + 0.2 * u(rng);
+            q.x0[1] = cy + 0.2 * u(rng);
+            q.d1 = 3 + 0.5 * u(rng);
+            q.ownTolerance = 1e-4;
+            const double fp[2] = {0.02, 0.02}, lo = q.d1 * 0.3, hi = q.d1 * (0.5 + 0.4 * u(rng));
+            q.d2min = lo, q.d2max = hi;
+            q.shape = ComputeFilterShape(q.d1, fp, lo, hi, h.light, params.shape);
+            tile.push_back(q);
+        }
+        VisitRanges merged = ComputeVisitRanges(ctx, tile[0]);
+        TileBounds bounds = BoundsOf(tile[0], 1.0);
+        double d1 = 0, hw = INFINITY;
+        for (const FilterQuery &q : tile) {
+            MergeVisitRanges(&merged, ComputeVisitRanges(ctx, q), ctx.grid);
+            MergeTileBounds(&bounds, BoundsOf(q, 1.0));
+            d1 += q.d1 / double(tile.size());
+            hw = std::min({hw, q.shape.halfWidth[0], q.shape.halfWidth[1]});
+        }
+        CandidateBuffer buffer;
+        CollectCandidates(ctx, merged, &bounds, &buffer);
+        ASSERT_FALSE(buffer.sorted);
+        CandidateCells cells;
+        SortIntoCells(buffer, d1, trial % 2 ? hw / 10 : 1e-6, &cells);
+        ASSERT_EQ(cells.buffer.Size(), buffer.Size());
+        for (const FilterQuery &q : tile) {
+            double vAll = -1, vCells = -1;
+            GatherStats sAll, sCells;
+            ranges.clear();
+            CellRanges(cells, q.x0, q.shape.halfWidth, q.d1, &ranges);
+            const bool hAll = EvaluateFilter(ctx, buffer, q, 1.0, params.estimator, &vAll, &sAll);
+            const bool hCells = EvaluateFilterRanges(ctx, cells.buffer, ranges.data(), ranges.size(), q, 1.0,
+                                                     params.estimator, &vCells, &sCells);
+            ASSERT_EQ(hAll, hCells) << "trial " << trial;
+            ASSERT_EQ(sAll.inside, sCells.inside) << "trial " << trial;
+            if (hAll) {
+                EXPECT_EQ(vAll, vCells) << "trial " << trial;
+                ++estimated;
+            }
+            skipped += sAll.visited - sCells.visited;
+            visited += sCells.visited;
+        }
+    }
+    // The cells did leave candidates out, and filters had samples.
+    EXPECT_GT(skipped, visited / 4);
+    EXPECT_GT(estimated, 300u);
 }
 
 // The grid the cost model chooses: one light cell for receivers at the
