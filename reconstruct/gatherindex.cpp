@@ -442,8 +442,7 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
     // reads all of it.
     const bool sortByRank = !bounds || bounds->keep < 1;
     const size_t capacity = size_t(total);
-    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
-        if (a->size() < capacity) a->resize(capacity);
+    out->Grow(capacity);
     // Pass 1: the records that pass, in database order, into the buffer or
     // (to be sorted) into scratch.
     constexpr int kArrays = 8;
@@ -534,8 +533,7 @@ void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const
     const TileTest test(bounds, ctx.db.Header().light);
     const float maxRank = float(bounds.keep);
     const size_t capacity = in.Prefix(bounds.keep);
-    for (std::vector<float> *a : {&out->v1, &out->v2, &out->y1, &out->y2, &out->d1, &out->d2, &out->w, &out->rank})
-        if (a->size() < capacity) a->resize(capacity);
+    out->Grow(capacity);
     const float *v1 = in.v1.data(), *v2 = in.v2.data(), *y1 = in.y1.data(), *y2 = in.y2.data(), *d1 = in.d1.data(),
                 *d2 = in.d2.data(), *w = in.w.data(), *rk = in.rank.data();
     float *ov1 = out->v1.data(), *ov2 = out->v2.data(), *oy1 = out->y1.data(), *oy2 = out->y2.data(),
@@ -597,12 +595,10 @@ void SortIntoCells(const CandidateBuffer &in, double dRef, double width, Candida
     }
     for (size_t c = 1; c < out->start.size(); ++c) out->start[c] += out->start[c - 1];
     CandidateBuffer &b = out->buffer;
-    for (std::vector<float> *a : {&b.v1, &b.v2, &b.y1, &b.y2, &b.d1, &b.d2, &b.w, &b.rank})
-        if (a->size() < n) a->resize(n);
-    thread_local std::vector<uint32_t> next;
-    next.assign(out->start.begin(), out->start.end() - 1);
+    b.Grow(n);
+    out->fill.assign(out->start.begin(), out->start.end() - 1);
     for (size_t i = 0; i < n; ++i) {
-        const uint32_t o = next[out->cellOf[i]]++;
+        const uint32_t o = out->fill[out->cellOf[i]]++;
         b.v1[o] = in.v1[i], b.v2[o] = in.v2[i], b.y1[o] = in.y1[i], b.y2[o] = in.y2[i];
         b.d1[o] = in.d1[i], b.d2[o] = in.d2[i], b.w[o] = in.w[i], b.rank[o] = in.rank[i];
     }

@@ -204,6 +204,11 @@ struct CandidateBuffer {
     size_t size = 0;
     uint64_t read = 0;  // records read: in the visited cells and rank layers
     size_t Size() const { return size; }
+    // Room for n candidates in every array (they only grow).
+    void Grow(size_t n) {
+        for (std::vector<float> *a : {&v1, &v2, &y1, &y2, &d1, &d2, &w, &rank})
+            if (a->size() < n) a->resize(n);
+    }
     bool sorted = false;  // in rank order (bucketStart holds)
     // Candidates of rank below keep are among the first Prefix(keep) (all
     // of them if unsorted; the filter's rank test still applies).
@@ -254,7 +259,7 @@ struct CandidateCells {
     uint32_t n[2] = {0, 0};
     float vmax[2] = {0, 0};       // the candidates' largest |v| per axis
     std::vector<uint32_t> start;  // cell (c0, c1): [start[c1 n0 + c0], start[c1 n0 + c0 + 1])
-    std::vector<uint32_t> cellOf;  // scratch
+    std::vector<uint32_t> cellOf, fill;  // scratch
     CandidateBuffer buffer;
 };
 void SortIntoCells(const CandidateBuffer &in, double dRef, double width, CandidateCells *out);

@@ -170,6 +170,15 @@ Light TinyLight() {
     return L;
 }
 
+// A sample file header of that light for a width x height image.
+slf::SampleFileHeader TinyHeader(uint32_t width, uint32_t height) {
+    slf::SampleFileHeader h;
+    h.width = width;
+    h.height = height;
+    h.light = TinyLight();
+    return h;
+}
+
 const slf::SampleRecord kTinyRecords[3] = {
     {0, 0.25f, 0.5f, 4.0f, 0.125f, -0.25f, -1.0f},
     {0, 0.25f, 0.5f, 4.0f, -0.25f, 0.0f, 2.5f},
@@ -295,10 +304,7 @@ TEST(FormatsTinySamples, ReadsEveryField) {
 
 TEST(FormatsTinySamples, WriterReproducesTheCommittedBytes) {
     TempDir dir;
-    slf::SampleFileHeader h;
-    h.width = 2;
-    h.height = 1;
-    h.light = TinyLight();
+    const slf::SampleFileHeader h = TinyHeader(2, 1);
     slf::WriteSampleFile(dir / "t.slfs", h, std::vector<slf::SampleRecord>(kTinyRecords, kTinyRecords + 3));
     EXPECT_EQ(ReadBytes(dir / "t.slfs"), ReadBytes(TinySamples()));
 }
@@ -506,10 +512,7 @@ TEST(FormatsSamples, AcceptsAnyMinorVersion) {
 }
 
 TEST(FormatsSamples, AcceptsTheEdgesOfTheValidityRules) {
-    slf::SampleFileHeader h;
-    h.width = 2;
-    h.height = 1;
-    h.light = TinyLight();
+    slf::SampleFileHeader h = TinyHeader(2, 1);
     slf::SampleRecord r = kTinyRecords[0];
     r.y1 = 0.5f;  // on the rim of the disc
     r.y2 = 0;
@@ -1262,10 +1265,7 @@ void ExpectSameTallies(const std::vector<slf::OwnTally> &got, const std::vector<
 
 TEST(FormatsTallies, SampleFileRoundTripThroughAFileAndAPipe) {
     TempDir dir;
-    slf::SampleFileHeader h;
-    h.width = 2;
-    h.height = 1;
-    h.light = TinyLight();
+    const slf::SampleFileHeader h = TinyHeader(2, 1);
     const std::vector<slf::SampleRecord> rs(kTinyRecords, kTinyRecords + 3);
     slf::WriteSampleFile(dir / "t.slfs", h, rs, kTinyTallies);
     const std::vector<uint8_t> b = ReadBytes(dir / "t.slfs");
@@ -1294,10 +1294,7 @@ TEST(FormatsTallies, SampleFileRoundTripThroughAFileAndAPipe) {
 // records than a chunk of the writer) give the bytes of one vector.
 TEST(FormatsTallies, RecordsInPiecesWriteTheBytesOfOneVector) {
     TempDir dir;
-    slf::SampleFileHeader h;
-    h.width = 100;
-    h.height = 100;
-    h.light = TinyLight();
+    const slf::SampleFileHeader h = TinyHeader(100, 100);
     std::vector<slf::SampleRecord> all;
     // A piece ends at 4096 records, the writer's chunk; 1 and 3 stay empty.
     std::vector<std::vector<slf::SampleRecord>> pieces(5);
@@ -1339,10 +1336,7 @@ TEST(FormatsTallies, RecordsInPiecesWriteTheBytesOfOneVector) {
 
 TEST(FormatsTallies, WriterRefusesBadTallies) {
     TempDir dir;
-    slf::SampleFileHeader h;
-    h.width = 2;
-    h.height = 1;
-    h.light = TinyLight();
+    const slf::SampleFileHeader h = TinyHeader(2, 1);
     std::vector<slf::OwnTally> t = {kTinyTallies[1], kTinyTallies[0]};
     EXPECT_SLF_ERROR(slf::WriteSampleFile(dir / "bad.slfs", h, {}, t),
                      "refusing to write tally 1: pixel 0 follows the tally of pixel 1");
