@@ -28,7 +28,7 @@ BUILDDB_SRC := builddb/build.cpp
 RECON_SRC   := reconstruct/filtershape.cpp reconstruct/gatherindex.cpp reconstruct/estimator.cpp \
                reconstruct/planesplat.cpp reconstruct/pixelplan.cpp reconstruct/tilegather.cpp \
                reconstruct/nearfield.cpp reconstruct/detect.cpp reconstruct/axisaligned.cpp \
-               reconstruct/reconstruct.cpp
+               reconstruct/lattice.cpp reconstruct/reconstruct.cpp
 TOOLS_SRC   := tools/imagetools.cpp
 TEST_SRC    := $(wildcard tests/*_test.cpp)
 

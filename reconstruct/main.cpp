@@ -26,7 +26,7 @@ struct Options {
     // As given (auto or a value), for slf.method.
     std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "auto";
     std::string bounds = "local", estimator = "table", slabs = "auto", depthLayers = "auto";
-    std::string filter = "sheared", aaMu = "auto";
+    std::string filter = "sheared", aaMu = "auto", latticeTolerance = "auto";
 };
 
 // Declares the options, bound to *o.
@@ -96,6 +96,22 @@ void AddOptions(CLI::App &app, Options *o) {
     app.add_option("--tile", params.gather.tileSize, "Pixels per side of the tiles that gather their samples together")
         ->capture_default_str()
         ->check(CLI::Range(1, 64));
+    app.add_option("--lattice", params.lattice.levels,
+                   "Filter every 2^N-th pixel of each row and column first, then the pixels between,\n"
+                   "level by level; a pixel whose four neighbours along a row or column are\n"
+                   "filtered pixels of its own surface, with its depth layers and nearly its depth\n"
+                   "bounds, and whose V they show nearly linear there (--lattice-tolerance) is\n"
+                   "interpolated from them instead of filtered (diag.interpolated). 0: filter\n"
+                   "every pixel")
+        ->capture_default_str()
+        ->check(CLI::Range(0, kMaxLatticeLevels));
+    app.add_option("--lattice-tolerance", o->latticeTolerance,
+                   "Largest error accepted from the lattice's interpolation, in V: the larger second\n"
+                   "difference of the four neighbours' V over 8 (a parabola's midpoint error under\n"
+                   "linear interpolation) must stay below it; or auto: 0.002 n^(-1/4) for n rays\n"
+                   "per pixel in the database (0.002, 0.0014, 0.001 at 1, 4, 16), below the\n"
+                   "filter's own error")
+        ->capture_default_str();
     std::string &bounds = o->bounds;
     app.add_option("--bounds", bounds,
                    "Occluder depth bounds per receiver from the hits in its light frustum\n"
@@ -234,6 +250,12 @@ int CheckOptions(CLI::App &app, Options *o) {
         if (end == maxRadius.c_str() || *end || !(params.shape.maxRadiusPixels >= 0.5 && params.shape.maxRadiusPixels <= 4096))
             return usage("--max-radius must be auto or a number within [0.5, 4096]");
     }
+    if (o->latticeTolerance != "auto") {
+        char *end = nullptr;
+        params.lattice.tolerance = std::strtod(o->latticeTolerance.c_str(), &end);
+        if (end == o->latticeTolerance.c_str() || *end || !(params.lattice.tolerance >= 0 && params.lattice.tolerance <= 1))
+            return usage("--lattice-tolerance must be auto or a number within [0, 1]");
+    }
     if (threads < 0 || threads > 4096) return usage("--threads must be within [0, 4096]");
     if (detect.radius > 4096) return usage("--detect-radius must be within [0, 4096]");
     if (!(detect.threshold >= 0 && detect.threshold <= 1)) return usage("--detect-threshold must be within [0, 1]");
@@ -254,7 +276,8 @@ int ParseOptions(int argc, char **argv, Options *o) {
         "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
         "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
         "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
-        "the failure detection, bandlimit widening, depth layers) as OpenEXR. With\n"
+        "the failure detection, bandlimit widening, depth layers, pixels interpolated on\n"
+        "the lattice instead of filtered: --lattice) as OpenEXR. With\n"
         "--filter axis-aligned it runs instead the axis-aligned filter of Mehta et al.\n"
         "2012 on the pixels' own rays, and adds diag.raysWanted (its adaptive rays per\n"
         "pixel, for sample --rays-from) and diag.beta (its width in footprints).",
@@ -276,12 +299,13 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
     return StringPrintf(
         "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
         "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d%s gap %g slabs %s%s cell samples %g layer cell samples %g, "
-        "detect radius %u threshold %g min rays %u z %g",
+        "lattice %d tolerance %.4g%s, detect radius %u threshold %g min rays %u z %g",
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
         flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
         used.layers.maxLayers, flag(o.depthLayers), used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
-        used.estimator.cellSamples, used.estimator.layerCellSamples, o.detect.radius, o.detect.threshold,
+        used.estimator.cellSamples, used.estimator.layerCellSamples, used.lattice.levels, used.lattice.tolerance,
+        flag(o.latticeTolerance), o.detect.radius, o.detect.threshold,
         o.detect.minRays, o.detect.zScore);
 }
 
@@ -307,6 +331,7 @@ void WriteOutput(const Options &o, const RayDatabase &db, const Receivers &rc, c
     img.channels["diag.routed"] = std::move(r.routed);
     img.channels["diag.widened"] = std::move(r.widened);
     img.channels["diag.layers"] = std::move(r.layers);
+    if (st.params.filter == FilterKind::Sheared) img.channels["diag.interpolated"] = std::move(r.interpolated);
     if (!r.raysWanted.empty()) {
         img.channels["diag.raysWanted"] = std::move(r.raysWanted);
         img.channels["diag.beta"] = std::move(r.beta);
@@ -325,25 +350,27 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
         return;
     }
     fprintf(stderr,
-            "reconstruct: %llu receivers (%llu filtered, %llu near-field blend (%llu on their own rays alone, "
-            "which contradicted their filter), %llu fallbacks, %llu unlit); "
-            "%.1f samples in filter and %.1f candidates evaluated per filtered pixel (%.1f%% inside), "
-            "%.1f ns per candidate, %.1f records read per filtered pixel; load %.3f s, filter %.3f s, "
+            "reconstruct: %llu receivers (%llu filtered, %llu of them interpolated on the lattice, %llu near-field "
+            "blend (%llu on their own rays alone, which contradicted their filter), %llu fallbacks, %llu unlit); "
+            "%.1f samples in filter and %.1f candidates evaluated per pixel filtered (%.1f%% inside), "
+            "%.1f ns per candidate, %.1f records read per pixel filtered; load %.3f s, filter %.3f s, "
             "write %.3f s\n",
-            (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.nearField,
-            (unsigned long long)st.contradicted, (unsigned long long)st.fallbacks, (unsigned long long)st.unlit,
-            double(st.inside) / std::max<double>(1, double(st.filtered + st.nearField)),
-            double(st.visited) / std::max<double>(1, double(st.filtered + st.nearField)),
+            (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.interpolated,
+            (unsigned long long)st.nearField, (unsigned long long)st.contradicted, (unsigned long long)st.fallbacks,
+            (unsigned long long)st.unlit,
+            double(st.inside) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
+            double(st.visited) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
             100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
             st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
-            double(st.read) / std::max<double>(1, double(st.filtered + st.nearField)),
+            double(st.read) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
             tLoad, st.seconds, tWrite);
     fprintf(stderr,
             "reconstruct: %.3g indexed rays per pixel; bandlimit %.4g; max radius %.4g px; min samples %llu; "
-            "max candidates %llu; depth layers %d; slabs %s\n",
+            "max candidates %llu; depth layers %d; slabs %s; lattice %d, tolerance %.4g\n",
             st.raysPerPixel, st.params.shape.bandlimit, st.params.shape.maxRadiusPixels,
             (unsigned long long)st.params.gather.minSamples, (unsigned long long)st.params.gather.maxCandidates,
-            st.params.layers.maxLayers, st.params.layers.slabs > 0 ? "on" : "off");
+            st.params.layers.maxLayers, st.params.layers.slabs > 0 ? "on" : "off", st.params.lattice.levels,
+            st.params.lattice.tolerance);
     if (st.tables > 0)
         fprintf(stderr, "reconstruct: %llu filters from %llu plane tables\n",
                 (unsigned long long)st.tableFilters, (unsigned long long)st.tables);

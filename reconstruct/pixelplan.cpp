@@ -21,6 +21,7 @@ PixelContext::PixelContext(const RayDatabase &database, const Receivers &receive
     if (!(s.maxRadiusPixels > 0)) s.maxRadiusPixels = AutoMaxRadius(raysPerPixel);
     if (params.layers.slabs == kAutoSlabs) params.layers.slabs = raysPerPixel >= kAutoSlabsFromRays;
     if (params.layers.maxLayers == kAutoDepthLayers) params.layers.maxLayers = AutoDepthLayers(raysPerPixel);
+    if (params.lattice.tolerance < 0) params.lattice.tolerance = AutoLatticeTolerance(raysPerPixel);
     if (params.localBounds && anyOccluder)
         boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
 }
@@ -152,27 +153,31 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     return plan;
 }
 
-const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32_t x0, uint32_t y0, uint32_t x1,
-                                                 uint32_t y1, std::vector<DepthBoundsMap::Receiver> *receivers,
+DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i) {
+    const Light &L = ctx.db.Header().light;
+    const Vec3 p = ctx.rc.Position(i);
+    DepthBoundsMap::Receiver r;
+    r.d1 = L.Depth(p);
+    for (int a = 0; a < 2; ++a) {
+        r.x0[a] = L.Lateral(p, a);
+        r.margin[a] = PixelFrustumMargin(ctx.rc.footprint[a][i]);
+    }
+    r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+    return r;
+}
+
+const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const std::vector<uint32_t> &px,
+                                                 const std::vector<uint32_t> &py,
+                                                 std::vector<DepthBoundsMap::Receiver> *receivers,
                                                  DepthBoundsMap::GroupRuns *out) {
     if (!ctx.boundsMap) return nullptr;
-    const Light &L = ctx.db.Header().light;
     receivers->clear();
-    for (uint32_t y = y0; y < y1; ++y)
-        for (uint32_t x = x0; x < x1; ++x) {
-            const size_t i = size_t(y) * ctx.rc.width + x;
-            if (!ctx.rc.Hit(i)) continue;
-            const Vec3 p = ctx.rc.Position(i);
-            DepthBoundsMap::Receiver r;
-            r.d1 = L.Depth(p);
-            if (!(r.d1 > 0)) continue;
-            for (int k = 0; k < 2; ++k) {
-                r.x0[k] = L.Lateral(p, k);
-                r.margin[k] = PixelFrustumMargin(ctx.rc.footprint[k][i]);
-            }
-            r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
-            receivers->push_back(r);
-        }
+    for (size_t k = 0; k < px.size(); ++k) {
+        const size_t i = size_t(py[k]) * ctx.rc.width + px[k];
+        if (!ctx.rc.Hit(i)) continue;
+        const DepthBoundsMap::Receiver r = PixelFrustum(ctx, i);
+        if (r.d1 > 0) receivers->push_back(r);
+    }
     // The runs by depth serve QueryIntervals (the depth layers); the order
     // by their deepest hit only Query, which the depth layers do without.
     ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out, ctx.params.layers.maxLayers <= 1);

@@ -13,6 +13,7 @@
 #include "exr.h"
 #include "filtershape.h"
 #include "gatherindex.h"
+#include "lattice.h"
 #include "planesplat.h"
 #include "raydb.h"
 
@@ -32,6 +33,8 @@ struct ReconstructParams {
     EstimatorParams estimator;
     // Depth bounds per receiver (DepthBoundsMap) or the database's global ones.
     bool localBounds = true;
+    // Which pixels are filtered and which interpolated (lattice.h).
+    LatticeParams lattice;
 };
 
 // Everything one pixel's reconstruction reads, shared by all pixels.
@@ -88,12 +91,17 @@ struct PixelPlan {
 // pixel's tile (CollectTileRuns), or null to query the whole map.
 PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group = nullptr);
 
-// The runs of the depth bounds map that meet the frustums of the pixels in
-// [x0, x1) x [y0, y1) (the same frustums PlanPixel queries), collected once:
-// every pixel's queries then test only these (the same bounds as alone).
-// Null without a bounds map.
-const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, uint32_t x0, uint32_t y0, uint32_t x1,
-                                                 uint32_t y1, std::vector<DepthBoundsMap::Receiver> *receivers,
+// The frustum PlanPixel queries for the receiver of pixel i (its light depth
+// d1 <= 0 where it is not lit).
+DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i);
+
+// The runs of the depth bounds map that meet the frustums of the pixels
+// (px[k], py[k]) of a tile (the same frustums PlanPixel queries), collected
+// once: every pixel's queries then test only these (the same bounds as
+// alone). Null without a bounds map.
+const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const std::vector<uint32_t> &px,
+                                                 const std::vector<uint32_t> &py,
+                                                 std::vector<DepthBoundsMap::Receiver> *receivers,
                                                  DepthBoundsMap::GroupRuns *out);
 
 }  // namespace slf

@@ -19,6 +19,7 @@ namespace slf {
 struct ReconstructStats {
     uint64_t pixels = 0, filtered = 0, nearField = 0, fallbacks = 0, unlit = 0;
     uint64_t contradicted = 0;  // near-field pixels whose own rays contradicted their filter
+    uint64_t interpolated = 0;  // filtered pixels interpolated on the lattice (lattice.h), of filtered
     DetectStats detect;  // failure detection
     // visited: candidates the filters evaluated; inside: those with weight;
     // read: records the tiles copied out of the database.
@@ -49,6 +50,8 @@ struct ReconstructOutput {
     std::vector<float> widened;
     // Depth layers filtered (1: one filter; 0: none ran).
     std::vector<float> layers;
+    // 1 where V was interpolated from the lattice (lattice.h), not filtered.
+    std::vector<float> interpolated;
     // --filter axis-aligned: the rays per pixel Mehta et al.'s formula asks
     // for (what sample --rays-from gives each pixel), and the Gaussian's
     // deviation in footprints along e1.

@@ -202,6 +202,10 @@ expect "bad value: reconstruct --depth-layers 9" 2 --err --depth-layers --no-out
     "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --depth-layers 9
 expect "bad value: reconstruct --depth-layers x" 2 --err --depth-layers --no-output -- \
     "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --depth-layers x
+expect "bad value: reconstruct --lattice 5" 2 --err --lattice --no-output -- \
+    "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --lattice 5
+expect "bad value: reconstruct --lattice-tolerance -1" 2 --err --lattice-tolerance --no-output -- \
+    "$BIN/reconstruct" "$IN/none.raydb" --receivers "$IN/none.exr" -o "$O/v.exr" --lattice-tolerance -1
 expect "contradiction: slf-png --channel with --rgb" 2 --err --rgb --no-output -- \
     "$BIN/slf-png" "$IN/a.exr" "$O/a.png" --channel V --rgb
 
@@ -544,7 +548,7 @@ why=""
 for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--light-strata 6" \
     "--cell-samples 2" "--layer-cell-samples 1" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
     "--layer-gap 0.5" "--estimator gather" "--detect-radius 4" "--detect-threshold 0.2" \
-    "--filter axis-aligned"; do
+    "--lattice 0" "--lattice-tolerance 0.01" "--filter axis-aligned"; do
     # shellcheck disable=SC2086
     "$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" $opt 2>"$TMP/err" ||
         { why+="$opt: exit $?; "; continue; }

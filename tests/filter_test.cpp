@@ -15,6 +15,7 @@
 #include "estimator.h"
 #include "filtershape.h"
 #include "gatherindex.h"
+#include "lattice.h"
 #include "nearfield.h"
 #include "raydb.h"
 #include "reconstruct.h"
@@ -643,6 +644,8 @@ TEST(FilterTiles, CappedRecordsStayAccurate) {
     ReconstructParams all, capped;
     all.localBounds = capped.localBounds = false;
     all.shape.bandlimit = capped.shape.bandlimit = 4;
+    // Every pixel its filter: the noise the cap adds is the filters' own.
+    all.lattice.levels = capped.lattice.levels = 0;
     all.gather.maxCandidates = 0;
     Result full = RunFlatland(f, 4, all);
     // Records per filter (pixels gathering alone), then a cap at half.
@@ -1230,7 +1233,8 @@ TEST(FilterTables, ParallelPlaneAsAccurateAsTheGather) {
                profile == LightProfile::Uniform ? "uniform" : "gaussian", g.ours.rmse, t.ours.rmse,
                (unsigned long long)(t.stats.tableFilters), (unsigned long long)t.stats.filtered);
         EXPECT_EQ(g.stats.tableFilters, 0u);
-        EXPECT_GT(t.stats.tableFilters, t.stats.filtered / 2);
+        // Of the filters evaluated (the lattice interpolates the others).
+        EXPECT_GT(t.stats.tableFilters, (t.stats.filtered - t.stats.interpolated) / 2);
         EXPECT_LT(t.ours.rmse, 1.1 * g.ours.rmse);
         EXPECT_LT(t.ours.rmse, 0.02);
     }
@@ -1409,3 +1413,87 @@ TEST(AxisAligned, LitReceiversStayExactlyLit) {
 }
 
 }  // namespace
+
+// The lattice's sweeps (lattice.h): the first holds the pixels on the
+// coarsest lattice, and every later sweep's stencil reads only pixels of
+// earlier sweeps, so its neighbours are final whatever the tiles' order.
+TEST(Lattice, EverySweepReadsOnlyEarlierSweeps) {
+    const uint32_t W = 37, H = 29;
+    for (int levels = 0; levels <= kMaxLatticeLevels; ++levels) {
+        std::vector<uint64_t> perSweep(size_t(LatticeSweeps(levels)), 0);
+        for (uint32_t y = 0; y < H; ++y)
+            for (uint32_t x = 0; x < W; ++x) {
+                const LatticeStencil st = LatticeStencilOf(x, y, levels);
+                ASSERT_GE(st.sweep, 0);
+                ASSERT_LT(st.sweep, LatticeSweeps(levels));
+                ++perSweep[size_t(st.sweep)];
+                const uint32_t S = 1u << levels;
+                ASSERT_EQ(st.sweep == 0, x % S == 0 && y % S == 0) << x << " " << y << " levels " << levels;
+                if (st.sweep == 0) continue;
+                for (int o : {-3, -1, 1, 3}) {
+                    const int64_t xx = int64_t(x) + (st.axis == 0 ? o * int64_t(st.step) : 0);
+                    const int64_t yy = int64_t(y) + (st.axis == 1 ? o * int64_t(st.step) : 0);
+                    if (xx < 0 || yy < 0 || xx >= W || yy >= H) continue;
+                    ASSERT_LT(LatticeStencilOf(uint32_t(xx), uint32_t(yy), levels).sweep, st.sweep)
+                        << "pixel " << x << " " << y << " reads " << xx << " " << yy << ", levels " << levels;
+                }
+            }
+        for (uint64_t c : perSweep) EXPECT_GT(c, 0u) << "levels " << levels;
+    }
+}
+
+// The interpolation's test: a line or a gentle curve is interpolated (the
+// cubic: exact on both), a step, an edge's inflection (the two second
+// differences cancel in their sum) or a curve beyond the tolerance is not.
+TEST(Lattice, InterpolatesOnlyWhereNearlyLinear) {
+    double V = -1;
+    const double line[4] = {0.2, 0.3, 0.4, 0.5};
+    ASSERT_TRUE(InterpolateLattice(line, 1e-3, &V));
+    EXPECT_NEAR(V, 0.35, 1e-12);
+    // v = 0.5 + 0.001 t^2 at t = -3, -1, 1, 3: second differences 0.008
+    // (error estimate 0.001), the cubic exact at t = 0.
+    const double curve[4] = {0.509, 0.501, 0.501, 0.509};
+    ASSERT_TRUE(InterpolateLattice(curve, 2e-3, &V));
+    EXPECT_NEAR(V, 0.5, 1e-12);
+    EXPECT_FALSE(InterpolateLattice(curve, 0.5e-3, &V));
+    const double step[4] = {0, 0, 1, 1}, edge[4] = {0.53, 0.412, 0.123, 0.0};
+    EXPECT_FALSE(InterpolateLattice(step, 0.1, &V));
+    EXPECT_FALSE(InterpolateLattice(edge, 5e-3, &V));  // the complex scene's, 16 spp: filtered V 0.379 there
+}
+
+// Interpolating on the lattice must keep the image's error: against the
+// exact V, within 2% of every pixel filtered, while it skips filters; lit
+// pixels (no occluder in their frustum) stay exactly 1, and the tiles'
+// size changes nothing. Measured: all filtered 0.0152, lattice 0.0154,
+// 2266 of 5760 filtered pixels interpolated.
+TEST(FilterLattice, InterpolationKeepsTheErrorAndTheLitPixels) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    f.height = 24;
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    Receivers rc = f.MakeReceivers();
+    ReconstructParams every, lattice, tiles;
+    every.lattice.levels = 0;
+    tiles.gather.tileSize = 4;
+    ReconstructStats se, sl, st;
+    const ReconstructOutput a = Reconstruct(*db, rc, every, DetectParams(), &se);
+    const ReconstructOutput b = Reconstruct(*db, rc, lattice, DetectParams(), &sl);
+    const ReconstructOutput c = Reconstruct(*db, rc, tiles, DetectParams(), &st);
+    const Errors ea = ErrorsAgainstExact(f, [&](size_t p) { return double(a.V[p]); });
+    const Errors eb = ErrorsAgainstExact(f, [&](size_t p) { return double(b.V[p]); });
+    printf("lattice: every pixel filtered %.4f, lattice %.4f (%llu of %llu filtered pixels interpolated)\n", ea.rmse,
+           eb.rmse, (unsigned long long)sl.interpolated, (unsigned long long)sl.filtered);
+    EXPECT_EQ(se.interpolated, 0u);
+    EXPECT_GT(sl.interpolated, sl.filtered / 4);
+    EXPECT_EQ(sl.filtered, se.filtered);
+    EXPECT_LT(eb.rmse, 1.02 * ea.rmse);
+    for (size_t i = 0; i < a.V.size(); ++i) {
+        if (a.V[i] == 1.0f && a.layers[i] == 0) {
+            EXPECT_EQ(b.V[i], 1.0f) << "lit pixel " << i;
+        }
+        if (b.interpolated[i] > 0) {
+            EXPECT_EQ(b.visited[i], 0.0f) << "an interpolated pixel evaluated no filter";
+        }
+        EXPECT_EQ(b.V[i], c.V[i]) << "pixel " << i << " depends on the tiles";
+    }
+}

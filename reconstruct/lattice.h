@@ -1,0 +1,82 @@
+// Filters evaluated on a lattice of pixels, the pixels between interpolated
+// where the filtered image is smooth there (issue 10, the filter's cost).
+//
+// Neighbouring pixels' sheared filters are boxes offset by one footprint,
+// each holding thousands of samples: their estimates differ by the signal's
+// change over a pixel and by a noise that is smooth at the filter's width
+// (the boxes share almost all their samples). Where the receiver is one
+// smooth surface and the filtered V is nearly linear between lattice
+// pixels, the filter at the pixel between them would tell what a cubic
+// through its four lattice neighbours tells, so it is not evaluated.
+//
+// The lattice is refined in levels: with L levels every pixel whose x and y
+// are multiples of S = 2^L is filtered first (sweep 0); then per level, from
+// the coarsest (spacing s = 2^l, half-step h = s / 2): the pixels at x = h
+// mod s on rows y = 0 mod s, from their neighbours at x -+ h, -+ 3h (sweep
+// A), then the pixels at y = h mod s on columns x = 0 mod h, from y -+ h, -+
+// 3h (sweep B). Every neighbour a sweep reads is final after the sweeps
+// before it, so the image does not depend on the order of tiles or threads.
+// A pixel is interpolated only if it and its four neighbours are filtered
+// pixels of one surface (normals within 18 degrees, depths along the light
+// nearly linear), with the same depth layers and nearly the same depth
+// bounds, with a filter whose passband the lattice's spacing resolves
+// (kLatticeCyclesPerSpacing), and the larger of the two second differences of the neighbours'
+// V, over 8 (the linear interpolant's error at the midpoint of a parabola
+// through them), is below the tolerance; else it is filtered.
+#pragma once
+
+#include <cstdint>
+
+namespace slf {
+
+struct LatticeParams {
+    // Refinement levels L (0: every pixel filtered).
+    int levels = 2;
+    // Largest interpolation error estimate accepted, in V; below 0: chosen
+    // from the rays per pixel (AutoLatticeTolerance).
+    double tolerance = -1;
+};
+
+constexpr int kMaxLatticeLevels = 4;
+// Highest frequency of the filtered V (cycles per pixel, from the filter's
+// light bandlimit and its deepest occluder) times the stencil's spacing
+// that the lattice interpolates: a quarter, twice its Nyquist limit.
+// Foliage and grids at 1024x1024, 1 spp (simulated on the filtered images):
+// 0.25 filters 9.5% / 24.6% of the pixels instead of 8.9% / 24.2% without it;
+// it keeps a tiny light's hard shadows (tests/hard_cases_test.sh).
+constexpr double kLatticeCyclesPerSpacing = 0.25;
+// The default tolerance: kAutoLatticeToleranceAtOneRay n^(-1/4) for n rays
+// per pixel (0.002, 0.0014, 0.001 at 1, 4, 16 spp), below the filtered
+// estimate's error, which falls about as n^(-0.37) (0.6 per 4 times the
+// rays). Simulated on the 512x512 images of "Convergence" (every pixel
+// filtered, then interpolated where the test allows), against the
+// references: at 16 spp a tolerance of 0.0005 / 0.001 / 0.002 left grids
+// 0.00281 / 0.00280 / 0.00279 (every pixel filtered: 0.00283), foliage
+// 0.00344 / 0.00343 / 0.00344 (0.00349), trees 0.00299 / 0.00298 / 0.00297
+// (0.00299), complex 0.00483 at all three, interpolating 30 / 47 / 58% of
+// grids' filtered pixels; at 1 spp 0.002 gave grids 0.00938 (0.00946),
+// foliage 0.00889 (0.00900). The interpolation averages the filters' own
+// noise; its largest deviation from the filtered V grew with the tolerance
+// (complex 16 spp: 0.018 / 0.023 / 0.058).
+constexpr double kAutoLatticeToleranceAtOneRay = 0.002;
+double AutoLatticeTolerance(double raysPerPixel);
+
+// Sweeps of an L-level lattice: 2 L + 1 (1 when L = 0).
+inline int LatticeSweeps(int levels) { return 2 * levels + 1; }
+
+// The sweep pixel (x, y) belongs to, and for sweeps after the first the
+// axis (0: x, 1: y) and half-step h of its stencil (neighbours at -+ h,
+// -+ 3h along the axis), and the level's spacing exponent l (s = 2^l).
+struct LatticeStencil {
+    int sweep = 0;
+    int axis = 0;
+    uint32_t step = 0;
+    int level = 0;
+};
+LatticeStencil LatticeStencilOf(uint32_t x, uint32_t y, int levels);
+
+// The interpolated V from the neighbours' values at -3h, -h, +h, +3h, or
+// false where the estimate of the interpolation's error reaches tolerance.
+bool InterpolateLattice(const double v[4], double tolerance, double *V);
+
+}  // namespace slf
