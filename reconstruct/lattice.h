@@ -16,13 +16,17 @@
 // A), then the pixels at y = h mod s on columns x = 0 mod h, from y -+ h, -+
 // 3h (sweep B). Every neighbour a sweep reads is final after the sweeps
 // before it, so the image does not depend on the order of tiles or threads.
-// A pixel is interpolated only if it and its four neighbours are filtered
-// pixels of one surface (normals within 18 degrees, depths along the light
-// nearly linear), with the same depth layers and nearly the same depth
-// bounds, with a filter whose passband the lattice's spacing resolves
-// (kLatticeCyclesPerSpacing), and the larger of the two second differences of the neighbours'
-// V, over 8 (the linear interpolant's error at the midpoint of a parabola
-// through them), is below the tolerance; else it is filtered.
+// A pixel is interpolated only if its four neighbours are filtered pixels
+// of its surface (normals within 18 degrees, no kink in their depths along
+// the light), the inner two with the same depth layers and widening and
+// nearly the same depth bounds, with a filter whose passband the lattice's
+// spacing resolves (kLatticeCyclesPerSpacing), the pixel has no rays beyond
+// its share (near field, probes) and an occluder in its frustum, and the
+// larger of the two second differences of the neighbours' V, over 8 (the
+// linear interpolant's error at the midpoint of a parabola through them),
+// is below the tolerance; else it is filtered. Blocks where no lattice
+// pixel's filter the finest stencil resolves (sharp shadows) are filtered
+// whole, not decided.
 #pragma once
 
 #include <cstdint>
@@ -40,7 +44,8 @@ struct LatticeParams {
 constexpr int kMaxLatticeLevels = 4;
 // Highest frequency of the filtered V (cycles per pixel, from the filter's
 // light bandlimit and its deepest occluder) times the stencil's spacing
-// that the lattice interpolates: a quarter, twice its Nyquist limit.
+// that the lattice interpolates: a quarter, half the stencil's Nyquist
+// limit.
 // Foliage and grids at 1024x1024, 1 spp (simulated on the filtered images):
 // 0.25 filters 9.5% / 24.6% of the pixels instead of 8.9% / 24.2% without it;
 // it keeps a tiny light's hard shadows (tests/hard_cases_test.sh).

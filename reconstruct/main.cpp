@@ -358,11 +358,11 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
             (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.interpolated,
             (unsigned long long)st.nearField, (unsigned long long)st.contradicted, (unsigned long long)st.fallbacks,
             (unsigned long long)st.unlit,
-            double(st.inside) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
-            double(st.visited) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
+            double(st.inside) / std::max<double>(1, double(FiltersEvaluated(st))),
+            double(st.visited) / std::max<double>(1, double(FiltersEvaluated(st))),
             100.0 * double(st.inside) / std::max<double>(1, double(st.visited)),
             st.seconds * 1e9 / std::max<double>(1, double(st.visited)) * double(tbb::info::default_concurrency()),
-            double(st.read) / std::max<double>(1, double(st.filtered - st.interpolated + st.nearField)),
+            double(st.read) / std::max<double>(1, double(FiltersEvaluated(st))),
             tLoad, st.seconds, tWrite);
     fprintf(stderr,
             "reconstruct: %.3g indexed rays per pixel; bandlimit %.4g; max radius %.4g px; min samples %llu; "

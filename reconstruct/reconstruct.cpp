@@ -290,14 +290,14 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     // on grids) 15.0-16.1 and 7.2-7.7; per level (kept) 14.3-16.2 and
     // 5.9-6.5.
     std::vector<uint8_t> pending(levels > 0 ? n : 0, 0);
-    // Per block of kBailBlock x kBailBlock pixels (not the tiles: the image
-    // must not depend on --tile): whether the first leftovers take the
-    // whole block (nothing there to interpolate).
-    constexpr uint32_t kBailBlock = 8;
+    // Per block of the lattice's spacing, at least 8 pixels (not the tiles:
+    // the image must not depend on --tile): whether the first leftovers
+    // take the whole block (nothing there to interpolate).
     const uint32_t T0 = std::max<uint32_t>(1, params.gather.tileSize);
-    const uint32_t blocksX = (W + kBailBlock - 1) / kBailBlock;
-    std::vector<uint8_t> bail(levels > 0 ? size_t(blocksX) * ((H + kBailBlock - 1) / kBailBlock) : 0, 0);
-    auto bailed = [&](uint32_t x, uint32_t y) { return bail[size_t(y / kBailBlock) * blocksX + x / kBailBlock] != 0; };
+    const uint32_t bailBlock = std::max<uint32_t>(8, 1u << levels);
+    const uint32_t blocksX = (W + bailBlock - 1) / bailBlock;
+    std::vector<uint8_t> bail(levels > 0 ? size_t(blocksX) * ((H + bailBlock - 1) / bailBlock) : 0, 0);
+    auto bailed = [&](uint32_t x, uint32_t y) { return bail[size_t(y / bailBlock) * blocksX + x / bailBlock] != 0; };
     // The passes: -1 filters what the sweeps before it left, s >= 0 sweep
     // s (0 filtered, the others decided).
     std::vector<int> passList;
@@ -318,16 +318,20 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
         // After the first pass: a block where no filtered lattice pixel's
         // filter the finest stencil resolves (sharp shadows: a small light,
         // occluders near the receiver) can interpolate nothing, and is
-        // filtered whole with the first leftovers instead of in three
-        // passes (trees and complex 512x512, 16 spp: 17-27% more CPU time
+        // filtered whole with the first leftovers instead of in L of them
+        // (trees and complex 512x512, 16 spp: 17-27% more CPU time
         // than every pixel filtered without this, 0-10% less with it).
         if (pass == 1) {
             std::fill(bail.begin(), bail.end(), 1);
             for (uint32_t y = 0; y < H; y += 1u << levels)
                 for (uint32_t x = 0; x < W; x += 1u << levels) {
                     const size_t i = size_t(y) * W + x;
-                    if (filtered[i] && LatticeResolves(ctx, i, depth[i], out.d2max[i], out.widened[i], 1))
-                        bail[size_t(y / kBailBlock) * blocksX + x / kBailBlock] = 0;
+                    if (!(filtered[i] && LatticeResolves(ctx, i, depth[i], out.d2max[i], out.widened[i], 1))) continue;
+                    // The blocks it lies in or on the edge of: their
+                    // stencils read it.
+                    for (uint32_t yy : {y, y > 0 ? y - 1 : y})
+                        for (uint32_t xx : {x, x > 0 ? x - 1 : x})
+                            bail[size_t(yy / bailBlock) * blocksX + xx / bailBlock] = 0;
                 }
         }
         const uint32_t T = passTile(pass);

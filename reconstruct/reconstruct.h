@@ -37,6 +37,10 @@ struct ReconstructStats {
     double seconds = 0;
 };
 
+// The pixels whose filter was evaluated: the filtered ones the lattice did
+// not interpolate, and the near field's (blended).
+inline uint64_t FiltersEvaluated(const ReconstructStats &st) { return st.filtered - st.interpolated + st.nearField; }
+
 struct ReconstructOutput {
     std::vector<float> V, R, G, B, A;
     // Diagnostics: samples inside the filter, records visited, primalScale

@@ -731,8 +731,8 @@ TEST(FilterTiles, FewSampleFiltersAreWidened) {
         EXPECT_TRUE(out.widened[i] == 1 || out.widened[i] == 2 || out.widened[i] == 4 || out.widened[i] == 8);
     }
     printf("wide wedge: rmse %.4f (%.1f samples per filter) -> %.4f (%.1f) with %zu of %zu filters widened\n",
-           a.ours.rmse, double(a.stats.inside) / a.stats.filtered, b.ours.rmse,
-           double(b.stats.inside) / b.stats.filtered, wide, out.widened.size());
+           a.ours.rmse, double(a.stats.inside) / FiltersEvaluated(a.stats), b.ours.rmse,
+           double(b.stats.inside) / FiltersEvaluated(b.stats), wide, out.widened.size());
     EXPECT_GT(wide, 0u);
     EXPECT_GT(b.stats.inside, a.stats.inside);
     EXPECT_LT(b.ours.rmse, a.ours.rmse);
@@ -754,7 +754,7 @@ TEST(FilterTiles, FiltersAtTheirCapAreNotWidenedAgain) {
     const ReconstructOutput va = Reconstruct(*db, rc, once, DetectParams(), &a);
     const ReconstructOutput vb = Reconstruct(*db, rc, short_, DetectParams(), &b);
     ASSERT_GT(a.filtered, 0u);
-    ASSERT_LT(double(a.inside) / double(a.filtered), 4096.0);
+    ASSERT_LT(double(a.inside) / double(FiltersEvaluated(a)), 4096.0);
     EXPECT_EQ(b.read, a.read);
     EXPECT_EQ(va.V, vb.V);
     for (float w : vb.widened) EXPECT_EQ(w, 1.0f);
@@ -1495,5 +1495,34 @@ TEST(FilterLattice, InterpolationKeepsTheErrorAndTheLitPixels) {
             EXPECT_EQ(b.visited[i], 0.0f) << "an interpolated pixel evaluated no filter";
         }
         EXPECT_EQ(b.V[i], c.V[i]) << "pixel " << i << " depends on the tiles";
+    }
+}
+
+// Every level count, on an image whose sides are no multiple of the
+// lattice's spacing: every receiver is stored once (A = 1, the pixel count
+// the receivers'), some pixels are interpolated, and the image does not
+// depend on the tiles.
+TEST(FilterLattice, EveryLevelCoversEveryReceiver) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 40, 1.6, 2.4, 11);
+    f.width = 237;
+    f.height = 29;
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    Receivers rc = f.MakeReceivers();
+    uint64_t receivers = 0;
+    for (size_t i = 0; i < size_t(rc.width) * rc.height; ++i) receivers += rc.Hit(i);
+    for (int levels = 1; levels <= kMaxLatticeLevels; ++levels) {
+        ReconstructParams p, q;
+        p.lattice.levels = q.lattice.levels = levels;
+        q.gather.tileSize = 3;
+        ReconstructStats sp, sq;
+        const ReconstructOutput a = Reconstruct(*db, rc, p, DetectParams(), &sp);
+        const ReconstructOutput b = Reconstruct(*db, rc, q, DetectParams(), &sq);
+        EXPECT_EQ(sp.pixels, receivers) << "levels " << levels;
+        EXPECT_GT(sp.interpolated, 0u) << "levels " << levels;
+        for (size_t i = 0; i < a.V.size(); ++i) {
+            ASSERT_EQ(a.A[i], rc.Hit(i) ? 1.0f : 0.0f) << "pixel " << i << ", levels " << levels;
+            ASSERT_EQ(a.V[i], b.V[i]) << "pixel " << i << " depends on the tiles, levels " << levels;
+        }
     }
 }
