@@ -352,8 +352,8 @@ void PrintStatistics(const ReconstructStats &st, double tLoad, double tWrite) {
     fprintf(stderr,
             "reconstruct: %llu receivers (%llu filtered, %llu of them interpolated on the lattice, %llu near-field "
             "blend (%llu on their own rays alone, which contradicted their filter), %llu fallbacks, %llu unlit); "
-            "%.1f samples in filter and %.1f candidates evaluated per pixel filtered (%.1f%% inside), "
-            "%.1f ns per candidate, %.1f records read per pixel filtered; load %.3f s, filter %.3f s, "
+            "%.1f samples in filter and %.1f candidates evaluated per filter evaluated (%.1f%% inside), "
+            "%.1f ns per candidate, %.1f records read per filter evaluated; load %.3f s, filter %.3f s, "
             "write %.3f s\n",
             (unsigned long long)st.pixels, (unsigned long long)st.filtered, (unsigned long long)st.interpolated,
             (unsigned long long)st.nearField, (unsigned long long)st.contradicted, (unsigned long long)st.fallbacks,

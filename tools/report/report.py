@@ -207,10 +207,10 @@ class SceneReport:
                     "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err_s) * 1e6,
                     "db_samples_per_s": parse_float(r"\(([\d.]+) Msamples/s\)", err_b) * 1e6,
                     "in_filter": parse_float(r"([\d.]+) samples in filter", err_r),
-                    "visited": parse_float(r"and ([\d.]+) candidates evaluated per filtered pixel", err_r),
+                    "visited": parse_float(r"and ([\d.]+) candidates evaluated per filter evaluated", err_r),
                     "inside_pct": parse_float(r"\(([\d.]+)% inside\)", err_r),
                     "ns_per_visit": parse_float(r"([\d.]+) ns per candidate", err_r),
-                    "records_read": parse_float(r"([\d.]+) records read per filtered pixel", err_r)})
+                    "records_read": parse_float(r"([\d.]+) records read per filter evaluated", err_r)})
         self.measure_axis_aligned(rc_path)
 
     def measure_axis_aligned(self, rc_path):
