@@ -1,5 +1,7 @@
 #include "axisaligned.h"
 
+#include "surface.h"
+
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
@@ -54,15 +56,7 @@ struct AaPixel {
     bool source = false;      // its own estimate may be averaged into neighbours'
 };
 
-// Receivers on one surface (the filter must not average across a
-// silhouette): normals within 18 degrees and each on the other's tangent
-// plane to 10% of their distance.
-bool SameSurface(const AaPixel &a, const AaPixel &b) {
-    if (Dot(a.n, b.n) < 0.95) return false;
-    const Vec3 d = b.p - a.p;
-    const double dist = std::sqrt(Dot(d, d));
-    return std::fabs(Dot(d, a.n)) <= 0.1 * dist && std::fabs(Dot(d, b.n)) <= 0.1 * dist;
-}
+bool SameSurface(const AaPixel &a, const AaPixel &b) { return SameSurface(a.p, a.n, b.p, b.n); }
 
 // The Gaussian of the centre pixel at the other's position: lateral
 // distance in the light frame (the analysis's x), and the depth difference

@@ -11,6 +11,7 @@
 #include "consistency.h"
 #include "detect.h"
 #include "lattice.h"
+#include "surface.h"
 #include "nearfield.h"
 #include "progress.h"
 #include "tilegather.h"
@@ -128,14 +129,13 @@ bool InterpolatePixel(const PixelContext &ctx, const ReconstructOutput &out, con
         nb[k] = size_t(yy) * W + size_t(xx);
         if (!filtered[nb[k]]) return false;
     }
-    // One smooth surface: normals within 18 degrees of the next one's,
-    // depths along the light nearly linear.
-    const Vec3 n0 = ctx.rc.Normal(i);
-    const Vec3 n[4] = {ctx.rc.Normal(nb[0]), ctx.rc.Normal(nb[1]), ctx.rc.Normal(nb[2]), ctx.rc.Normal(nb[3])};
-    constexpr double kSameNormal = 0.95, kLinearDepth = 0.01, kSameBounds = 0.02;
-    if (!(Dot(n0, n[1]) > kSameNormal && Dot(n0, n[2]) > kSameNormal && Dot(n[0], n[1]) > kSameNormal &&
-          Dot(n[3], n[2]) > kSameNormal))
-        return false;
+    // One smooth surface: each pixel on its next one's (SameSurface, the
+    // axis-aligned filter's test), depths along the light nearly linear.
+    auto same = [&](size_t a, size_t b) {
+        return SameSurface(ctx.rc.Position(a), ctx.rc.Normal(a), ctx.rc.Position(b), ctx.rc.Normal(b));
+    };
+    if (!(same(nb[0], nb[1]) && same(nb[1], i) && same(i, nb[2]) && same(nb[2], nb[3]))) return false;
+    constexpr double kLinearDepth = 0.01, kSameBounds = 0.02;
     const double d0 = depth[i], d[4] = {depth[nb[0]], depth[nb[1]], depth[nb[2]], depth[nb[3]]};
     if (!(std::fabs(d0 - 0.5 * (d[1] + d[2])) < kLinearDepth * d0 &&
           std::fabs(d[0] - 3 * d[1] + 3 * d[2] - d[3]) < kLinearDepth * d0))
