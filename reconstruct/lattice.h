@@ -17,8 +17,8 @@
 // 3h (sweep B). Every neighbour a sweep reads is final after the sweeps
 // before it, so the image does not depend on the order of tiles or threads.
 // A pixel is interpolated only if its four neighbours are filtered pixels
-// of its surface (normals within 18 degrees, no kink in their depths along
-// the light), the inner two with the same depth layers and widening and
+// of its surface (each on the next one's: SameSurface, surface.h; no kink
+// in their depths along the light), the inner two with the same depth layers and widening and
 // nearly the same depth bounds, with a filter whose passband the lattice's
 // spacing resolves (kLatticeCyclesPerSpacing), the pixel has no rays beyond
 // its share (near field, probes) and an occluder in its frustum, and the
