@@ -73,6 +73,21 @@ struct FilterShape {
 // the blend). t = 0 and t = 1 are kept.
 double BlendWeight(double t, double filterSamples, double ownRays);
 
+// Whether a near-field pixel's filter, of weight at most its geometric blend
+// t (BlendWeight), is worth evaluating beside the pixel's own rays: below
+// kMinFilterBlend it is not, and the pixel takes its own rays alone, with
+// neither its filter nor its depth intervals. Leaving out a weight t raises
+// the own estimate's variance by at most 1 / (1 - t)^2 (11% at 0.05), and
+// only where an occluder lies within 0.5% of the receiver's depth (t =
+// (d1 - d2max) / ((blend - 1) d2max), blend 1.1). Measured at 512x512
+// against the mean of two 2048-ray references, 1 / 4 / 16 spp: RMSE within
+// 1e-5 on grids, trees, complex and foliage at 0.02, 0.05 and 0.1; foliage
+// at 1024x1024, 1 spp, whose canopy's leaves are near-field receivers (t
+// below 0.002 for half of them, their frustums through the whole canopy):
+// a third less CPU time (README, "Cost", fifteenth session).
+constexpr double kMinFilterBlend = 0.05;
+inline bool FilterWorthBlending(double blendT) { return !(blendT < kMinFilterBlend); }
+
 // True where the pixel's own rays contradict its filter: a two-proportion
 // z-test (pooled binomial variance, conservative for stratified rays) of
 // the filter's Vf from filterSamples against the own estimate Vown from

@@ -1,5 +1,6 @@
 #include "pixelplan.h"
 
+#include "detect.h"
 #include "nearfield.h"
 
 #include <algorithm>
@@ -26,7 +27,8 @@ PixelContext::PixelContext(const RayDatabase &database, const Receivers &receive
         boundsMap = std::make_unique<DepthBoundsMap>(database.Header().light, OccluderHits(db));
 }
 
-PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group) {
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group,
+                    bool onOwnRays) {
     const RayDbHeader &h = ctx.db.Header();
     const Light &L = h.light;
     const ReconstructParams &params = ctx.params;
@@ -46,6 +48,12 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     q.x0[1] = L.Lateral(p, 1);
     const double fp[2] = {ctx.rc.footprint[0][i], ctx.rc.footprint[1][i]};
     q.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
+    if (onOwnRays) {
+        // Its own rays alone (FilterWorthBlending), bounds not computed.
+        r.d2min = r.d2max = -1;
+        r.layers = 1;
+        return plan;
+    }
 
     // 1. Depth bounds of the occluders between the light and this receiver.
     double d2lo = h.d2min, d2hi = h.d2max;
@@ -91,8 +99,12 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
         return plan;
     }
 
-    // 2. The sheared filter.
-    const FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params.shape);
+    // 2. The sheared filter, unless it would weigh too little beside the
+    // pixel's own rays (FilterWorthBlending: what a tile's pixels learn
+    // before their bounds, OwnRaysSuffice, a lone pixel learns here).
+    FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params.shape);
+    if (shape.useFilter && !FilterWorthBlending(shape.blendT) && OwnRayCount(ctx.db, uint32_t(i)) > 0)
+        shape.useFilter = false;
     r.d2min = float(d2lo);
     r.d2max = float(d2hi);
     r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
@@ -169,14 +181,40 @@ DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i) {
 const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const std::vector<uint32_t> &px,
                                                  const std::vector<uint32_t> &py,
                                                  std::vector<DepthBoundsMap::Receiver> *receivers,
-                                                 DepthBoundsMap::GroupRuns *out) {
+                                                 DepthBoundsMap::GroupRuns *out, std::vector<uint8_t> *onOwnRays) {
+    onOwnRays->assign(px.size(), 0);
     if (!ctx.boundsMap) return nullptr;
     receivers->clear();
+    thread_local std::vector<uint32_t> index;
+    index.clear();
     for (size_t k = 0; k < px.size(); ++k) {
         const size_t i = size_t(py[k]) * ctx.rc.width + px[k];
         if (!ctx.rc.Hit(i)) continue;
         const DepthBoundsMap::Receiver r = PixelFrustum(ctx, i);
-        if (r.d1 > 0) receivers->push_back(r);
+        if (r.d1 > 0) receivers->push_back(r), index.push_back(uint32_t(k));
+    }
+    // The pixels whose filter would weigh too little beside their own rays
+    // (FilterWorthBlending): blendT < kMinFilterBlend where d1 < (1 +
+    // kMinFilterBlend (blend - 1)) d2max, which one walk of the runs deep
+    // enough answers for the tile (NearFieldGroup, Query's d2max). They
+    // need no bounds: the group's walk leaves them out (foliage's canopy,
+    // whose leaves are such receivers, their frustums through the whole
+    // canopy).
+    if (ctx.params.shape.blend > 1 && !receivers->empty()) {
+        thread_local std::vector<uint8_t> near;
+        near.resize(receivers->size());
+        ctx.boundsMap->NearFieldGroup(receivers->data(), receivers->size(),
+                                      1 + kMinFilterBlend * (ctx.params.shape.blend - 1), near.data());
+        size_t kept = 0;
+        for (size_t j = 0; j < receivers->size(); ++j) {
+            const uint32_t k = index[j];
+            if (near[j] && OwnRayCount(ctx.db, uint32_t(size_t(py[k]) * ctx.rc.width + px[k])) > 0) {
+                (*onOwnRays)[k] = 1;
+                continue;
+            }
+            (*receivers)[kept++] = (*receivers)[j];
+        }
+        receivers->resize(kept);
     }
     // The runs by depth serve QueryIntervals (the depth layers); the order
     // by their deepest hit only Query, which the depth layers do without.

@@ -89,7 +89,10 @@ struct PixelPlan {
 
 // group: the runs of the depth bounds map that meet the frustums of the
 // pixel's tile (CollectTileRuns), or null to query the whole map.
-PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group = nullptr);
+// onOwnRays: the pixel takes its own rays alone (CollectTileRuns found its
+// filter not worth blending): no bounds, no filter.
+PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const DepthBoundsMap::GroupRuns *group = nullptr,
+                    bool onOwnRays = false);
 
 // The frustum PlanPixel queries for the receiver of pixel i (its light depth
 // d1 <= 0 where it is not lit).
@@ -98,10 +101,13 @@ DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i);
 // The runs of the depth bounds map that meet the frustums of the pixels
 // (px[k], py[k]) of a tile (the same frustums PlanPixel queries), collected
 // once: every pixel's queries then test only these (the same bounds as
-// alone). Null without a bounds map.
+// alone). (*onOwnRays)[k] = 1 where pixel k has rays of its own and its
+// filter would not be worth blending with them (FilterWorthBlending): the
+// runs leave its frustum out, and PlanPixel plans it onOwnRays. Null
+// without a bounds map.
 const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const std::vector<uint32_t> &px,
                                                  const std::vector<uint32_t> &py,
                                                  std::vector<DepthBoundsMap::Receiver> *receivers,
-                                                 DepthBoundsMap::GroupRuns *out);
+                                                 DepthBoundsMap::GroupRuns *out, std::vector<uint8_t> *onOwnRays);
 
 }  // namespace slf

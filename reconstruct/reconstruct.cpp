@@ -186,8 +186,9 @@ void PlanByTiles(const PixelContext &ctx, std::vector<uint32_t> *cx, std::vector
         while (b < cx->size() && (*cy)[b] / T == (*cy)[a] / T && (*cx)[b] / T == (*cx)[a] / T) ++b;
         gx->assign(cx->begin() + a, cx->begin() + b);
         gy->assign(cy->begin() + a, cy->begin() + b);
-        const DepthBoundsMap::GroupRuns *g = CollectTileRuns(ctx, *gx, *gy, receivers, runs);
-        for (size_t k = a; k < b; ++k) plans->push_back(PlanPixel(ctx, (*cx)[k], (*cy)[k], g));
+        thread_local std::vector<uint8_t> onOwnRays;
+        const DepthBoundsMap::GroupRuns *g = CollectTileRuns(ctx, *gx, *gy, receivers, runs, &onOwnRays);
+        for (size_t k = a; k < b; ++k) plans->push_back(PlanPixel(ctx, (*cx)[k], (*cy)[k], g, onOwnRays[k - a] != 0));
         a = b;
     }
 }

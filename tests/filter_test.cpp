@@ -17,6 +17,7 @@
 #include "gatherindex.h"
 #include "lattice.h"
 #include "nearfield.h"
+#include "pixelplan.h"
 #include "raydb.h"
 #include "reconstruct.h"
 #include "sequence.h"
@@ -1143,6 +1144,64 @@ TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
         EXPECT_EQ(out.own[p], float(ownOnly ? ownRays : ownRays + 1)) << "the rays it counted";
         EXPECT_EQ(out.V[p - 1], 1.0f);
         EXPECT_EQ(out.V[p + 1], 1.0f);
+    }
+}
+
+// A near-field pixel whose filter would weigh less than kMinFilterBlend
+// beside its own rays (an occluder within 0.5% of its depth) takes its own
+// rays alone, its bounds not computed, the same pixels whether its tile
+// decides (CollectTileRuns, NearFieldGroup) or it plans alone (PlanPixel);
+// a pixel with a heavier filter still blends it. Flatland, 64 own rays per
+// pixel: strips 0.3% above the receivers (blend 0.03) beside strips 7%
+// above them (blend 0.75).
+TEST(FilterFlatland, NearFieldPixelsSkipAFilterTooLightToMatter) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    for (int k = 0; k < 12; ++k) {
+        const double c = -1.9 + 0.32 * k;
+        f.segments.push_back({k % 2 == 0 ? 0.997 * f.d1 : 0.93 * f.d1, c, c + 0.12});
+    }
+    SampleFile sf = f.Sparse(1, 3);
+    for (uint32_t j = 0; j < f.height; ++j)
+        for (uint32_t i = 0; i < f.width; ++i)
+            for (uint32_t k = 0; k < 64; ++k) {
+                double u, v;
+                SobolPoint2D(k, 1000 + j * f.width + i, &u, &v);
+                sf.records.push_back(f.Trace(j * f.width + i, f.PixelX(i), f.PixelY(j), u, v));
+            }
+    sf.header.count = sf.records.size();
+    auto db = MakeDatabase(sf);
+    const Receivers rc = f.MakeReceivers();
+    for (const uint32_t tile : {1u, 8u}) {
+        SCOPED_TRACE(tile);
+        ReconstructParams params;
+        params.gather.tileSize = tile;
+        ReconstructOutput out = Reconstruct(*db, rc, params, DetectParams(), nullptr);
+        const PixelContext ctx(*db, rc, params);
+        uint32_t skipped = 0, blended = 0;
+        for (uint32_t j = 0; j < f.height; ++j)
+            for (uint32_t i = 0; i < f.width; ++i) {
+                const uint32_t p = j * f.width + i;
+                const PixelPlan alone = PlanPixel(ctx, i, j);
+                if (alone.done) continue;  // no occluder in its frustum
+                const bool skip = !alone.q.shape.useFilter && f.d1 > alone.r.d2max;
+                if (skip) {
+                    ++skipped;
+                    EXPECT_EQ(out.d2max[p], -1.0f) << "pixel " << i << ": bounds not computed";
+                    EXPECT_EQ(out.blend[p], 0.0f) << "pixel " << i;
+                    double weighted = 0, total = 0;
+                    uint32_t count = 0;
+                    ASSERT_TRUE(OwnEstimate(*db, f.light, p, &weighted, &total, &count));
+                    EXPECT_NEAR(out.V[p], weighted / total, 1e-6) << "pixel " << i << ": its own rays alone";
+                    const FilterShape shape =
+                        ComputeFilterShape(f.d1, alone.footprint, alone.r.d2min, alone.r.d2max, f.light, params.shape);
+                    EXPECT_FALSE(FilterWorthBlending(shape.blendT)) << "pixel " << i;
+                } else {
+                    EXPECT_GE(out.d2max[p], 0.0f) << "pixel " << i;
+                    blended += out.blend[p] > 0 && out.blend[p] < 1;
+                }
+            }
+        EXPECT_GT(skipped, 100u);
+        EXPECT_GT(blended, 100u);
     }
 }
 
