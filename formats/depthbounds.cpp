@@ -3,6 +3,10 @@
 #include <algorithm>
 #include <cmath>
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
+
 namespace slf {
 
 std::vector<OccluderHit> OccluderHits(const std::vector<SampleRecord> &records) {
@@ -16,14 +20,34 @@ std::vector<OccluderHit> OccluderHits(const std::vector<SampleRecord> &records) 
     return hits;
 }
 
+namespace {
+// Calls body(i) for i in [0, n) in parallel, in blocks of at least grain.
+template <class Body>
+void ParallelFor(uint64_t n, uint64_t grain, Body &&body) {
+    tbb::parallel_for(tbb::blocked_range<uint64_t>(0, n, grain), [&](const tbb::blocked_range<uint64_t> &r) {
+        for (uint64_t i = r.begin(); i < r.end(); ++i) body(i);
+    });
+}
+}  // namespace
+
 std::vector<OccluderHit> OccluderHits(const RayDatabase &db) {
-    std::vector<OccluderHit> hits;
+    // In fixed chunks, concatenated in order: the hits of one thread.
     const RayDbHeader &h = db.Header();
-    for (uint64_t i = 0; i < h.indexedCount; ++i) {
-        const RayRecord &r = db.Records()[i];
-        if (!IsOccluderHit(r.d2, r.d1)) continue;
-        hits.push_back({float(RayCrossing(r.v1, r.y1, r.d2)), float(RayCrossing(r.v2, r.y2, r.d2)), r.d2});
-    }
+    constexpr uint64_t kChunk = 1 << 16;
+    const uint64_t chunks = (h.indexedCount + kChunk - 1) / kChunk;
+    std::vector<std::vector<OccluderHit>> parts(chunks);
+    ParallelFor(chunks, 1, [&](uint64_t c) {
+        for (uint64_t i = c * kChunk; i < std::min(h.indexedCount, (c + 1) * kChunk); ++i) {
+            const RayRecord &r = db.Records()[i];
+            if (!IsOccluderHit(r.d2, r.d1)) continue;
+            parts[c].push_back({float(RayCrossing(r.v1, r.y1, r.d2)), float(RayCrossing(r.v2, r.y2, r.d2)), r.d2});
+        }
+    });
+    size_t total = 0;
+    for (const auto &part : parts) total += part.size();
+    std::vector<OccluderHit> hits;
+    hits.reserve(total);
+    for (auto &part : parts) hits.insert(hits.end(), part.begin(), part.end()), part = {};
     return hits;
 }
 
@@ -43,18 +67,30 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
         start_.assign(2, 0);
         return;
     }
-    double hi[2] = {-INFINITY, -INFINITY};
-    lo_[0] = lo_[1] = INFINITY;
-    globalMin_ = INFINITY;
-    globalMax_ = -INFINITY;
-    for (const OccluderHit &p : hits) {
-        lo_[0] = std::min(lo_[0], double(p.p0));
-        lo_[1] = std::min(lo_[1], double(p.p1));
-        hi[0] = std::max(hi[0], double(p.p0));
-        hi[1] = std::max(hi[1], double(p.p1));
-        globalMin_ = std::min(globalMin_, double(p.depth));
-        globalMax_ = std::max(globalMax_, double(p.depth));
-    }
+    // Every pass over the hits or the cells runs in parallel, each result
+    // its own (min and max exact in any order, the fill in order): the
+    // same map as in one thread. Foliage at 1024x1024, 16 spp: 0.74 s in
+    // one thread.
+    struct Extent {
+        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+    };
+    const Extent e = tbb::parallel_reduce(
+        tbb::blocked_range<size_t>(0, hits.size(), 1 << 14), Extent{},
+        [&](const tbb::blocked_range<size_t> &r, Extent x) {
+            for (size_t i = r.begin(); i < r.end(); ++i) {
+                const double v[3] = {hits[i].p0, hits[i].p1, hits[i].depth};
+                for (int k = 0; k < 3; ++k) x.lo[k] = std::min(x.lo[k], v[k]), x.hi[k] = std::max(x.hi[k], v[k]);
+            }
+            return x;
+        },
+        [](Extent a, const Extent &b) {
+            for (int k = 0; k < 3; ++k) a.lo[k] = std::min(a.lo[k], b.lo[k]), a.hi[k] = std::max(a.hi[k], b.hi[k]);
+            return a;
+        });
+    double hi[2] = {e.hi[0], e.hi[1]};
+    lo_[0] = e.lo[0], lo_[1] = e.lo[1];
+    globalMin_ = e.lo[2];
+    globalMax_ = e.hi[2];
     // About 8 hits per cell, at most 256 cells per side.
     const double cells = std::max(1.0, hits.size() / 8.0);
     const double span0 = std::max(hi[0] - lo_[0], 1e-9), span1 = std::max(hi[1] - lo_[1], 1e-9);
@@ -69,14 +105,17 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
         uint32_t c1 = std::min(n_[1] - 1, uint32_t(std::max(0.0, (p.p1 - lo_[1]) / cell_[1])));
         return c1 * n_[0] + c0;
     };
+    std::vector<uint32_t> cellOfHit(hits.size());
+    ParallelFor(hits.size(), 1 << 14, [&](uint64_t i) { cellOfHit[i] = cellOf(hits[i]); });
     start_.assign(size_t(n_[0]) * n_[1] + 1, 0);
-    for (const OccluderHit &p : hits) ++start_[cellOf(p) + 1];
+    for (uint32_t c : cellOfHit) ++start_[c + 1];
     for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
     std::vector<uint32_t> fill(start_.begin(), start_.end() - 1);
     depth_.resize(hits.size());
-    for (const OccluderHit &p : hits) depth_[fill[cellOf(p)]++] = p.depth;
-    for (size_t c = 0; c + 1 < start_.size(); ++c) std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]);
+    for (size_t i = 0; i < hits.size(); ++i) depth_[fill[cellOfHit[i]]++] = hits[i].depth;
+    cellOfHit = {};
     const size_t cellCount = size_t(n_[0]) * n_[1];
+    ParallelFor(cellCount, 256, [&](uint64_t c) { std::sort(depth_.begin() + start_[c], depth_.begin() + start_[c + 1]); });
     cellMin_.assign(cellCount, INFINITY);
     cellMax_.assign(cellCount, -INFINITY);
     blocks_[0] = (n_[0] + kBlock - 1) / kBlock;
@@ -94,13 +133,23 @@ DepthBoundsMap::DepthBoundsMap(const Light &light, const std::vector<OccluderHit
             blockMax_[b] = std::max(blockMax_[b], cellMax_[c]);
         }
     runGap_ = kRunGap * (globalMax_ - globalMin_);
+    // Runs: counted per cell, then written per cell.
     runStart_.assign(cellCount + 1, 0);
-    for (size_t c = 0; c < cellCount; ++c) {
-        runStart_[c] = uint32_t(runEnd_.size());
+    auto forRuns = [&](size_t c, auto &&visit) {
         for (uint32_t i = start_[c] + 1; i <= start_[c + 1]; ++i)
-            if (i == start_[c + 1] || depth_[i] - depth_[i - 1] > runGap_) runEnd_.push_back(i);
-    }
-    runStart_[cellCount] = uint32_t(runEnd_.size());
+            if (i == start_[c + 1] || depth_[i] - depth_[i - 1] > runGap_) visit(i);
+    };
+    ParallelFor(cellCount, 256, [&](uint64_t c) {
+        uint32_t n = 0;
+        forRuns(c, [&](uint32_t) { ++n; });
+        runStart_[c + 1] = n;
+    });
+    for (size_t c = 0; c < cellCount; ++c) runStart_[c + 1] += runStart_[c];
+    runEnd_.resize(runStart_[cellCount]);
+    ParallelFor(cellCount, 256, [&](uint64_t c) {
+        uint32_t at = runStart_[c];
+        forRuns(c, [&](uint32_t i) { runEnd_[at++] = i; });
+    });
 }
 
 double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal) {

@@ -3,6 +3,11 @@
 #include <algorithm>
 #include <cstring>
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
+#include <tbb/task_arena.h>
+
 #include "error.h"
 
 namespace slf {
@@ -132,20 +137,28 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     if (N >= UINT32_MAX)
         Fail("ray database: %llu indexed records; reconstruct handles at most %u", (unsigned long long)N,
              UINT32_MAX - 1);
+    // The per-record passes run in parallel, each record's result its own
+    // (min, max: exact in any order): the same index as in one thread.
+    // Foliage at 1024x1024, 16 spp: this constructor 1.17 s in one thread.
+    auto forRecords = [](uint64_t n, auto &&body) {
+        tbb::parallel_for(tbb::blocked_range<uint64_t>(0, n, 1 << 14), [&](const tbb::blocked_range<uint64_t> &r) {
+            for (uint64_t i = r.begin(); i < r.end(); ++i) body(i);
+        });
+    };
     std::vector<float> sampleWeight(N, 1.0f);
     const uint64_t pixels = uint64_t(h.width) * h.height;
-    for (uint64_t p = 0; p < pixels; ++p) {
+    forRecords(pixels, [&](uint64_t p) {  // a record is one pixel's own
         uint64_t n = 0;  // the pixel's indexed rays
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it) n += *it < N;
         for (const uint32_t *it = db.OwnBegin(uint32_t(p)); it != db.OwnEnd(uint32_t(p)); ++it)
             if (*it < N) sampleWeight[*it] = float(1.0 / double(std::max<uint64_t>(n, 1)));
-    }
+    });
     const RayRecord *rec = db.Records();
     // The reference depth: the median receiver depth of the records.
     double dRef = 1;
     if (N > 0) {
         std::vector<float> depths(N);
-        for (uint64_t i = 0; i < N; ++i) depths[i] = rec[i].d1;
+        forRecords(N, [&](uint64_t i) { depths[i] = rec[i].d1; });
         std::nth_element(depths.begin(), depths.begin() + N / 2, depths.end());
         if (depths[N / 2] > 0) dRef = depths[N / 2];
     }
@@ -153,14 +166,26 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         return k == 0 ? double(x.y1) + double(x.v1) * dRef : double(x.y2) + double(x.v2) * dRef;
     };
     double pMin[2] = {0, 0}, pMax[2] = {1, 1};
-    if (N > 0)
-        for (int k = 0; k < 2; ++k) {
-            pMin[k] = INFINITY, pMax[k] = -INFINITY;
-            for (uint64_t i = 0; i < N; ++i) {
-                const double p = lateral(rec[i], k);
-                pMin[k] = std::min(pMin[k], p), pMax[k] = std::max(pMax[k], p);
-            }
-        }
+    if (N > 0) {
+        struct Extent {
+            double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY};
+        };
+        const Extent e = tbb::parallel_reduce(
+            tbb::blocked_range<uint64_t>(0, N, 1 << 14), Extent{},
+            [&](const tbb::blocked_range<uint64_t> &r, Extent x) {
+                for (uint64_t i = r.begin(); i < r.end(); ++i)
+                    for (int k = 0; k < 2; ++k) {
+                        const double p = lateral(rec[i], k);
+                        x.lo[k] = std::min(x.lo[k], p), x.hi[k] = std::max(x.hi[k], p);
+                    }
+                return x;
+            },
+            [](Extent a, const Extent &b) {
+                for (int k = 0; k < 2; ++k) a.lo[k] = std::min(a.lo[k], b.lo[k]), a.hi[k] = std::max(a.hi[k], b.hi[k]);
+                return a;
+            });
+        for (int k = 0; k < 2; ++k) pMin[k] = e.lo[k], pMax[k] = e.hi[k];
+    }
     auto cellIn = [&](const GatherGrid &g, const RayRecord &x) {
         return g.Cell(GridCell(lateral(x, 0), g.pMin[0], g.pMax[0], g.pN[0]),
                       GridCell(lateral(x, 1), g.pMin[1], g.pMax[1], g.pN[1]),
@@ -178,21 +203,25 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
         for (uint64_t i = 0; i < N; ++i) ++capStart[cellIn(capGrid, rec[i]) + 1];
         for (uint64_t c = 0; c < capGrid.CellCount(); ++c) capStart[c + 1] += capStart[c];
     }
-    std::vector<uint32_t> cellOf(N);
-    for (uint64_t i = 0; i < N; ++i) cellOf[i] = uint32_t(cellIn(grid, rec[i]));
+    FilledVector<uint32_t> cellOf(N);
+    forRecords(N, [&](uint64_t i) { cellOf[i] = uint32_t(cellIn(grid, rec[i])); });
     // Counting sort of the grid's records by (cell, layer), stable: a run of
     // cells read in every layer is one contiguous run of records (read by
     // layer, a row's records were seven runs, most of a few records each,
     // every one a cache miss: foliage 512x512 16 spp, CollectCandidates was
     // 44% of reconstruct's time at 14 ns a record).
     const uint64_t cells = grid.CellCount(), stride = cells + 1;
-    cellStart.assign(cells * kRankLayers + 1, 0);
-    allStart.assign(stride, 0);
-    std::vector<uint8_t> layerOf(N);
-    std::vector<float> rank(N);
-    for (uint64_t i = 0; i < N; ++i) {
+    for (FilledVector<uint32_t> *counts : {&cellStart, &allStart}) {
+        counts->resize(counts == &cellStart ? cells * kRankLayers + 1 : stride);
+        forRecords(counts->size(), [&](uint64_t i) { (*counts)[i] = 0; });
+    }
+    FilledVector<uint8_t> layerOf(N);
+    FilledVector<float> rank(N);
+    forRecords(N, [&](uint64_t i) {
         rank[i] = RecordRank(rec[i]);
         layerOf[i] = uint8_t(RankLayer(rank[i]));
+    });
+    for (uint64_t i = 0; i < N; ++i) {
         ++cellStart[uint64_t(cellOf[i]) * kRankLayers + layerOf[i] + 1];
         ++allStart[cellOf[i] + 1];
     }
@@ -207,16 +236,35 @@ GatherContext::GatherContext(const RayDatabase &database, const std::vector<Gath
     // starts; filling advances it to where the slot ends, which is where
     // slot k + 1 starts.
     records.resize(N);
-    for (uint64_t i = 0; i < N; ++i) {
-        const RayRecord &x = rec[i];
-        // d2 = d1 (the ray reached its receiver, SAMPLES.md section 4) is
-        // stored as -1: every reader of these records (the filters, the
-        // plane tables) then sees one unblocked value, whatever float slack
-        // a layer's bounds have around that d1.
-        const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
-        const uint64_t slot = uint64_t(cellOf[i]) * kRankLayers + layerOf[i];  // 64-bit: cells x 7 may pass 2^32
-        records[cellStart[slot + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2, sampleWeight[i], rank[i]};
+    // The scatter's writes land all over the records (a cache miss each):
+    // in parallel, each part of the slots written by one task that reads
+    // every record in order and writes those of its part, so each slot
+    // fills in record order as in one pass. Parts of about equal records,
+    // one per thread (grids at 1024x1024, 16 spp: 0.58-1.0 s in one pass,
+    // 0.54-0.66 s in two on two cores).
+    const uint64_t slots = cells * kRankLayers;
+    const uint64_t parts =
+        N >= (1u << 20) ? uint64_t(std::clamp(tbb::this_task_arena::max_concurrency(), 1, 16)) : 1;
+    std::vector<uint64_t> partEnd(parts + 1, 0);  // slot ranges
+    for (uint64_t p = 1, slot = 0; p <= parts; ++p) {
+        const uint64_t target = N * p / parts;
+        while (slot < slots && cellStart[slot + 1] < target) ++slot;
+        partEnd[p] = p == parts ? slots : slot;
     }
+    tbb::parallel_for(uint64_t(0), parts, [&](uint64_t p) {
+        const uint64_t lo = partEnd[p], hi = partEnd[p + 1];
+        for (uint64_t i = 0; i < N; ++i) {
+            const uint64_t slot = uint64_t(cellOf[i]) * kRankLayers + layerOf[i];  // 64-bit: cells x 7 may pass 2^32
+            if (slot < lo || slot >= hi) continue;
+            const RayRecord &x = rec[i];
+            // d2 = d1 (the ray reached its receiver, SAMPLES.md section 4) is
+            // stored as -1: every reader of these records (the filters, the
+            // plane tables) then sees one unblocked value, whatever float slack
+            // a layer's bounds have around that d1.
+            const float d2 = IsOccluderHit(x.d2, x.d1) || x.d2 < 0 ? x.d2 : -1.0f;
+            records[cellStart[slot + 1]++] = {x.v1, x.v2, x.y1, x.y2, x.d1, d2, sampleWeight[i], rank[i]};
+        }
+    });
 }
 
 VisitRanges ComputeVisitRanges(const GatherContext &ctx, const FilterQuery &q) {

@@ -6,6 +6,8 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <memory>
+#include <utility>
 #include <vector>
 
 #include "filtershape.h"
@@ -111,6 +113,28 @@ inline void Pool2x2(const double *fine, int side, double *coarse) {
         }
 }
 
+// An allocator that leaves elements default-initialized (for numbers and
+// the records: not at all), for the index's arrays, every element of which
+// is written, in parallel, before it is read: at 16 spp a vector's zeroing
+// of hundreds of MB in one thread cost more than filling it.
+template <class T>
+struct NoInitAllocator : std::allocator<T> {
+    template <class U>
+    struct rebind {
+        using other = NoInitAllocator<U>;
+    };
+    NoInitAllocator() = default;
+    template <class U>
+    NoInitAllocator(const NoInitAllocator<U> &) {}
+    template <class U, class... Args>
+    void construct(U *p, Args &&...args) {
+        if constexpr (sizeof...(Args) == 0) ::new (static_cast<void *>(p)) U;
+        else ::new (static_cast<void *>(p)) U(std::forward<Args>(args)...);
+    }
+};
+template <class T>
+using FilledVector = std::vector<T, NoInitAllocator<T>>;
+
 // What every gather over one database shares, computed once.
 struct GatherContext {
     // hints: the filters the gathers will serve, to size the index;
@@ -147,12 +171,12 @@ struct GatherContext {
         float w;
         float rank;  // RecordRank of its index in the database
     };
-    std::vector<Record> records;
+    FilledVector<Record> records;
     // Layer j's records in cell c of the grid start at
     // cellStart[c * kRankLayers + j] (and end where the next slot starts;
     // one more entry ends the last); allStart[c] counts those of every
     // layer in the cells before c.
-    std::vector<uint32_t> cellStart, allStart;
+    FilledVector<uint32_t> cellStart, allStart;
 };
 
 // Per light cell and light axis, the range of p cells (GatherGrid) whose
