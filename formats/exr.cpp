@@ -380,13 +380,18 @@ Receivers ReadReceivers(const std::string &path) {
     r.width = img.width;
     r.height = img.height;
     r.light = light;
-    r.mask = img.Channel("A", name);
+    // Moved out, not copied (12 channels of 4 MB at 1024x1024).
+    auto take = [&](const char *channel) {
+        img.Channel(channel, name);  // fails if missing
+        return std::move(img.channels[channel]);
+    };
+    r.mask = take("A");
     for (int i = 0; i < 3; ++i) {
-        r.P[i] = img.Channel(kPosition[i], name);
-        r.N[i] = img.Channel(kNormal[i], name);
-        r.albedo[i] = img.Channel(kAlbedo[i], name);
+        r.P[i] = take(kPosition[i]);
+        r.N[i] = take(kNormal[i]);
+        r.albedo[i] = take(kAlbedo[i]);
     }
-    for (int i = 0; i < 2; ++i) r.footprint[i] = img.Channel(kFootprint[i], name);
+    for (int i = 0; i < 2; ++i) r.footprint[i] = take(kFootprint[i]);
     const size_t n = size_t(r.width) * r.height;
     for (size_t i = 0; i < n; ++i) {
         const float a = r.mask[i];

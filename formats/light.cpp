@@ -147,38 +147,41 @@ IrradianceQuadrature::IrradianceQuadrature(const Light &light) : normal_(light.n
 }
 
 // Branch-free (a point behind the light or the receiver, or at the
-// receiver, adds 0), four points at a time in float (a sum of doubles
+// receiver, adds 0), eight points at a time in float (a sum of doubles
 // does not vectorize by itself; the result is written as float, and
 // float's rounding of these 256 terms is far below it): 7.7% of
 // reconstruct's time at 1024x1024 on grids was this sum, one per pixel.
 // Positions relative to the light's centre, so float keeps their digits.
-double IrradianceQuadrature::Irradiance(Vec3 p, Vec3 nrm) const {
-    typedef float V4 __attribute__((vector_size(16)));
-    typedef int32_t I4 __attribute__((vector_size(16)));
+// Compiled for x86-64-v3 (AVX2: one register of eight) and for the
+// baseline (two of four); the loader picks the one the CPU runs.
+__attribute__((target_clones("arch=x86-64-v3", "default"))) double IrradianceQuadrature::Irradiance(Vec3 p,
+                                                                                                   Vec3 nrm) const {
+    typedef float V8 __attribute__((vector_size(32)));
+    typedef int32_t I8 __attribute__((vector_size(32)));
     const size_t n = weights_.size();
     const float px = float(p.x - centre_.x), py = float(p.y - centre_.y), pz = float(p.z - centre_.z);
     const float nx = float(nrm.x), ny = float(nrm.y), nz = float(nrm.z);
     const float lx = float(normal_.x), ly = float(normal_.y), lz = float(normal_.z);
-    V4 acc = {0, 0, 0, 0};
+    V8 acc = {0, 0, 0, 0, 0, 0, 0, 0};
     size_t k = 0;
-    for (; k + 4 <= n; k += 4) {
-        V4 qx, qy, qz, w;
+    for (; k + 8 <= n; k += 8) {
+        V8 qx, qy, qz, w;
         std::memcpy(&qx, x_.data() + k, sizeof qx);
         std::memcpy(&qy, y_.data() + k, sizeof qy);
         std::memcpy(&qz, z_.data() + k, sizeof qz);
         std::memcpy(&w, weights_.data() + k, sizeof w);
-        const V4 dx = px - qx, dy = py - qy, dz = pz - qz;
-        const V4 r2 = dx * dx + dy * dy + dz * dz;
-        const V4 cosLight = dx * lx + dy * ly + dz * lz;  // both times r
-        const V4 cosRecv = -(dx * nx + dy * ny + dz * nz);
+        const V8 dx = px - qx, dy = py - qy, dz = pz - qz;
+        const V8 r2 = dx * dx + dy * dy + dz * dz;
+        const V8 cosLight = dx * lx + dy * ly + dz * lz;  // both times r
+        const V8 cosRecv = -(dx * nx + dy * ny + dz * nz);
         // All bits where the point is seen, else none: the term, which may
         // be inf or NaN where unseen, masked bit by bit.
-        const I4 seen = (r2 > 0) & (cosLight > 0) & (cosRecv > 0);
-        const V4 term = w * cosLight * cosRecv / (r2 * r2);
-        acc += (V4)((I4)term & seen);
+        const I8 seen = (r2 > 0) & (cosLight > 0) & (cosRecv > 0);
+        const V8 term = w * cosLight * cosRecv / (r2 * r2);
+        acc += (V8)((I8)term & seen);
     }
     double sum = 0;
-    for (int i = 0; i < 4; ++i) sum += acc[i];
+    for (int i = 0; i < 8; ++i) sum += acc[i];
     for (; k < n; ++k) {
         const double dx = px - x_[k], dy = py - y_[k], dz = pz - z_[k];
         const double r2 = dx * dx + dy * dy + dz * dz;
