@@ -55,6 +55,9 @@ $(BUILD)/%.o: %.cpp
 # The estimator's kernels (estimator.cpp, planesplat.cpp) vectorize only where float compares may not trap
 # (nothing here reads floating-point exception flags).
 $(BUILD)/reconstruct/estimator.o $(BUILD)/reconstruct/planesplat.o $(BUILD)/formats/light.o: CXXFLAGS += -O3 -fno-trapping-math
+# The irradiance sum's AVX2 clone must give the baseline's bits (no fused
+# multiply-adds): the shaded image is the same on every x86-64 CPU.
+$(BUILD)/formats/light.o: CXXFLAGS += -ffp-contract=off
 
 # Tests reach into every stage's modules.
 $(BUILD)/tests/%.o: tests/%.cpp

@@ -266,10 +266,18 @@ void RayDatabase::Parse(const uint8_t *data, uint64_t size, const std::string &n
             r.FailAt(at, StringPrintf("record %llu: d2 = %g lies outside the header's depth bounds [%g, %g]",
                                       (unsigned long long)i, rec.d2, h.d2min, h.d2max));
     }
-    for (uint64_t i = 0; i < h.count; ++i)
+    // Check 26: a permutation (each record one pixel's own): reconstruct
+    // weighs each record by its pixel's rays, in parallel over the pixels.
+    std::vector<uint8_t> listed(h.count, 0);
+    for (uint64_t i = 0; i < h.count; ++i) {
         if (ownIndex_[i] >= h.count)
             r.FailAt(s.own + 4 * i, StringPrintf("own-index entry %llu (%u) exceeds the sample count",
                                                  (unsigned long long)i, ownIndex_[i]));
+        if (listed[ownIndex_[i]]++)
+            r.FailAt(s.own + 4 * i, StringPrintf("own-index entry %llu (%u) repeats an earlier entry: the own index "
+                                                 "must list every record once",
+                                                 (unsigned long long)i, ownIndex_[i]));
+    }
 }
 
 }  // namespace slf

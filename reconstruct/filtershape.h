@@ -86,7 +86,14 @@ double BlendWeight(double t, double filterSamples, double ownRays);
 // below 0.002 for half of them, their frustums through the whole canopy):
 // a third less CPU time (README, "Cost", fifteenth session).
 constexpr double kMinFilterBlend = 0.05;
-inline bool FilterWorthBlending(double blendT) { return !(blendT < kMinFilterBlend); }
+// t < kMinFilterBlend where d1 < OwnRaysFactor(blend) d2max: the one test
+// both a tile's pixels (NearFieldGroup, at this factor) and a lone pixel
+// make, so that they agree to the last bit (it takes in the near field
+// proper, d1 <= d2max, as well).
+inline double OwnRaysFactor(double blend) { return 1 + kMinFilterBlend * (blend - 1); }
+inline bool FilterWorthBlending(double d1, double d2max, double blend) {
+    return !(blend > 1 && d1 < OwnRaysFactor(blend) * d2max);
+}
 
 // True where the pixel's own rays contradict its filter: a two-proportion
 // z-test (pooled binomial variance, conservative for stratified rays) of

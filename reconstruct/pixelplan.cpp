@@ -101,13 +101,15 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
 
     // 2. The sheared filter, unless it would weigh too little beside the
     // pixel's own rays (FilterWorthBlending: what a tile's pixels learn
-    // before their bounds, OwnRaysSuffice, a lone pixel learns here).
+    // before their bounds in CollectTileRuns, a lone pixel learns here; the
+    // plan then is onOwnRays' but for q's bounds, which the axis-aligned
+    // filter reads).
     FilterShape shape = ComputeFilterShape(d1, fp, d2lo, d2hi, L, params.shape);
-    if (shape.useFilter && !FilterWorthBlending(shape.blendT) && OwnRayCount(ctx.db, uint32_t(i)) > 0)
-        shape.useFilter = false;
-    r.d2min = float(d2lo);
-    r.d2max = float(d2hi);
-    r.primalScale = float(std::min(shape.primalScale[0], shape.primalScale[1]));
+    const bool ownRaysAlone = !FilterWorthBlending(d1, d2hi, params.shape.blend) && OwnRayCount(ctx.db, uint32_t(i)) > 0;
+    if (ownRaysAlone) shape.useFilter = false;
+    r.d2min = ownRaysAlone ? -1.0f : float(d2lo);
+    r.d2max = ownRaysAlone ? -1.0f : float(d2hi);
+    r.primalScale = ownRaysAlone ? 0.0f : float(std::min(shape.primalScale[0], shape.primalScale[1]));
     q.d2min = d2lo;
     q.d2max = d2hi;
     plan.footprint[0] = fp[0];
@@ -194,17 +196,17 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
         if (r.d1 > 0) receivers->push_back(r), index.push_back(uint32_t(k));
     }
     // The pixels whose filter would weigh too little beside their own rays
-    // (FilterWorthBlending): blendT < kMinFilterBlend where d1 < (1 +
-    // kMinFilterBlend (blend - 1)) d2max, which one walk of the runs deep
-    // enough answers for the tile (NearFieldGroup, Query's d2max). They
+    // (FilterWorthBlending): d1 < OwnRaysFactor(blend) d2max, which one
+    // walk of the runs deep enough answers for the tile (NearFieldGroup,
+    // Query's d2max). They
     // need no bounds: the group's walk leaves them out (foliage's canopy,
     // whose leaves are such receivers, their frustums through the whole
     // canopy).
     if (ctx.params.shape.blend > 1 && !receivers->empty()) {
         thread_local std::vector<uint8_t> near;
         near.resize(receivers->size());
-        ctx.boundsMap->NearFieldGroup(receivers->data(), receivers->size(),
-                                      1 + kMinFilterBlend * (ctx.params.shape.blend - 1), near.data());
+        ctx.boundsMap->NearFieldGroup(receivers->data(), receivers->size(), OwnRaysFactor(ctx.params.shape.blend),
+                                      near.data());
         size_t kept = 0;
         for (size_t j = 0; j < receivers->size(); ++j) {
             const uint32_t k = index[j];

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 
+#include <tbb/parallel_for.h>
+
 namespace slf {
 
 namespace {
@@ -19,9 +21,15 @@ void BuildGather(PixelContext *ctx) {
     const uint32_t W = ctx->rc.width, H = ctx->rc.height;
     const uint32_t step = std::max<uint32_t>(1, uint32_t(std::sqrt(double(W) * H / 4096.0)));
     const double tile = 0.5 * (std::max<uint32_t>(1, ctx->params.gather.tileSize) - 1);
-    std::vector<GatherHint> hints;
-    std::vector<PlaneKey> planeHints;
-    for (uint32_t y = step / 2; y < H; y += step)
+    // Per row of hinted pixels in parallel (each pixel a lone query of the
+    // whole bounds map), then concatenated in row order: the hints of one
+    // thread (their order feeds BuildPlaneTables).
+    std::vector<uint32_t> rows;
+    for (uint32_t y = step / 2; y < H; y += step) rows.push_back(y);
+    std::vector<std::vector<GatherHint>> rowHints(rows.size());
+    std::vector<std::vector<PlaneKey>> rowPlaneHints(rows.size());
+    tbb::parallel_for(size_t(0), rows.size(), [&](size_t r) {
+        const uint32_t y = rows[r];
         for (uint32_t x = step / 2; x < W; x += step) {
             const size_t i = size_t(y) * W + x;
             if (!ctx->rc.Hit(i)) continue;
@@ -35,11 +43,18 @@ void BuildGather(PixelContext *ctx) {
                     h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
                     h.shear[k] = f.shape.shear[k];
                 }
-                hints.push_back(h);
+                rowHints[r].push_back(h);
                 if (SplatEligible(f, plan.footprint, ctx->params.shape.maxRadiusPixels, ctx->db.Header().light))
-                    planeHints.push_back({SplatPlaneDepth(f), f.d2min, f.d2max, f.d1});
+                    rowPlaneHints[r].push_back({SplatPlaneDepth(f), f.d2min, f.d2max, f.d1});
             }
         }
+    });
+    std::vector<GatherHint> hints;
+    std::vector<PlaneKey> planeHints;
+    for (size_t r = 0; r < rows.size(); ++r) {
+        hints.insert(hints.end(), rowHints[r].begin(), rowHints[r].end());
+        planeHints.insert(planeHints.end(), rowPlaneHints[r].begin(), rowPlaneHints[r].end());
+    }
     ctx->gatherIndex = std::make_unique<GatherContext>(ctx->db, hints);
     ctx->gatherHints = hints.size();
     if (ctx->params.estimator.planeTables) BuildPlaneTables(ctx->gather(), std::move(planeHints), PlaneMaxThickness(ctx->raysPerPixel), &ctx->planes);

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "build.h"
+#include "detect.h"
 #include "estimator.h"
 #include "filtershape.h"
 #include "gatherindex.h"
@@ -1150,58 +1151,83 @@ TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
 // A near-field pixel whose filter would weigh less than kMinFilterBlend
 // beside its own rays (an occluder within 0.5% of its depth) takes its own
 // rays alone, its bounds not computed, the same pixels whether its tile
-// decides (CollectTileRuns, NearFieldGroup) or it plans alone (PlanPixel);
-// a pixel with a heavier filter still blends it. Flatland, 64 own rays per
-// pixel: strips 0.3% above the receivers (blend 0.03) beside strips 7%
-// above them (blend 0.75).
+// decides (CollectTileRuns, NearFieldGroup) or it plans alone (PlanPixel),
+// the same image at every --tile; a pixel with a heavier filter, or
+// without rays of its own, keeps its filter. Flatland: strips 0.3% above
+// the receivers (t 0.03) beside strips 1% (t 0.1) and 7% (t 0.75) above
+// them, a shared and 64 own rays per pixel but none in every fifth column,
+// a masked pixel in every seventh, one behind the light in every eleventh.
 TEST(FilterFlatland, NearFieldPixelsSkipAFilterTooLightToMatter) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
     for (int k = 0; k < 12; ++k) {
         const double c = -1.9 + 0.32 * k;
-        f.segments.push_back({k % 2 == 0 ? 0.997 * f.d1 : 0.93 * f.d1, c, c + 0.12});
+        const double depth = k % 3 == 0 ? 0.997 : k % 3 == 1 ? 0.93 : 0.99;
+        f.segments.push_back({depth * f.d1, c, c + 0.12});
     }
+    auto hasOwnRays = [](uint32_t i) { return i % 5 != 2; };
+    auto masked = [&](uint32_t p) { return p % 7 == 3; };
     SampleFile sf = f.Sparse(1, 3);
     for (uint32_t j = 0; j < f.height; ++j)
         for (uint32_t i = 0; i < f.width; ++i)
-            for (uint32_t k = 0; k < 64; ++k) {
+            for (uint32_t k = 0; k < (hasOwnRays(i) && !masked(j * f.width + i) ? 64u : 0u); ++k) {
                 double u, v;
                 SobolPoint2D(k, 1000 + j * f.width + i, &u, &v);
                 sf.records.push_back(f.Trace(j * f.width + i, f.PixelX(i), f.PixelY(j), u, v));
             }
+    // Masked pixels and the columns without own rays have none at all.
+    sf.records.erase(std::remove_if(sf.records.begin(), sf.records.end(),
+                                    [&](const SampleRecord &r) { return masked(r.pixel) || !hasOwnRays(r.pixel % f.width); }),
+                     sf.records.end());
     sf.header.count = sf.records.size();
     auto db = MakeDatabase(sf);
-    const Receivers rc = f.MakeReceivers();
-    for (const uint32_t tile : {1u, 8u}) {
+    Receivers rc = f.MakeReceivers();
+    for (size_t p = 0; p < rc.mask.size(); ++p) {
+        if (masked(uint32_t(p))) rc.mask[p] = 0;
+        if (p % 11 == 5) rc.P[2][p] = -1;  // behind the light: unlit, no frustum (CollectTileRuns leaves it out)
+    }
+    std::vector<float> first;
+    for (const uint32_t tile : {1u, 8u, 5u}) {
         SCOPED_TRACE(tile);
         ReconstructParams params;
         params.gather.tileSize = tile;
         ReconstructOutput out = Reconstruct(*db, rc, params, DetectParams(), nullptr);
+        if (first.empty()) first = out.V;
+        else EXPECT_EQ(out.V, first) << "the image depends on --tile";
         const PixelContext ctx(*db, rc, params);
-        uint32_t skipped = 0, blended = 0;
+        uint32_t skipped = 0, blended = 0, withoutOwn = 0;
         for (uint32_t j = 0; j < f.height; ++j)
             for (uint32_t i = 0; i < f.width; ++i) {
                 const uint32_t p = j * f.width + i;
+                if (!rc.Hit(p)) continue;
                 const PixelPlan alone = PlanPixel(ctx, i, j);
-                if (alone.done) continue;  // no occluder in its frustum
-                const bool skip = !alone.q.shape.useFilter && f.d1 > alone.r.d2max;
-                if (skip) {
+                if (p % 11 == 5) {
+                    EXPECT_EQ(out.V[p], 0.0f) << "pixel " << i << " is unlit";
+                }
+                if (alone.done) continue;  // unlit, or no occluder in its frustum
+                const bool own = OwnRayCount(*db, p) > 0;
+                // Query's bounds, as the axis-aligned filter reads them.
+                const bool ownRaysAlone = own && !FilterWorthBlending(f.d1, alone.q.d2max, params.shape.blend);
+                EXPECT_EQ(alone.r.d2max == -1.0f, ownRaysAlone) << "pixel " << i;
+                EXPECT_EQ(out.d2max[p], alone.r.d2max) << "pixel " << i << ": tile and lone plan agree";
+                if (ownRaysAlone) {
                     ++skipped;
-                    EXPECT_EQ(out.d2max[p], -1.0f) << "pixel " << i << ": bounds not computed";
                     EXPECT_EQ(out.blend[p], 0.0f) << "pixel " << i;
                     double weighted = 0, total = 0;
                     uint32_t count = 0;
                     ASSERT_TRUE(OwnEstimate(*db, f.light, p, &weighted, &total, &count));
                     EXPECT_NEAR(out.V[p], weighted / total, 1e-6) << "pixel " << i << ": its own rays alone";
                     const FilterShape shape =
-                        ComputeFilterShape(f.d1, alone.footprint, alone.r.d2min, alone.r.d2max, f.light, params.shape);
-                    EXPECT_FALSE(FilterWorthBlending(shape.blendT)) << "pixel " << i;
+                        ComputeFilterShape(f.d1, alone.footprint, alone.q.d2min, alone.q.d2max, f.light, params.shape);
+                    EXPECT_LT(shape.blendT, kMinFilterBlend) << "pixel " << i;
                 } else {
                     EXPECT_GE(out.d2max[p], 0.0f) << "pixel " << i;
-                    blended += out.blend[p] > 0 && out.blend[p] < 1;
+                    blended += own && out.blend[p] > 0 && out.blend[p] < 1;
+                    withoutOwn += !own && out.samples[p] > 0;
                 }
             }
         EXPECT_GT(skipped, 100u);
         EXPECT_GT(blended, 100u);
+        EXPECT_GT(withoutOwn, 50u) << "pixels without own rays keep their filter";
     }
 }
 

@@ -1215,6 +1215,17 @@ TEST_F(FormatsRayDbReject, OwnIndexOutOfRange) {
     }
 }
 
+// Check 26: every record one pixel's own (reconstruct weighs each record by
+// its pixel's rays, in parallel over the pixels).
+TEST_F(FormatsRayDbReject, OwnIndexRepeatsARecord) {
+    std::vector<uint8_t> b = tiny;
+    uint32_t first = 0;
+    std::memcpy(&first, b.data() + kOwn, 4);
+    PutAt<uint32_t>(b, kOwn + 4 * 2, first);
+    Expect(b, "offset 0x1c8: own-index entry 2 (" + std::to_string(first) +
+                  ") repeats an earlier entry: the own index must list every record once");
+}
+
 TEST_F(FormatsRayDbReject, BadRecords) {
     for (int rec = 0; rec < 3; ++rec)
         for (int k = 0; k < 6; ++k) {
