@@ -187,21 +187,21 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
     onOwnRays->assign(px.size(), 0);
     if (!ctx.boundsMap) return nullptr;
     receivers->clear();
-    thread_local std::vector<uint32_t> index;
+    thread_local std::vector<uint32_t> index, pixel;  // per receiver: its k, its pixel
     index.clear();
+    pixel.clear();
     for (size_t k = 0; k < px.size(); ++k) {
         const size_t i = size_t(py[k]) * ctx.rc.width + px[k];
         if (!ctx.rc.Hit(i)) continue;
         const DepthBoundsMap::Receiver r = PixelFrustum(ctx, i);
-        if (r.d1 > 0) receivers->push_back(r), index.push_back(uint32_t(k));
+        if (r.d1 > 0) receivers->push_back(r), index.push_back(uint32_t(k)), pixel.push_back(uint32_t(i));
     }
     // The pixels whose filter would weigh too little beside their own rays
     // (FilterWorthBlending): d1 < OwnRaysFactor(blend) d2max, which one
     // walk of the runs deep enough answers for the tile (NearFieldGroup,
-    // Query's d2max). They
-    // need no bounds: the group's walk leaves them out (foliage's canopy,
-    // whose leaves are such receivers, their frustums through the whole
-    // canopy).
+    // Query's d2max). They need no bounds: the group's walk leaves them out
+    // (foliage's canopy, whose leaves are such receivers, their frustums
+    // through the whole canopy).
     if (ctx.params.shape.blend > 1 && !receivers->empty()) {
         thread_local std::vector<uint8_t> near;
         near.resize(receivers->size());
@@ -209,9 +209,8 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
                                       near.data());
         size_t kept = 0;
         for (size_t j = 0; j < receivers->size(); ++j) {
-            const uint32_t k = index[j];
-            if (near[j] && OwnRayCount(ctx.db, uint32_t(size_t(py[k]) * ctx.rc.width + px[k])) > 0) {
-                (*onOwnRays)[k] = 1;
+            if (near[j] && OwnRayCount(ctx.db, pixel[j]) > 0) {
+                (*onOwnRays)[index[j]] = 1;
                 continue;
             }
             (*receivers)[kept++] = (*receivers)[j];
