@@ -26,13 +26,14 @@ inline __attribute__((always_inline)) float ExpNonPositive(float x) {
 struct BlockConstants {
     float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
     float depthLo, depthHi;  // blocked before depthLo: left out; after depthHi: visible
+    float sLo0, sHi0, sLo1, sHi1;  // kOwnDepth: the shears a blocked sample's own depth may take
 };
 
 // Per candidate of a block: its weight w (zero outside the filter), the
 // part wv of it that saw the light, and its cell of the fine partition of
 // the light. No branches, so the compiler vectorizes it (one instance per
 // light shape and profile keeps the loop free of tests that do not change).
-template <bool kDisc, bool kGaussian>
+template <bool kDisc, bool kGaussian, bool kOwnDepth>
 inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *__restrict v1,
                                                        const float *__restrict v2, const float *__restrict y1,
                                                        const float *__restrict y2, const float *__restrict d1,
@@ -44,7 +45,18 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
     const BlockConstants c = k;
     for (size_t j = 0; j < len; ++j) {
         const float dx0 = y1[j] + v1[j] * c.d1 - c.x0, dx1 = y2[j] + v2[j] * c.d1 - c.x1;
-        const float yp0 = y1[j] + c.sh0 * dx0, yp1 = y2[j] + c.sh1 * dx1;
+        float s0 = c.sh0, s1 = c.sh1;
+        if (kOwnDepth) {
+            // Blocked in the layer (not by the receiver's own surface): the
+            // shear of its own depth (FilterShape::ownDepth), as a blend of
+            // 0/1 factors so that the loop stays branch-free.
+            const float inLayer =
+                float(d2[j] >= c.depthLo) * float(d2[j] <= c.depthHi) * float(d2[j] < c.blockedBefore);
+            const float sOwn = d2[j] / std::max(c.d1 - d2[j], 1e-30f);
+            s0 += inLayer * (std::min(std::max(sOwn, c.sLo0), c.sHi0) - c.sh0);
+            s1 += inLayer * (std::min(std::max(sOwn, c.sLo1), c.sHi1) - c.sh1);
+        }
+        const float yp0 = y1[j] + s0 * dx0, yp1 = y2[j] + s1 * dx1;
         const float rr = yp0 * yp0 + yp1 * yp1;
         // Products of 0/1 factors rather than && or &: no control flow.
         const float onLight =
@@ -75,19 +87,25 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
     size_t len, const float *v1, const float *v2, const float *y1, const float *y2, const float *d1,       \
         const float *d2, const float *sampleWeight, const float *rank, const BlockConstants &k, float *w, float *wv, \
         int32_t *cell
-#define SLF_WEIGHT_BLOCK(name, disc, gaussian)                                                                \
+#define SLF_WEIGHT_BLOCK(name, disc, gaussian, ownDepth)                                                      \
     __attribute__((target_clones("arch=x86-64-v3", "default"))) void name(SLF_WEIGHT_BLOCK_ARGS) {           \
-        WeightBlock<disc, gaussian>(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);      \
+        WeightBlock<disc, gaussian, ownDepth>(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell); \
     }
-SLF_WEIGHT_BLOCK(WeightBlockDiscGaussian, true, true)
-SLF_WEIGHT_BLOCK(WeightBlockDiscUniform, true, false)
-SLF_WEIGHT_BLOCK(WeightBlockRectGaussian, false, true)
-SLF_WEIGHT_BLOCK(WeightBlockRectUniform, false, false)
+SLF_WEIGHT_BLOCK(WeightBlockDiscGaussian, true, true, false)
+SLF_WEIGHT_BLOCK(WeightBlockDiscUniform, true, false, false)
+SLF_WEIGHT_BLOCK(WeightBlockRectGaussian, false, true, false)
+SLF_WEIGHT_BLOCK(WeightBlockRectUniform, false, false, false)
+SLF_WEIGHT_BLOCK(WeightBlockDiscGaussianOwnDepth, true, true, true)
+SLF_WEIGHT_BLOCK(WeightBlockDiscUniformOwnDepth, true, false, true)
+SLF_WEIGHT_BLOCK(WeightBlockRectGaussianOwnDepth, false, true, true)
+SLF_WEIGHT_BLOCK(WeightBlockRectUniformOwnDepth, false, false, true)
 #undef SLF_WEIGHT_BLOCK
 
-void WeightBlockFor(bool disc, bool gaussian, SLF_WEIGHT_BLOCK_ARGS) {
-    auto *fn = disc ? (gaussian ? WeightBlockDiscGaussian : WeightBlockDiscUniform)
-                    : (gaussian ? WeightBlockRectGaussian : WeightBlockRectUniform);
+void WeightBlockFor(bool disc, bool gaussian, bool ownDepth, SLF_WEIGHT_BLOCK_ARGS) {
+    auto *fn = ownDepth ? (disc ? (gaussian ? WeightBlockDiscGaussianOwnDepth : WeightBlockDiscUniformOwnDepth)
+                                : (gaussian ? WeightBlockRectGaussianOwnDepth : WeightBlockRectUniformOwnDepth))
+                        : (disc ? (gaussian ? WeightBlockDiscGaussian : WeightBlockDiscUniform)
+                                : (gaussian ? WeightBlockRectGaussian : WeightBlockRectUniform));
     fn(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell);
 }
 #undef SLF_WEIGHT_BLOCK_ARGS
@@ -135,13 +153,14 @@ bool EvaluateFilterRanges(const GatherContext &ctx, const CandidateBuffer &c,
                            toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
                            // float bounds are the hits' own float depths: a
                            // relative 1e-6 keeps the bounding hits inside.
-                           float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f)};
+                           float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f),
+                           float(f.shearLo[0]), float(f.shearHi[0]), float(f.shearLo[1]), float(f.shearHi[1])};
     for (size_t range = 0; range < rangeCount; ++range)
     for (size_t base = ranges[range].first, end = std::min<size_t>(ranges[range].second, n); base < end;
          base += kBlock) {
         const size_t len = std::min(kBlock, end - base);
         visited += len;
-        WeightBlockFor(disc, gaussian, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
+        WeightBlockFor(disc, gaussian, f.ownDepth, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
                        sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
         // Both sums of a cell in one 16-byte vector: one load, add and
         // store per candidate. Branch-free: adding a zero costs less than

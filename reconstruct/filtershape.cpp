@@ -16,6 +16,7 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
     // Inverse slopes of the occluder wedge: s(d2) = d2 / (d1 - d2).
     const double sMin = d2min / (d1 - d2min), sMax = d2max / (d1 - d2max);
     const double sAvg = 0.5 * (sMin + sMax), ds = std::max(sMax - sMin, 0.0);
+    f.ownDepth = params.ownDepthSpread > 0 && d2min > 0 && ds > 0 && ds <= params.ownDepthSpread * sAvg;
     for (int k = 0; k < 2; ++k) {
         const double wy = params.bandlimit / light.Diameter(k);  // cycles per unit length
         const double fp = footprint[k];
@@ -35,8 +36,11 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
             // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
             // beyond that no sample can have weight (lossless clamp).
             if (sAvg > 0) f.halfWidth[k] = std::min(f.halfWidth[k], 2 * light.halfExtent[k] / sAvg);
+            f.shearLo[k] = f.ownDepth ? sMin : sAvg;
+            f.shearHi[k] = f.ownDepth ? sMax : sAvg;
         }
     }
+    if (!f.sheared[0] && !f.sheared[1]) f.ownDepth = false;
     return f;
 }
 
@@ -45,7 +49,7 @@ double AutoBandlimit(double raysPerPixel) {
 }
 
 double AutoMaxRadius(double raysPerPixel) {
-    return std::clamp(kAutoMaxRadiusAtOneRay * std::pow(std::max(raysPerPixel, 1e-3), -0.25), 2.0, 48.0);
+    return std::clamp(kAutoMaxRadiusAtOneRay * std::pow(std::max(raysPerPixel, 1e-3), -1.0 / 6), 2.0, 48.0);
 }
 
 std::vector<DepthLayer> SplitDepthLayers(double d1, const std::vector<DepthBoundsMap::Interval> &intervals,

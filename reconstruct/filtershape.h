@@ -23,6 +23,20 @@ struct ShapeParams {
     // case has unbounded width; the data never covers more than the image).
     // 0: chosen from the database's rays per pixel (AutoMaxRadius).
     double maxRadiusPixels = 0;
+    // A layer whose inverse slopes s = d2 / (d1 - d2) span at most this
+    // fraction of their mean (a thin one: a grid's bars) reprojects each of
+    // its blocked samples along its own occluder depth, y' = y + s(d2) dx,
+    // instead of with the layer's mean shear (FilterShape::ownDepth): such
+    // a sample then lands exactly where the receiver's own ray meets the
+    // same occluder point. Unblocked samples keep the mean shear (they saw
+    // no depth), so in a thick layer they stray into the blocked samples'
+    // now exact shadows, V biased upward. Measured at 512x512 (README,
+    // "Convergence", sixteenth session), RMSE at 16 spp: grids (bars 0.04
+    // deep, spreads 0.04-0.08) 0.00282 -> 0.00246 at 0.1 (0.00274 at 0.05,
+    // 0.00282 at 0.03); trees (canopy slabs) 0.00299 -> 0.00298 at 0.1,
+    // 0.00345 at 0.2 (mean error +0.002 to +0.005 in its pixels of three to
+    // five layers). 0: every sample with the layer's mean shear (the paper).
+    double ownDepthSpread = 0.1;
 };
 
 // The default light bandlimit (ShapeParams::bandlimit = 0), from the rays
@@ -61,6 +75,12 @@ struct FilterShape {
     bool sheared[2] = {false, false};
     double halfWidth[2] = {0, 0};  // box half-width along x_k (world units)
     double shear[2] = {0, 0};      // y' = y + shear * dx
+    // Blocked samples of the layer take the shear of their own depth
+    // (ShapeParams::ownDepthSpread), clamped to [shearLo, shearHi]: the
+    // shears any sample of this filter is reprojected with (both = shear
+    // without, 0 on an axis that is not sheared), for the gathers' pruning.
+    bool ownDepth = false;
+    double shearLo[2] = {0, 0}, shearHi[2] = {0, 0};
     double primalScale[2] = {0, 0};  // eq. 9, finite (clamped) for output
     double blendT = 0;         // weight of the filtered estimate, in [0, 1]
 };

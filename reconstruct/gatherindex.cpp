@@ -286,7 +286,8 @@ VisitRanges ComputeVisitRanges(const GatherGrid &g, const Light &L, const Filter
             // Slack for records at the light's edge (stored within 1e-5).
             const double ylo = -a * (1 + 1e-5) + l * cell, yhi = ylo + cell + 2e-5 * a;
             double dxLo, dxHi;
-            ShearedDxRange(f.halfWidth[k], f.shear[k], a, ylo, yhi, &dxLo, &dxHi);
+            // The smallest shear a sample takes keeps the widest range.
+            ShearedDxRange(f.halfWidth[k], f.shearLo[k], a, ylo, yhi, &dxLo, &dxHi);
             if (dxLo > dxHi) continue;
             const double ytLo = std::min(ylo * t, yhi * t), ytHi = std::max(ylo * t, yhi * t);
             const double plo = (q.x0[k] + dxLo - ytHi) * scale - pad, phi = (q.x0[k] + dxHi - ytLo) * scale + pad;
@@ -402,7 +403,7 @@ TileBounds BoundsOf(const FilterQuery &q, double keep) {
     b.d1lo = b.d1hi = q.d1;
     b.validDepth = q.d2max;
     b.blockedBefore = q.d2min;
-    for (int k = 0; k < 2; ++k) b.shearLo[k] = b.shearHi[k] = q.shape.shear[k];
+    for (int k = 0; k < 2; ++k) b.shearLo[k] = q.shape.shearLo[k], b.shearHi[k] = q.shape.shearHi[k];
     b.keep = keep;
     return b;
 }

@@ -76,8 +76,15 @@ void AddOptions(CLI::App &app, Options *o) {
     std::string &maxRadius = o->maxRadius;
     app.add_option("--max-radius", maxRadius,
                    "Cap on the filter half-width, in pixels (the width of a thin layer's filter),\n"
-                   "or auto: 22.6 n^(-1/4) within [2, 48] for n rays per pixel in the database\n"
-                   "(22.6 at 1 spp, 16 at 4, 11.3 at 16)")
+                   "or auto: 22.6 n^(-1/6) within [2, 48] for n rays per pixel in the database\n"
+                   "(22.6 at 1 spp, 17.9 at 4, 14.2 at 16)")
+        ->capture_default_str();
+    app.add_option("--own-depth-spread", params.shape.ownDepthSpread,
+                   "A depth layer whose inverse slopes s = d2 / (d1 - d2) span at most this fraction\n"
+                   "of their mean (a thin layer: a grid of bars) reprojects each blocked sample along\n"
+                   "its own occluder depth, y' = y + s(d2) dx, instead of with the layer's mean shear;\n"
+                   "unblocked samples keep the mean. 0: every sample with the mean shear (the paper)")
+        ->check(CLI::Range(0.0, 10.0))
         ->capture_default_str();
     app.add_option("--max-candidates", maxCandidates,
                    "Cap on the database records one filter draws from: a filter whose cells hold more\n"
@@ -297,11 +304,11 @@ std::string MethodDescription(const Options &o, const ReconstructStats &st) {
                             st.axisAlignedMu, flag(o.aaMu), used.axisAligned.maxRadiusPixels,
                             used.axisAligned.maxRays);
     return StringPrintf(
-        "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, %s bounds, light strata %d, "
+        "sheared filter, %s estimator, bandlimit %.4g%s, blend %g, max radius %.4g%s px, own depth spread %g, %s bounds, light strata %d, "
         "max candidates %llu%s, min samples %llu%s, tile %u, depth layers %d%s gap %g slabs %s%s cell samples %g layer cell samples %g, "
         "lattice %d tolerance %.4g%s, detect radius %u threshold %g min rays %u z %g",
         o.estimator.c_str(), used.shape.bandlimit, flag(o.bandlimit), used.shape.blend, used.shape.maxRadiusPixels,
-        flag(o.maxRadius), o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
+        flag(o.maxRadius), used.shape.ownDepthSpread, o.bounds.c_str(), used.estimator.lightStrata, (unsigned long long)used.gather.maxCandidates,
         flag(o.maxCandidates), (unsigned long long)used.gather.minSamples, flag(o.minSamples), used.gather.tileSize,
         used.layers.maxLayers, flag(o.depthLayers), used.layers.minGap, used.layers.slabs > 0 ? "on" : "off", flag(o.slabs),
         used.estimator.cellSamples, used.estimator.layerCellSamples, used.lattice.levels, used.lattice.tolerance,

@@ -299,9 +299,10 @@ SampleFile ScatteredRays(const Light &light, uint32_t seed) {
 }
 
 // A filter over ScatteredRays' receivers, its footprint fpMin to fpMin +
-// 0.2 on each axis, shaped for occluders in [d2max / 2, d2max] (q.d2min is
-// left at 0).
-FilterQuery ScatteredQuery(std::mt19937 &rng, const Light &light, const ShapeParams &shape, double fpMin) {
+// 0.2 on each axis, shaped for occluders in [thin d2max, d2max] (q.d2min is
+// left at 0; thin: the layer's near end, as a fraction of d2max).
+FilterQuery ScatteredQuery(std::mt19937 &rng, const Light &light, const ShapeParams &shape, double fpMin,
+                           double thin = 0.5) {
     std::uniform_real_distribution<double> u(0, 1);
     FilterQuery q;
     q.x0[0] = -1.5 + 3 * u(rng);
@@ -310,7 +311,7 @@ FilterQuery ScatteredQuery(std::mt19937 &rng, const Light &light, const ShapePar
     q.ownTolerance = 1e-4;
     q.d2max = 0.9 * q.d1 * u(rng);
     const double fp[2] = {fpMin + 0.2 * u(rng), fpMin + 0.2 * u(rng)};
-    q.shape = ComputeFilterShape(q.d1, fp, 0.5 * q.d2max, q.d2max, light, shape);
+    q.shape = ComputeFilterShape(q.d1, fp, thin * q.d2max, q.d2max, light, shape);
     return q;
 }
 
@@ -325,6 +326,7 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
     for (double d1 : {1.0, 6.0}) hintSets[1].push_back({d1, {0.5, 0.2}});
     for (double d1 : {1.2, 2.0, 5.5}) hintSets[2].push_back({d1, {0.05, 0.3}});
     std::vector<uint64_t> cellsSeen;
+    int ownDepthTrials = 0;
     for (uint32_t lightCells : {1u, 2u, 4u, 8u})
     for (const auto &hints : hintSets) {
         const GatherContext ctx(*db, hints, lightCells);
@@ -343,9 +345,19 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
         ReconstructParams params;
         params.shape.bandlimit = 1.5;
         params.localBounds = false;
-        for (int trial = 0; trial < 200; ++trial) {
-            const FilterQuery q = ScatteredQuery(rng, h.light, params.shape, 0.01);
+        ShapeParams ownDepth = params.shape;
+        ownDepth.ownDepthSpread = 10;
+        for (int trial = 0; trial < 300; ++trial) {
+            // A third of them with blocked records that take the shear of
+            // their own depth (FilterShape::ownDepth; here on wide layers, so
+            // that the shears differ much): their range of shears must be
+            // pruned with, not the mean.
+            FilterQuery q = ScatteredQuery(rng, h.light, trial % 3 ? params.shape : ownDepth, 0.01);
             if (!q.shape.useFilter) continue;
+            if (q.shape.ownDepth) {
+                q.d2min = 0.5 * q.d2max;
+                ++ownDepthTrials;
+            }
             CandidateBuffer indexed;
             CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &indexed);
             double vIndexed = -1, vAll = -1;
@@ -360,9 +372,91 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
             EXPECT_LE(indexed.Size(), everything.Size());
         }
     }
+    EXPECT_GT(ownDepthTrials, 500) << "the set-up: thin layers";
     // The hints did choose cells of different sizes.
     EXPECT_NE(*std::min_element(cellsSeen.begin(), cellsSeen.end()),
               *std::max_element(cellsSeen.begin(), cellsSeen.end()));
+}
+
+// A filter whose blocked samples take the shear of their own depth
+// (FilterShape::ownDepth) reaches records that the layer's mean shear would
+// put off the light: the gather index must prune with the smallest shear a
+// sample takes (FilterShape::shearLo), so that the index misses none of
+// them. Records dense enough that the index's cells are finer than the
+// difference, every one blocked at the layer's near end (its smallest
+// shear), against a scan of every record.
+TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    SampleFile sf;
+    sf.header.width = sf.header.height = 64;
+    sf.header.light = f.light;
+    std::mt19937 rng(9);
+    std::uniform_real_distribution<double> u(0, 1);
+    const double d1 = 4, d2min = 2, d2max = 2.6;
+    for (uint32_t p = 0; p < 64 * 64; ++p)
+        for (int k = 0; k < 8; ++k) {
+            SampleRecord r;
+            r.pixel = p;
+            r.x1 = float(-1 + 2 * u(rng));
+            r.x2 = float(-1 + 2 * u(rng));
+            r.d1 = float(d1);
+            const double rho = 0.5 * std::sqrt(u(rng)), phi = 2 * M_PI * u(rng);
+            r.y1 = float(rho * std::cos(phi));
+            r.y2 = float(rho * std::sin(phi));
+            r.d2 = u(rng) < 0.8 ? float(d2min) : -1.0f;
+            sf.records.push_back(r);
+        }
+    sf.header.count = sf.records.size();
+    auto db = MakeDatabase(sf);
+    ShapeParams shape;
+    shape.bandlimit = 0.5;
+    shape.ownDepthSpread = 10;  // the layer spans 60% of its mean shear
+    const double fp[2] = {0.02, 0.02};
+    uint64_t missedByMean = 0;
+    for (uint32_t lightCells : {2u, 4u, 8u}) {
+        const std::vector<GatherHint> hints{{d1, {0.3, 0.3}}};
+        const GatherContext ctx(*db, hints, lightCells);
+        VisitRanges all;
+        for (int k = 0; k < 2; ++k)
+            for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
+                all.any[k][l] = l < ctx.grid.lightN[k];
+                all.lo[k][l] = 0;
+                all.hi[k][l] = ctx.grid.pN[k] - 1;
+            }
+        CandidateBuffer everything;
+        CollectCandidates(ctx, all, nullptr, &everything);
+        for (int trial = 0; trial < 20; ++trial) {
+            FilterQuery q;
+            q.x0[0] = -0.5 + u(rng);
+            q.x0[1] = -0.5 + u(rng);
+            q.d1 = d1;
+            q.ownTolerance = 1e-4;
+            q.d2min = d2min;
+            q.d2max = d2max;
+            q.shape = ComputeFilterShape(d1, fp, d2min, d2max, f.light, shape);
+            ASSERT_TRUE(q.shape.ownDepth);
+            ASSERT_LT(q.shape.shearLo[0], q.shape.shear[0]);
+            CandidateBuffer indexed;
+            CollectCandidates(ctx, ComputeVisitRanges(ctx, q), nullptr, &indexed);
+            EstimatorParams est;
+            double vIndexed = -1, vAll = -1;
+            GatherStats sIndexed, sAll;
+            EvaluateFilter(ctx, indexed, q, 1.0, est, &vIndexed, &sIndexed);
+            EvaluateFilter(ctx, everything, q, 1.0, est, &vAll, &sAll);
+            ASSERT_EQ(sIndexed.inside, sAll.inside) << lightCells << " light cells, trial " << trial;
+            EXPECT_NEAR(vIndexed, vAll, 1e-12);
+            // The set-up: the mean shear alone would have missed some.
+            FilterQuery mean = q;
+            for (int k = 0; k < 2; ++k) mean.shape.shearLo[k] = mean.shape.shear[k];
+            CandidateBuffer meanIndexed;
+            CollectCandidates(ctx, ComputeVisitRanges(ctx, mean), nullptr, &meanIndexed);
+            GatherStats sMean;
+            double vMean = -1;
+            EvaluateFilter(ctx, meanIndexed, q, 1.0, est, &vMean, &sMean);
+            missedByMean += sAll.inside - sMean.inside;
+        }
+    }
+    EXPECT_GT(missedByMean, 0u) << "the set-up: records only the smallest shear keeps";
 }
 
 // How the gather index is laid out changes no filter's subset: the record
@@ -826,8 +920,11 @@ TEST(FilterFlatland, ShearSignMatters) {
             const double x0[2] = {f.PixelX(i), f.PixelY(j)};
             const double fp[2] = {f.Footprint(), f.Footprint()};
             FilterShape shape = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, params.shape);
-            shape.shear[0] *= shearScale;
-            shape.shear[1] *= shearScale;
+            for (int k = 0; k < 2; ++k) {
+                shape.shear[k] *= shearScale;
+                shape.shearLo[k] *= shearScale;  // what the gather's pruning reads
+                shape.shearHi[k] *= shearScale;
+            }
             double V = 0;
             if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2min, h.d2max, shape, params.estimator, &V, nullptr)) V = 1;
             const double d = V - f.ExactV(x0[0]);
@@ -902,8 +999,23 @@ TEST(FilterShape, DegenerateCases) {
     FilterShape autoCap = ComputeFilterShape(4, fp, 2, 2, L, unresolved.shape);
     for (int k = 0; k < 2; ++k) EXPECT_NEAR(autoCap.halfWidth[k], AutoMaxRadius(1) * fp[k], 1e-12);
     EXPECT_DOUBLE_EQ(AutoMaxRadius(1), 22.6);
-    EXPECT_NEAR(AutoMaxRadius(16), 11.3, 1e-12);
+    EXPECT_NEAR(AutoMaxRadius(16), 22.6 / std::cbrt(4.0), 1e-12);  // n^(-1/6)
     EXPECT_EQ(AutoMaxRadius(1e9), 2.0);
+    // Blocked samples on the shear of their own depth: in a thin layer only
+    // (shears 1 to 1.083, 8% of their mean), within its shears; one depth
+    // needs it not, a wide layer (1 to 1.35) keeps the mean shear.
+    EXPECT_FALSE(same.ownDepth);
+    const FilterShape thin = ComputeFilterShape(4, fp, 2.0, 2.08, L, params.shape);
+    ASSERT_TRUE(thin.ownDepth);
+    for (int k = 0; k < 2; ++k) {
+        EXPECT_DOUBLE_EQ(thin.shearLo[k], 1.0);
+        EXPECT_DOUBLE_EQ(thin.shearHi[k], 2.08 / 1.92);
+        EXPECT_DOUBLE_EQ(thin.shear[k], 0.5 * (1.0 + 2.08 / 1.92));
+    }
+    EXPECT_FALSE(ComputeFilterShape(4, fp, 2.0, 2.3, L, params.shape).ownDepth);
+    ReconstructParams paper = params;
+    paper.shape.ownDepthSpread = 0;
+    EXPECT_FALSE(ComputeFilterShape(4, fp, 2.0, 2.08, L, paper.shape).ownDepth);
     // The automatic depth layers: 3 up to 2 spp, 4 from 3 to 5, 5 from 6.
     for (double n : {0.25, 1.0, 2.0}) EXPECT_EQ(AutoDepthLayers(n), 3) << n << " rays per pixel";
     for (double n : {3.0, 4.0, 5.0}) EXPECT_EQ(AutoDepthLayers(n), 4) << n << " rays per pixel";
@@ -1298,6 +1410,37 @@ TEST(FilterFlatland, DepthLayersSplitAlsoAtTheWidthCap) {
     const Result wedge = RunFlatland(f, 1, one), layers = RunFlatland(f, 1, ReconstructParams());
     printf("two layers, filter at its cap: one filter %.4f, depth layers %.4f\n", wedge.ours.rmse, layers.ours.rmse);
     EXPECT_LT(layers.ours.rmse, 0.8 * wedge.ours.rmse);
+}
+
+// Bars with a depth of their own (0.04 deep: 21 stacked strips, so that
+// rays that miss a bar's top face meet its sides), the grids scene's low
+// grid: the layer is thin (its inverse slopes span 8% of their mean), and
+// reprojecting each blocked sample along its own occluder depth
+// (ShapeParams::ownDepthSpread) must beat the layer's mean shear against
+// the exact V, and fall with the rays. Measured: 4 spp 0.0210 -> 0.0193,
+// 16 spp 0.0148 -> 0.0137 (the flatland's floor, about 0.013 at 64 spp
+// either way, is elsewhere: its strips vary along one light axis only).
+TEST(FilterFlatland, ThinLayerBlockedSamplesTakeTheirOwnDepth) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    for (int i = 0; i < 24; ++i) {
+        const double c = -3 + 0.25 * i, w = 0.07 + 0.005 * (i % 5);
+        for (int j = 0; j <= 20; ++j) f.segments.push_back({3.4 + 0.002 * j, c - w / 2, c + w / 2});
+    }
+    ReconstructParams meanShear;
+    meanShear.shape.ownDepthSpread = 0;
+    const RayDbHeader h = MakeDatabase(f.Sparse(4, 7))->Header();
+    const double fp[2] = {f.Footprint(), f.Footprint()};
+    const FilterShape shape = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, ReconstructParams().shape);
+    ASSERT_TRUE(shape.ownDepth) << "the set-up: a thin layer, d2 in [" << h.d2min << ", " << h.d2max << "]";
+    double previous = 1;
+    for (double spp : {4.0, 16.0}) {
+        const Result mean = RunFlatland(f, spp, meanShear), own = RunFlatland(f, spp, ReconstructParams());
+        printf("thick bars, %g spp: mean shear %.4f (max %.4f), own depth %.4f (max %.4f), MC16 %.4f\n", spp,
+               mean.ours.rmse, mean.ours.maxAbs, own.ours.rmse, own.ours.maxAbs, own.mc16.rmse);
+        EXPECT_LT(own.ours.rmse, 0.95 * mean.ours.rmse) << spp << " spp";
+        EXPECT_LT(own.ours.rmse, 0.8 * previous) << spp << " spp";
+        previous = own.ours.rmse;
+    }
 }
 
 // The plane tables (planesplat.h) against every filter weighing every
