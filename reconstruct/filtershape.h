@@ -54,7 +54,7 @@ struct ShapeParams {
 constexpr double kAutoBandlimitAtOneRay = 1.9;
 double AutoBandlimit(double raysPerPixel);
 // The default cap on the filter half-width (ShapeParams::maxRadiusPixels =
-// 0): 22.6 n^(-1/4) pixels for n rays per pixel, within [2, 48]. A thin
+// 0): 22.6 n^(-1/6) pixels for n rays per pixel, within [2, 48]. A thin
 // layer's filter (one grid, a depth layer) has no width from the theory
 // (its wedge is nearly a plane), so the cap is its width: wider, more
 // samples and less noise; narrower, less of the bias of reprojecting every
@@ -66,7 +66,12 @@ double AutoBandlimit(double raysPerPixel);
 // 11.3). Where one plane really is the occluder (tests/analytic: the
 // parallel plane) the widest filter is exact and a cap only adds noise:
 // n^(-3/8) (8 pixels at 16 spp) took its 16-spp error from 0.0077 to 0.0114,
-// n^(-1/4) gives 0.0082.
+// n^(-1/4) gives 0.0082. Those grids figures predate the own depths of thin
+// layers (ShapeParams::ownDepthSpread), which took most of the bias of the
+// widest filters away: since then n^(-1/6) (14.2 px at 16 spp) measures
+// best at 4 and 16 spp on all four scenes (README, "Convergence", sixteenth
+// session: foliage 16 spp 0.00347 -> 0.00320, grids 0.00246 -> 0.00241).
+// The time grows with the area (grids 16 spp: +47% candidates).
 constexpr double kAutoMaxRadiusAtOneRay = 22.6;
 double AutoMaxRadius(double raysPerPixel);
 

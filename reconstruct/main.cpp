@@ -251,6 +251,8 @@ int CheckOptions(CLI::App &app, Options *o) {
         params.layers.maxLayers = int(layers);
     }
     if (!(params.shape.blend >= 1 && params.shape.blend <= 100)) return usage("--blend must be within [1, 100]");
+    if (!(params.shape.ownDepthSpread >= 0 && params.shape.ownDepthSpread <= 10))
+        return usage("--own-depth-spread must be within [0, 10]");
     if (maxRadius != "auto") {
         char *end = nullptr;
         params.shape.maxRadiusPixels = std::strtod(maxRadius.c_str(), &end);

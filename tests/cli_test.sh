@@ -318,6 +318,8 @@ expect "contradiction: reconstruct --aa-max-rays nan" 2 --err --aa-max-rays --no
     "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --filter axis-aligned --aa-max-rays nan
 expect "contradiction: reconstruct --aa-max-radius nan" 2 --err --aa-max-radius --no-output -- \
     "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --filter axis-aligned --aa-max-radius nan
+expect "contradiction: reconstruct --own-depth-spread nan" 2 --err --own-depth-spread --no-output -- \
+    "$BIN/reconstruct" "$IN/db16.raydb" --receivers "$IN/r16.exr" -o "$O/v.exr" --own-depth-spread nan
 expect "contradiction: sample --rays-from with --mc" 2 --err --rays-from --no-output -- \
     "$BIN/sample" "$SCENE" --receivers "$O/r.exr" --mc 4 -o "$O/v.exr" --rays-from "$IN/aa16.exr"
 expect "contradiction: reconstruct --filter box" 2 --err --filter --no-output -- \
@@ -545,7 +547,7 @@ why=""
     "$BIN/reconstruct" -q "$TMP/db16x16.raydb" --receivers "$TMP/r16x16.exr" -o "$O/v16.exr" 2>"$TMP/err" ||
     why+="16 spp: a stage failed; "
 [[ $(method "$O/v16.exr") == *"depth layers 5 (auto)"* ]] || why+="16 spp: not 5 automatic depth layers; "
-for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--bounds global" "--light-strata 6" \
+for opt in "--bandlimit 3" "--blend 1.5" "--max-radius 8" "--own-depth-spread 0" "--bounds global" "--light-strata 6" \
     "--cell-samples 2" "--layer-cell-samples 1" "--max-candidates 100" "--min-samples 8" "--tile 4" "--depth-layers 1" \
     "--layer-gap 0.5" "--estimator gather" "--detect-radius 4" "--detect-threshold 0.2" \
     "--lattice 0" "--lattice-tolerance 0.01" "--filter axis-aligned"; do
