@@ -108,7 +108,8 @@ int main(int argc, char **argv) {
     app.add_option("--evidence-spp", evidenceSpp,
                    "Rays of its own per receiver declared lit without evidence: no hit of the\n"
                    "shared rays in its light frustum, while a neighbouring pixel's ray was\n"
-                   "blocked (a small occluder the shared rays may have missed). If one of them\n"
+                   "blocked or a neighbouring pixel is no receiver (the sky beside a silhouette):\n"
+                   "a small occluder the shared rays may have missed. If one of them\n"
                    "is blocked, the pixel gets --near-spp rays of its own (the same sequence\n"
                    "continued) and reconstruct uses their Monte Carlo estimate. 0: none")
         ->capture_default_str();

@@ -342,13 +342,21 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
     // runs too shallow for the tile's near field (NearFieldGroup) and the
     // empty-frustum test runs only beside blocked shared rays.
     std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
-    // Lit without evidence (SparseOptions::evidenceSpp): sharedBlocked, for
-    // the neighbours' test.
+    // Lit without evidence (SparseOptions::evidenceSpp): an empty frustum
+    // proves a pixel lit only where its 3 x 3 neighbourhood in the image
+    // agrees, every neighbour a receiver that casts rays (hasRays, shared
+    // or not at a fractional spp), no shared ray of them blocked. A
+    // neighbour that is no such receiver (the sky beside a silhouette, a
+    // receiver behind the light plane) proves nothing: the three pixels the references see
+    // in shadow that came out at 1 with empty frustums (complex and
+    // trees-large at 512x512, 1 spp) were leaves against the sky.
     const bool evidence = nearField && opt.evidenceSpp > 0;
-    auto neighbourBlocked = [&](uint32_t x, uint32_t y) {
+    auto neighbourUnproven = [&](uint32_t x, uint32_t y) {
         for (uint32_t yy = y > 0 ? y - 1 : 0; yy <= std::min(H - 1, y + 1); ++yy)
-            for (uint32_t xx = x > 0 ? x - 1 : 0; xx <= std::min(W - 1, x + 1); ++xx)
-                if (sharedBlocked[size_t(yy) * W + xx]) return true;
+            for (uint32_t xx = x > 0 ? x - 1 : 0; xx <= std::min(W - 1, x + 1); ++xx) {
+                const size_t j = size_t(yy) * W + xx;
+                if (sharedBlocked[j] || !hasRays[j]) return true;
+            }
         return false;
     };
     if (nearField) {
@@ -378,12 +386,13 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
                     near.resize(group.size());
                     bounds.NearFieldGroup(group.data(), group.size(), opt.nearFactor, near.data());
                     // Whether a frustum is empty matters only to the
-                    // evidence test, beside a blocked shared ray.
+                    // evidence test, beside a blocked shared ray or a
+                    // pixel without rays.
                     want.assign(group.size(), 0);
                     empty.resize(group.size());
                     for (size_t k = 0; k < group.size(); ++k) {
                         inNearField[pixels[k]] = near[k];
-                        want[k] = evidence && !near[k] && neighbourBlocked(pixels[k] % W, pixels[k] / W);
+                        want[k] = evidence && !near[k] && neighbourUnproven(pixels[k] % W, pixels[k] / W);
                     }
                     bounds.EmptyFrustums(group.data(), group.size(), want.data(), empty.data());
                     for (size_t k = 0; k < group.size(); ++k) emptyFrustum[pixels[k]] = empty[k];
@@ -423,7 +432,7 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
             o.target = std::max(o.target, opt.nearSpp);
             o.near = true;
         }
-        o.unproven = evidence && emptyFrustum[i] && neighbourBlocked(x, y);
+        o.unproven = evidence && emptyFrustum[i] && neighbourUnproven(x, y);
         if (o.unproven) o.target = std::max(o.target, opt.evidenceSpp);
         return o;
     };

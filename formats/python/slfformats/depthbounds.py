@@ -148,7 +148,8 @@ def empty_frustum_pixels(light, records, receivers_depth, lateral, normals, foot
     """Which of the candidate pixels have no hit of `records` in their light
     frustum (the same query as near_field_pixels, per candidate). bin/sample
     gives such a pixel rays of its own when a neighbouring pixel's shared ray
-    was blocked (sample --evidence-spp, SAMPLES.md 2.5 item 6)."""
+    was blocked or a neighbouring pixel is no receiver (sample --evidence-spp,
+    SAMPLES.md 2.5 item 6)."""
     bounds = DepthBoundsMap(light, occluder_hits(records))
     out = np.ones(len(candidates), dtype=bool)
     if bounds.count == 0:

@@ -120,20 +120,25 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
                                          rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand, 1.1)
     assert near.sum() > 0, "the scene should have near-field receivers"
     # Lit without evidence (SAMPLES.md 2.5 item 6): an empty frustum beside
-    # a pixel whose shared rays were blocked gets 16 rays of its own, and
-    # near_spp of its own if one of them is blocked (after its shared rays).
+    # a pixel whose shared rays were blocked, or a pixel of the image that is
+    # no receiver, gets 16 rays of its own, and near_spp of its own if one of them is
+    # blocked (after its shared rays).
     empty = depthbounds.empty_frustum_pixels(rc.light, r[shared_mask], rc.light.depth(P), rc.light.lateral(P),
                                              rc.N.reshape(-1, 3)[cand], rc.footprint.reshape(-1, 2)[cand], cand)
     blocked = np.zeros(f.width * f.height, dtype=bool)
     hit = slf.samples.occluder_hit_mask(r["d2"], r["d1"]) & shared_mask
     blocked[r["pixel"][hit]] = True
-    grid = blocked.reshape(f.height, f.width)
-    padded = np.pad(grid, 1)
+    # Receivers that cast rays (in front of the light plane: all of this
+    # scene's), whether or not a fractional --spp gave them a shared ray.
+    has_rays = np.zeros(f.width * f.height, dtype=bool)
+    has_rays[pixels] = True
+    grid = (blocked | ~has_rays).reshape(f.height, f.width)
+    padded = np.pad(grid, 1)  # beyond the image: no neighbour
     beside = np.zeros_like(grid)
     for dy in range(3):
         for dx in range(3):
             beside |= padded[dy:dy + f.height, dx:dx + f.width]
-    evidence = empty & beside.reshape(-1)[cand] & ~near
+    evidence = empty & beside.reshape(-1)[cand] & ~near & has_rays[cand]
     assert evidence.sum() > 0, "the scene should have receivers lit without evidence"
     own_blocked = np.zeros(f.width * f.height, dtype=bool)
     own = ~shared_mask & slf.samples.occluder_hit_mask(r["d2"], r["d1"])
@@ -153,3 +158,54 @@ def test_near_field_pixels_and_rays_match_sample(sampled):
         u, v = stratify.sobol_point_2d(j, stratify.near_field_seed(p, 5))
         y1, y2 = slf.warp_to_light(rc.light, u, v)
         assert np.array_equal(rows["y1"], y1.astype(np.float32)) and np.array_equal(rows["y2"], y2.astype(np.float32))
+
+
+def test_pixels_beside_the_void_are_not_lit_without_evidence(tmp_path):
+    """A receiver whose frustum holds no hit is proven lit only by a 3 x 3
+    neighbourhood of receivers with rays, none blocked (SAMPLES.md 2.5
+    item 6): a pixel beside the void (no receiver) gets --evidence-spp rays
+    of its own even where no neighbour's ray was blocked."""
+    rc_, err = run_tool("sample", os.path.join(ROOT, "tests", "scenes", "silhouette.toml"), "--receivers",
+                        tmp_path / "r.exr", "--spp", 1, "--samples", tmp_path / "s.slfs", "-q")
+    assert rc_ == 0, err
+    f = slf.read_samples(str(tmp_path / "s.slfs"))
+    rc = slf.read_receivers(str(tmp_path / "r.exr"))
+    r = f.records
+    W, H = f.width, f.height
+    pixels = np.nonzero(rc.A.reshape(-1) == 1)[0]
+    owner, _, _ = stratify.shared_points(W, H, 1, 1, pixels)
+    have = np.bincount(owner, minlength=W * H)
+    total = np.bincount(r["pixel"], minlength=W * H)
+    total += np.bincount(f.tallies["pixel"], weights=f.tallies["rays"], minlength=W * H).astype(total.dtype)
+    shared = np.zeros(len(r), dtype=bool)
+    start = np.searchsorted(r["pixel"], owner)
+    shared[start + np.arange(len(owner)) - np.searchsorted(owner, owner)] = True
+    P = rc.P.reshape(-1, 3)[pixels].astype(np.float64)
+    args = (rc.light, r[shared], rc.light.depth(P), rc.light.lateral(P), rc.N.reshape(-1, 3)[pixels],
+            rc.footprint.reshape(-1, 2)[pixels], pixels)
+    near = depthbounds.near_field_pixels(*args, 1.1)
+    empty = depthbounds.empty_frustum_pixels(*args)
+    blocked = np.zeros(W * H, dtype=bool)
+    blocked[r["pixel"][slf.samples.occluder_hit_mask(r["d2"], r["d1"]) & shared]] = True
+    receiver = np.zeros(W * H, dtype=bool)
+    receiver[pixels] = True
+
+    def beside(mask):
+        padded = np.pad(mask.reshape(H, W), 1)
+        out = np.zeros((H, W), dtype=bool)
+        for dy in range(3):
+            for dx in range(3):
+                out |= padded[dy:dy + H, dx:dx + W]
+        return out.reshape(-1)[pixels]
+
+    # Beside the void, with no blocked neighbour: the old rule's blind spot.
+    void_only = empty & ~near & beside(~receiver) & ~beside(blocked)
+    assert void_only.sum() >= 20, "the set-up: plate pixels beside the void with empty frustums"
+    own_blocked = np.zeros(W * H, dtype=bool)
+    own_blocked[f.tallies["pixel"][f.tallies["visible_rays"] < f.tallies["rays"]]] = True
+    ev = pixels[void_only]
+    expect = have[ev] + np.where(own_blocked[ev], stratify.default_near_spp(1), 16)
+    assert np.array_equal(total[ev], expect)
+    # And a plate pixel inside, all neighbours receivers unblocked, gets none.
+    inside = empty & ~near & ~beside(~receiver) & ~beside(blocked)
+    assert inside.sum() > 0 and np.array_equal(total[pixels[inside]], have[pixels[inside]])
