@@ -27,6 +27,12 @@ struct BlockConstants {
     float d1, x0, x1, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2, toCell0, toCell1, blockedBefore, keep;
     float depthLo, depthHi;  // blocked before depthLo: left out; after depthHi: visible
     float sLo0, sHi0, sLo1, sHi1;  // kOwnDepth: the shears a blocked sample's own depth may take
+    // kOwnDepth: s(d2) = d2 / (d1 - d2) about the layer's middle depth m, to
+    // second order (no division in the loop): s(m) + t (s'(m) + t s''(m) / 2),
+    // t = d2 - m. In a layer whose shears span at most 10% of their mean,
+    // |t| / (d1 - m) <= 0.05, so the third-order term is at most 0.25% of
+    // the first-order one, and the clamp to [sLo, sHi] keeps it in the layer.
+    float depthMid, sMid, sSlope, sCurve;
 };
 
 // Per candidate of a block: its weight w (zero outside the filter), the
@@ -52,7 +58,7 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
             // 0/1 factors so that the loop stays branch-free.
             const float inLayer =
                 float(d2[j] >= c.depthLo) * float(d2[j] <= c.depthHi) * float(d2[j] < c.blockedBefore);
-            const float sOwn = d2[j] / std::max(c.d1 - d2[j], 1e-30f);
+            const float t = d2[j] - c.depthMid, sOwn = c.sMid + t * (c.sSlope + t * c.sCurve);
             s0 += inLayer * (std::min(std::max(sOwn, c.sLo0), c.sHi0) - c.sh0);
             s1 += inLayer * (std::min(std::max(sOwn, c.sLo1), c.sHi1) - c.sh1);
         }
@@ -149,12 +155,14 @@ bool EvaluateFilterRanges(const GatherContext &ctx, const CandidateBuffer &c,
     float wBlock[kBlock], wvBlock[kBlock];
     int32_t cellBlock[kBlock];
     uint16_t insideBlock[kBlock];
+    const double mid = 0.5 * (q.d2min + q.d2max), gap = std::max(q.d1 - mid, 1e-30);
     const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
                            toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
                            // float bounds are the hits' own float depths: a
                            // relative 1e-6 keeps the bounding hits inside.
                            float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f),
-                           float(f.shearLo[0]), float(f.shearHi[0]), float(f.shearLo[1]), float(f.shearHi[1])};
+                           float(f.shearLo[0]), float(f.shearHi[0]), float(f.shearLo[1]), float(f.shearHi[1]),
+                           float(mid), float(mid / gap), float(q.d1 / (gap * gap)), float(q.d1 / (gap * gap * gap))};
     for (size_t range = 0; range < rangeCount; ++range)
     for (size_t base = ranges[range].first, end = std::min<size_t>(ranges[range].second, n); base < end;
          base += kBlock) {

@@ -1412,19 +1412,20 @@ TEST(FilterFlatland, DepthLayersSplitAlsoAtTheWidthCap) {
     EXPECT_LT(layers.ours.rmse, 0.8 * wedge.ours.rmse);
 }
 
-// Bars with a depth of their own (0.04 deep: 21 stacked strips, so that
+// Bars with a depth of their own (0.04 deep: 11 stacked strips, so that
 // rays that miss a bar's top face meet its sides), the grids scene's low
 // grid: the layer is thin (its inverse slopes span 8% of their mean), and
 // reprojecting each blocked sample along its own occluder depth
 // (ShapeParams::ownDepthSpread) must beat the layer's mean shear against
-// the exact V, and fall with the rays. Measured: 4 spp 0.0210 -> 0.0193,
-// 16 spp 0.0148 -> 0.0137 (the flatland's floor, about 0.013 at 64 spp
+// the exact V, and fall with the rays. Measured: 4 spp 0.0210 -> 0.0197,
+// 16 spp 0.0146 -> 0.0134 (the flatland's floor, about 0.013 at 64 spp
 // either way, is elsewhere: its strips vary along one light axis only).
 TEST(FilterFlatland, ThinLayerBlockedSamplesTakeTheirOwnDepth) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
-    for (int i = 0; i < 24; ++i) {
-        const double c = -3 + 0.25 * i, w = 0.07 + 0.005 * (i % 5);
-        for (int j = 0; j <= 20; ++j) f.segments.push_back({3.4 + 0.002 * j, c - w / 2, c + w / 2});
+    // The bars whose shadows reach the image, x in [-2, 2].
+    for (int i = 0; i < 17; ++i) {
+        const double c = -2 + 0.25 * i, w = 0.07 + 0.005 * (i % 5);
+        for (int j = 0; j <= 10; ++j) f.segments.push_back({3.4 + 0.004 * j, c - w / 2, c + w / 2});
     }
     ReconstructParams meanShear;
     meanShear.shape.ownDepthSpread = 0;
@@ -1432,14 +1433,24 @@ TEST(FilterFlatland, ThinLayerBlockedSamplesTakeTheirOwnDepth) {
     const double fp[2] = {f.Footprint(), f.Footprint()};
     const FilterShape shape = ComputeFilterShape(f.d1, fp, h.d2min, h.d2max, h.light, ReconstructParams().shape);
     ASSERT_TRUE(shape.ownDepth) << "the set-up: a thin layer, d2 in [" << h.d2min << ", " << h.d2max << "]";
+    std::vector<double> exact(f.width);  // the strips are unbounded in x2
+    for (uint32_t i = 0; i < f.width; ++i) exact[i] = f.ExactV(f.PixelX(i));
+    const Receivers rc = f.MakeReceivers();
+    auto rmse = [&](double spp, const ReconstructParams &params) {
+        auto db = MakeDatabase(f.Sparse(spp, 7));
+        ReconstructStats stats;
+        const ReconstructOutput out = Reconstruct(*db, rc, params, DetectParams(), &stats);
+        double sum = 0;
+        for (size_t p = 0; p < out.V.size(); ++p) sum += std::pow(out.V[p] - exact[p % f.width], 2);
+        return std::sqrt(sum / double(out.V.size()));
+    };
     double previous = 1;
     for (double spp : {4.0, 16.0}) {
-        const Result mean = RunFlatland(f, spp, meanShear), own = RunFlatland(f, spp, ReconstructParams());
-        printf("thick bars, %g spp: mean shear %.4f (max %.4f), own depth %.4f (max %.4f), MC16 %.4f\n", spp,
-               mean.ours.rmse, mean.ours.maxAbs, own.ours.rmse, own.ours.maxAbs, own.mc16.rmse);
-        EXPECT_LT(own.ours.rmse, 0.95 * mean.ours.rmse) << spp << " spp";
-        EXPECT_LT(own.ours.rmse, 0.8 * previous) << spp << " spp";
-        previous = own.ours.rmse;
+        const double mean = rmse(spp, meanShear), own = rmse(spp, ReconstructParams());
+        printf("thick bars, %g spp: mean shear %.4f, own depth %.4f\n", spp, mean, own);
+        EXPECT_LT(own, 0.95 * mean) << spp << " spp";
+        EXPECT_LT(own, 0.8 * previous) << spp << " spp";
+        previous = own;
     }
 }
 
