@@ -27,8 +27,8 @@ struct ShapeParams {
     // fraction of their mean (a thin one: a grid's bars) reprojects each of
     // its blocked samples along its own occluder depth, y' = y + s(d2) dx,
     // instead of with the layer's mean shear (FilterShape::ownDepth): such
-    // a sample then lands exactly where the receiver's own ray meets the
-    // same occluder point. Unblocked samples keep the mean shear (they saw
+    // a sample then lands where the receiver's own ray meets the same
+    // occluder point (s(d2) to second order: estimator.cpp). Unblocked samples keep the mean shear (they saw
     // no depth), so in a thick layer they stray into the blocked samples'
     // now exact shadows, V biased upward. Measured at 512x512 (README,
     // "Convergence", sixteenth session), RMSE at 16 spp: grids (bars 0.04
