@@ -31,7 +31,8 @@ struct BlockConstants {
     // second order (no division in the loop): s(m) + t (s'(m) + t s''(m) / 2),
     // t = d2 - m. In a layer whose shears span at most 10% of their mean,
     // |t| / (d1 - m) <= 0.05, so the third-order term is at most 0.25% of
-    // the first-order one, and the clamp to [sLo, sHi] keeps it in the layer.
+    // the first-order one (at 25%, --own-depth-spread's largest, about 1%),
+    // and the clamp to [sLo, sHi] keeps it in the layer.
     float depthMid, sMid, sSlope, sCurve;
 };
 
@@ -59,8 +60,9 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
             const float inLayer =
                 float(d2[j] >= c.depthLo) * float(d2[j] <= c.depthHi) * float(d2[j] < c.blockedBefore);
             const float t = d2[j] - c.depthMid, sOwn = c.sMid + t * (c.sSlope + t * c.sCurve);
-            s0 += inLayer * (std::min(std::max(sOwn, c.sLo0), c.sHi0) - c.sh0);
-            s1 += inLayer * (std::min(std::max(sOwn, c.sLo1), c.sHi1) - c.sh1);
+            // Clamped with the bounds first: a NaN comes out as sLo.
+            s0 += inLayer * (std::min(c.sHi0, std::max(c.sLo0, sOwn)) - c.sh0);
+            s1 += inLayer * (std::min(c.sHi1, std::max(c.sLo1, sOwn)) - c.sh1);
         }
         const float yp0 = y1[j] + s0 * dx0, yp1 = y2[j] + s1 * dx1;
         const float rr = yp0 * yp0 + yp1 * yp1;
@@ -155,20 +157,23 @@ bool EvaluateFilterRanges(const GatherContext &ctx, const CandidateBuffer &c,
     float wBlock[kBlock], wvBlock[kBlock];
     int32_t cellBlock[kBlock];
     uint16_t insideBlock[kBlock];
-    const double mid = 0.5 * (q.d2min + q.d2max), gap = std::max(q.d1 - mid, 1e-30);
+    // The own depths' second-order shear (BlockConstants), only where used.
+    const double mid = 0.5 * (q.d2min + q.d2max), gap = q.d1 - mid;
+    const bool ownDepth = f.ownDepth && gap > 0;
     const BlockConstants k{d1f, x00, x01, sh0, sh1, hw0, hw1, validDepth, a0, a1, r2max, negInv2s2,
                            toCell0, toCell1, blockedBefore, float(std::min(keep, 1.0)),
                            // float bounds are the hits' own float depths: a
                            // relative 1e-6 keeps the bounding hits inside.
                            float(q.d2min) * (1 - 1e-6f), float(q.d2max) * (1 + 1e-6f),
                            float(f.shearLo[0]), float(f.shearHi[0]), float(f.shearLo[1]), float(f.shearHi[1]),
-                           float(mid), float(mid / gap), float(q.d1 / (gap * gap)), float(q.d1 / (gap * gap * gap))};
+                           ownDepth ? float(mid) : 0.0f, ownDepth ? float(mid / gap) : 0.0f,
+                           ownDepth ? float(q.d1 / (gap * gap)) : 0.0f, ownDepth ? float(q.d1 / (gap * gap * gap)) : 0.0f};
     for (size_t range = 0; range < rangeCount; ++range)
     for (size_t base = ranges[range].first, end = std::min<size_t>(ranges[range].second, n); base < end;
          base += kBlock) {
         const size_t len = std::min(kBlock, end - base);
         visited += len;
-        WeightBlockFor(disc, gaussian, f.ownDepth, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
+        WeightBlockFor(disc, gaussian, ownDepth, len, v1 + base, v2 + base, y1 + base, y2 + base, d1 + base, d2 + base,
                        sampleWeight + base, rank + base, k, wBlock, wvBlock, cellBlock);
         // Both sums of a cell in one 16-byte vector: one load, add and
         // store per candidate. Branch-free: adding a zero costs less than

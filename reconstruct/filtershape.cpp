@@ -34,7 +34,9 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
             f.halfWidth[k] = std::min(0.5 * widthSheared, maxRadius * fp);
             f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
             // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
-            // beyond that no sample can have weight (lossless clamp).
+            // beyond that no sample can have weight (lossless for the mean
+            // shear; with own depths a blocked sample of a smaller s could
+            // still reach the light a little beyond: the box stays the box).
             if (sAvg > 0) f.halfWidth[k] = std::min(f.halfWidth[k], 2 * light.halfExtent[k] / sAvg);
             f.shearLo[k] = f.ownDepth ? sMin : sAvg;
             f.shearHi[k] = f.ownDepth ? sMax : sAvg;

@@ -28,10 +28,11 @@ struct ShapeParams {
     // its blocked samples along its own occluder depth, y' = y + s(d2) dx,
     // instead of with the layer's mean shear (FilterShape::ownDepth): such
     // a sample then lands where the receiver's own ray meets the same
-    // occluder point (s(d2) to second order: estimator.cpp). Unblocked samples keep the mean shear (they saw
-    // no depth), so in a thick layer they stray into the blocked samples'
-    // now exact shadows, V biased upward. Measured at 512x512 (README,
-    // "Convergence", sixteenth session), RMSE at 16 spp: grids (bars 0.04
+    // occluder point (s(d2) to second order: estimator.cpp; hence at most
+    // 0.25). Unblocked samples keep the mean shear (they saw no depth), so
+    // in a thick layer they stray into the blocked samples' now exact
+    // shadows, V biased upward. Measured at 512x512 with the exact shear
+    // (README, "Convergence", sixteenth session), RMSE at 16 spp: grids (bars 0.04
     // deep, spreads 0.04-0.08) 0.00282 -> 0.00246 at 0.1 (0.00274 at 0.05,
     // 0.00282 at 0.03); trees (canopy slabs) 0.00299 -> 0.00298 at 0.1,
     // 0.00345 at 0.2 (mean error +0.002 to +0.005 in its pixels of three to

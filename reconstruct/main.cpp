@@ -83,8 +83,10 @@ void AddOptions(CLI::App &app, Options *o) {
                    "A depth layer whose inverse slopes s = d2 / (d1 - d2) span at most this fraction\n"
                    "of their mean (a thin layer: a grid of bars) reprojects each blocked sample along\n"
                    "its own occluder depth, y' = y + s(d2) dx, instead of with the layer's mean shear;\n"
-                   "unblocked samples keep the mean. 0: every sample with the mean shear (the paper)")
-        ->check(CLI::Range(0.0, 10.0))
+                   "unblocked samples keep the mean (so a thick layer would come out too light). At most\n"
+                   "0.25 (its shear is computed to second order in the depth). The plane tables\n"
+                   "(--estimator table) keep one shear. 0: every sample with the mean shear (the paper)")
+        ->check(CLI::Range(0.0, 0.25))
         ->capture_default_str();
     app.add_option("--max-candidates", maxCandidates,
                    "Cap on the database records one filter draws from: a filter whose cells hold more\n"
@@ -251,8 +253,8 @@ int CheckOptions(CLI::App &app, Options *o) {
         params.layers.maxLayers = int(layers);
     }
     if (!(params.shape.blend >= 1 && params.shape.blend <= 100)) return usage("--blend must be within [1, 100]");
-    if (!(params.shape.ownDepthSpread >= 0 && params.shape.ownDepthSpread <= 10))
-        return usage("--own-depth-spread must be within [0, 10]");
+    if (!(params.shape.ownDepthSpread >= 0 && params.shape.ownDepthSpread <= 0.25))
+        return usage("--own-depth-spread must be within [0, 0.25]");
     if (maxRadius != "auto") {
         char *end = nullptr;
         params.shape.maxRadiusPixels = std::strtod(maxRadius.c_str(), &end);

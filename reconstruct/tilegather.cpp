@@ -41,7 +41,7 @@ void BuildGather(PixelContext *ctx) {
                 h.d1 = plan.q.d1;
                 for (int k = 0; k < 2; ++k) {
                     h.halfWidth[k] = f.shape.halfWidth[k] + tile * plan.footprint[k];
-                    h.shear[k] = f.shape.shear[k];
+                    h.shear[k] = f.shape.shearLo[k];  // the widest visit (own depths)
                 }
                 rowHints[r].push_back(h);
                 if (SplatEligible(f, plan.footprint, ctx->params.shape.maxRadiusPixels, ctx->db.Header().light))
@@ -266,7 +266,9 @@ namespace {
 // Whether two shapes gather the same samples with the same weights.
 bool SameBox(const FilterShape &a, const FilterShape &b) {
     return a.useFilter == b.useFilter && a.halfWidth[0] == b.halfWidth[0] && a.halfWidth[1] == b.halfWidth[1] &&
-           a.shear[0] == b.shear[0] && a.shear[1] == b.shear[1];
+           a.shear[0] == b.shear[0] && a.shear[1] == b.shear[1] && a.ownDepth == b.ownDepth &&
+           a.shearLo[0] == b.shearLo[0] && a.shearLo[1] == b.shearLo[1] && a.shearHi[0] == b.shearHi[0] &&
+           a.shearHi[1] == b.shearHi[1];
 }
 }  // namespace
 

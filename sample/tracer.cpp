@@ -340,7 +340,8 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
     // sample 12.8 -> 7.3 s with one query per tile; the decision itself
     // 2.5-3.0 -> 0.26 s (grids 0.39 -> 0.18 s) since the walk skips the
     // runs too shallow for the tile's near field (NearFieldGroup) and the
-    // empty-frustum test runs only beside blocked shared rays.
+    // empty-frustum test runs only beside blocked shared rays (and, since,
+    // beside pixels that are no receivers).
     std::vector<uint8_t> inNearField(size_t(W) * H, 0), emptyFrustum(size_t(W) * H, 0);
     // Lit without evidence (SparseOptions::evidenceSpp): an empty frustum
     // proves a pixel lit only where its 3 x 3 neighbourhood in the image

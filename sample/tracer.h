@@ -80,9 +80,11 @@ struct SparseOptions {
     uint32_t nearSpp = 32;    // rays of their own for near-field pixels
     double nearFactor = 1.1;  // near field: d1 < nearFactor * d2max of the receiver's frustum
     // Lit without evidence: a receiver whose light frustum holds no hit of
-    // the shared rays while a ray of a neighbouring pixel (3 x 3) was
-    // blocked gets evidenceSpp rays of its own; if one of them is blocked,
-    // nearSpp (a small occluder the shared rays missed). 0: none.
+    // the shared rays while a shared ray of a neighbouring pixel (3 x 3) was
+    // blocked, or a neighbouring pixel is no receiver that casts rays (the
+    // sky beside a silhouette), gets evidenceSpp rays of its own; if one of
+    // them is blocked, nearSpp (a small occluder the shared rays missed).
+    // 0: none.
     uint32_t evidenceSpp = 16;
     uint32_t seed = 1;
     // Probes (failure detection, reconstruct's --detect-radius): every

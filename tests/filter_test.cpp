@@ -459,6 +459,96 @@ TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
     EXPECT_GT(missedByMean, 0u) << "the set-up: records only the smallest shear keeps";
 }
 
+// The kernel's own-depth shear (s(d2) = d2 / (d1 - d2) to second order,
+// estimator.cpp) against the exact one: every record's weight and light
+// cell computed here in double with the division, summed per cell of the
+// fine partition, against EvaluateFilter's sums. A thin layer at the
+// largest default spread (9% of its mean shear), a wide box, a uniform
+// rectangle light. The mean shear (no own depths) puts many blocked records
+// in other cells; the second-order one next to none.
+TEST(FilterTiles, OwnDepthShearMatchesTheExactShear) {
+    Flatland f(LightShape::Rectangle, LightProfile::Uniform);
+    SampleFile sf;
+    sf.header.width = sf.header.height = 64;
+    sf.header.light = f.light;
+    std::mt19937 rng(13);
+    std::uniform_real_distribution<double> u(0, 1);
+    const double d1 = 4, d2min = 2.0, d2max = 2.09;
+    for (uint32_t p = 0; p < 64 * 64; ++p)
+        for (int k = 0; k < 4; ++k) {
+            SampleRecord r;
+            r.pixel = p;
+            r.x1 = float(-0.6 + 1.2 * u(rng));
+            r.x2 = float(-0.6 + 1.2 * u(rng));
+            r.d1 = float(d1);
+            r.y1 = float(-0.5 + u(rng));
+            r.y2 = float(-0.5 + u(rng));
+            r.d2 = u(rng) < 0.8 ? float(d2min + (d2max - d2min) * u(rng)) : -1.0f;
+            sf.records.push_back(r);
+        }
+    sf.header.count = sf.records.size();
+    auto db = MakeDatabase(sf);
+    const GatherContext ctx(*db);
+    VisitRanges all;
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
+            all.any[k][l] = l < ctx.grid.lightN[k];
+            all.lo[k][l] = 0;
+            all.hi[k][l] = ctx.grid.pN[k] - 1;
+        }
+    CandidateBuffer c;
+    CollectCandidates(ctx, all, nullptr, &c);
+    ShapeParams shape;
+    shape.bandlimit = 0.5;
+    const double fp[2] = {0.02, 0.02};
+    FilterQuery q;
+    q.x0[0] = q.x0[1] = 0;
+    q.d1 = d1;
+    q.ownTolerance = 1e-4;
+    q.d2min = d2min;
+    q.d2max = d2max;
+    q.shape = ComputeFilterShape(d1, fp, d2min, d2max, f.light, shape);
+    ASSERT_TRUE(q.shape.ownDepth);
+    const double a = f.light.halfExtent[0];
+    // The exact sums per fine cell.
+    std::vector<double> exact(kFineStrata * kFineStrata, 0.0);
+    const size_t n = c.Prefix(1.0);
+    for (size_t j = 0; j < n; ++j) {
+        const double d2 = c.d2[j], v[2] = {c.v1[j], c.v2[j]}, y[2] = {c.y1[j], c.y2[j]};
+        const bool inLayer = d2 >= d2min && d2 <= d2max;
+        bool in = c.d1[j] >= d2max && (d2 < 0 || d2 >= d2min);
+        int cell[2];
+        for (int k = 0; k < 2; ++k) {
+            const double dx = y[k] + v[k] * d1 - q.x0[k];
+            const double s = inLayer ? std::clamp(d2 / (d1 - d2), q.shape.shearLo[k], q.shape.shearHi[k])
+                                     : q.shape.shear[k];
+            const double yp = y[k] + s * dx;
+            in = in && std::fabs(dx) <= q.shape.halfWidth[k] && std::fabs(yp) <= a;
+            cell[k] = std::clamp(int((yp + a) * kFineStrata / (2 * a)), 0, kFineStrata - 1);
+        }
+        if (in) exact[cell[1] * kFineStrata + cell[0]] += c.w[j];
+    }
+    auto mismatch = [&](const FilterQuery &query) {
+        FilterCells cells;
+        double V;
+        GatherStats st;
+        EXPECT_TRUE(EvaluateFilter(ctx, c, query, 1.0, EstimatorParams(), &V, &st, &cells));
+        double diff = 0, total = 0;
+        for (int i = 0; i < kFineStrata * kFineStrata; ++i) diff += std::fabs(cells.w[i] - exact[i]), total += exact[i];
+        return 0.5 * diff / total;
+    };
+    FilterQuery mean = q;
+    ShapeParams paper = shape;
+    paper.ownDepthSpread = 0;
+    mean.shape = ComputeFilterShape(d1, fp, d2min, d2max, f.light, paper);
+    const double own = mismatch(q), meanShear = mismatch(mean);
+    printf("weight in other light cells than the exact shear's: own depth %.5f, mean shear %.5f\n", own, meanShear);
+    EXPECT_GT(meanShear, 0.05) << "the set-up: the shear matters";
+    // Measured 0.00000; the first order alone gives 0.0030, the second
+    // order's sign flipped 0.0058.
+    EXPECT_LT(own, 0.0005);
+}
+
 // How the gather index is laid out changes no filter's subset: the record
 // cap counts in the cells of its own reference grid (CapRecordCount), so
 // an index on other light cells keeps each filter's kept fraction, and with
@@ -924,6 +1014,7 @@ TEST(FilterFlatland, ShearSignMatters) {
                 shape.shear[k] *= shearScale;
                 shape.shearLo[k] *= shearScale;  // what the gather's pruning reads
                 shape.shearHi[k] *= shearScale;
+                if (shearScale < 0) std::swap(shape.shearLo[k], shape.shearHi[k]);
             }
             double V = 0;
             if (!GatherFiltered(ctx, x0, f.d1, 1e-4, h.d2min, h.d2max, shape, params.estimator, &V, nullptr)) V = 1;
@@ -1444,12 +1535,14 @@ TEST(FilterFlatland, ThinLayerBlockedSamplesTakeTheirOwnDepth) {
         for (size_t p = 0; p < out.V.size(); ++p) sum += std::pow(out.V[p] - exact[p % f.width], 2);
         return std::sqrt(sum / double(out.V.size()));
     };
-    double previous = 1;
+    double previous = 0;
     for (double spp : {4.0, 16.0}) {
         const double mean = rmse(spp, meanShear), own = rmse(spp, ReconstructParams());
         printf("thick bars, %g spp: mean shear %.4f, own depth %.4f\n", spp, mean, own);
         EXPECT_LT(own, 0.95 * mean) << spp << " spp";
-        EXPECT_LT(own, 0.8 * previous) << spp << " spp";
+        if (previous > 0) {
+            EXPECT_LT(own, 0.8 * previous) << spp << " spp";
+        }
         previous = own;
     }
 }
