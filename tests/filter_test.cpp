@@ -315,6 +315,54 @@ FilterQuery ScatteredQuery(std::mt19937 &rng, const Light &light, const ShapePar
     return q;
 }
 
+// Every record of the index, as a tile's candidates.
+CandidateBuffer EveryRecord(const GatherContext &ctx) {
+    VisitRanges all;
+    for (int k = 0; k < 2; ++k)
+        for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
+            all.any[k][l] = l < ctx.grid.lightN[k];
+            all.lo[k][l] = 0;
+            all.hi[k][l] = ctx.grid.pN[k] - 1;
+        }
+    CandidateBuffer everything;
+    CollectCandidates(ctx, all, nullptr, &everything);
+    return everything;
+}
+
+// perPixel records for each of 64 x 64 pixels, receivers at depth d1 with
+// lateral positions in [-xHalf, xHalf], light points uniform on the light,
+// 80% of them blocked at a depth uniform in [d2lo, d2hi].
+SampleFile LayerRecords(const Light &light, uint32_t seed, int perPixel, double xHalf, double d1, double d2lo,
+                        double d2hi) {
+    SampleFile sf;
+    sf.header.width = sf.header.height = 64;
+    sf.header.light = light;
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<double> u(0, 1);
+    const double a = light.halfExtent[0];
+    for (uint32_t p = 0; p < 64 * 64; ++p)
+        for (int k = 0; k < perPixel; ++k) {
+            SampleRecord r;
+            r.pixel = p;
+            r.x1 = float(xHalf * (2 * u(rng) - 1));
+            r.x2 = float(xHalf * (2 * u(rng) - 1));
+            r.d1 = float(d1);
+            if (light.shape == LightShape::Disc) {
+                const double rho = a * std::sqrt(u(rng)), phi = 2 * M_PI * u(rng);
+                r.y1 = float(rho * std::cos(phi));
+                r.y2 = float(rho * std::sin(phi));
+            } else {
+                r.y1 = float(a * (2 * u(rng) - 1));
+                r.y2 = float(light.halfExtent[1] * (2 * u(rng) - 1));
+            }
+            r.d2 = u(rng) < 0.8 ? float(d2lo + (d2hi - d2lo) * u(rng)) : -1.0f;
+            sf.records.push_back(r);
+        }
+    sf.header.count = sf.records.size();
+    return sf;
+}
+
+
 TEST(FilterTiles, GatherIndexMissesNoRecord) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
     std::mt19937 rng(5);
@@ -332,15 +380,7 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
         const GatherContext ctx(*db, hints, lightCells);
         ASSERT_EQ(ctx.grid.lightN[0], lightCells);
         cellsSeen.push_back(ctx.grid.CellCount() / lightCells / lightCells);
-        VisitRanges all;
-        for (int k = 0; k < 2; ++k)
-            for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
-                all.any[k][l] = l < ctx.grid.lightN[k];
-                all.lo[k][l] = 0;
-                all.hi[k][l] = ctx.grid.pN[k] - 1;
-            }
-        CandidateBuffer everything;
-        CollectCandidates(ctx, all, nullptr, &everything);
+        const CandidateBuffer everything = EveryRecord(ctx);
         ASSERT_EQ(everything.Size(), h.indexedCount);
         ReconstructParams params;
         params.shape.bandlimit = 1.5;
@@ -387,27 +427,10 @@ TEST(FilterTiles, GatherIndexMissesNoRecord) {
 // shear), against a scan of every record.
 TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
-    SampleFile sf;
-    sf.header.width = sf.header.height = 64;
-    sf.header.light = f.light;
     std::mt19937 rng(9);
     std::uniform_real_distribution<double> u(0, 1);
     const double d1 = 4, d2min = 2, d2max = 2.6;
-    for (uint32_t p = 0; p < 64 * 64; ++p)
-        for (int k = 0; k < 8; ++k) {
-            SampleRecord r;
-            r.pixel = p;
-            r.x1 = float(-1 + 2 * u(rng));
-            r.x2 = float(-1 + 2 * u(rng));
-            r.d1 = float(d1);
-            const double rho = 0.5 * std::sqrt(u(rng)), phi = 2 * M_PI * u(rng);
-            r.y1 = float(rho * std::cos(phi));
-            r.y2 = float(rho * std::sin(phi));
-            r.d2 = u(rng) < 0.8 ? float(d2min) : -1.0f;
-            sf.records.push_back(r);
-        }
-    sf.header.count = sf.records.size();
-    auto db = MakeDatabase(sf);
+    auto db = MakeDatabase(LayerRecords(f.light, 9, 8, 1.0, d1, d2min, d2min));
     ShapeParams shape;
     shape.bandlimit = 0.5;
     shape.ownDepthSpread = 10;  // the layer spans 60% of its mean shear
@@ -416,15 +439,7 @@ TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
     for (uint32_t lightCells : {2u, 4u, 8u}) {
         const std::vector<GatherHint> hints{{d1, {0.3, 0.3}}};
         const GatherContext ctx(*db, hints, lightCells);
-        VisitRanges all;
-        for (int k = 0; k < 2; ++k)
-            for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
-                all.any[k][l] = l < ctx.grid.lightN[k];
-                all.lo[k][l] = 0;
-                all.hi[k][l] = ctx.grid.pN[k] - 1;
-            }
-        CandidateBuffer everything;
-        CollectCandidates(ctx, all, nullptr, &everything);
+        const CandidateBuffer everything = EveryRecord(ctx);
         for (int trial = 0; trial < 20; ++trial) {
             FilterQuery q;
             q.x0[0] = -0.5 + u(rng);
@@ -468,36 +483,10 @@ TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
 // in other cells; the second-order one next to none.
 TEST(FilterTiles, OwnDepthShearMatchesTheExactShear) {
     Flatland f(LightShape::Rectangle, LightProfile::Uniform);
-    SampleFile sf;
-    sf.header.width = sf.header.height = 64;
-    sf.header.light = f.light;
-    std::mt19937 rng(13);
-    std::uniform_real_distribution<double> u(0, 1);
     const double d1 = 4, d2min = 2.0, d2max = 2.09;
-    for (uint32_t p = 0; p < 64 * 64; ++p)
-        for (int k = 0; k < 4; ++k) {
-            SampleRecord r;
-            r.pixel = p;
-            r.x1 = float(-0.6 + 1.2 * u(rng));
-            r.x2 = float(-0.6 + 1.2 * u(rng));
-            r.d1 = float(d1);
-            r.y1 = float(-0.5 + u(rng));
-            r.y2 = float(-0.5 + u(rng));
-            r.d2 = u(rng) < 0.8 ? float(d2min + (d2max - d2min) * u(rng)) : -1.0f;
-            sf.records.push_back(r);
-        }
-    sf.header.count = sf.records.size();
-    auto db = MakeDatabase(sf);
+    auto db = MakeDatabase(LayerRecords(f.light, 13, 4, 0.6, d1, d2min, d2max));
     const GatherContext ctx(*db);
-    VisitRanges all;
-    for (int k = 0; k < 2; ++k)
-        for (uint32_t l = 0; l < kGatherMaxLightCells; ++l) {
-            all.any[k][l] = l < ctx.grid.lightN[k];
-            all.lo[k][l] = 0;
-            all.hi[k][l] = ctx.grid.pN[k] - 1;
-        }
-    CandidateBuffer c;
-    CollectCandidates(ctx, all, nullptr, &c);
+    const CandidateBuffer c = EveryRecord(ctx);
     ShapeParams shape;
     shape.bandlimit = 0.5;
     const double fp[2] = {0.02, 0.02};
