@@ -363,6 +363,21 @@ SampleFile LayerRecords(const Light &light, uint32_t seed, int perPixel, double 
 }
 
 
+// A filter at lateral x0 = (x, y) on a receiver at depth d1 whose occluders
+// lie in [d2min, d2max] (one layer), shaped by ComputeFilterShape.
+FilterQuery LayerQuery(double x, double y, double d1, double d2min, double d2max, const double fp[2],
+                       const Light &light, const ShapeParams &shape) {
+    FilterQuery q;
+    q.x0[0] = x;
+    q.x0[1] = y;
+    q.d1 = d1;
+    q.ownTolerance = 1e-4;
+    q.d2min = d2min;
+    q.d2max = d2max;
+    q.shape = ComputeFilterShape(d1, fp, d2min, d2max, light, shape);
+    return q;
+}
+
 TEST(FilterTiles, GatherIndexMissesNoRecord) {
     Flatland f(LightShape::Disc, LightProfile::Gaussian);
     std::mt19937 rng(5);
@@ -441,14 +456,8 @@ TEST(FilterTiles, OwnDepthFiltersPruneWithTheirSmallestShear) {
         const GatherContext ctx(*db, hints, lightCells);
         const CandidateBuffer everything = EveryRecord(ctx);
         for (int trial = 0; trial < 20; ++trial) {
-            FilterQuery q;
-            q.x0[0] = -0.5 + u(rng);
-            q.x0[1] = -0.5 + u(rng);
-            q.d1 = d1;
-            q.ownTolerance = 1e-4;
-            q.d2min = d2min;
-            q.d2max = d2max;
-            q.shape = ComputeFilterShape(d1, fp, d2min, d2max, f.light, shape);
+            const double x = -0.5 + u(rng), y = -0.5 + u(rng);
+            const FilterQuery q = LayerQuery(x, y, d1, d2min, d2max, fp, f.light, shape);
             ASSERT_TRUE(q.shape.ownDepth);
             ASSERT_LT(q.shape.shearLo[0], q.shape.shear[0]);
             CandidateBuffer indexed;
@@ -490,13 +499,7 @@ TEST(FilterTiles, OwnDepthShearMatchesTheExactShear) {
     ShapeParams shape;
     shape.bandlimit = 0.5;
     const double fp[2] = {0.02, 0.02};
-    FilterQuery q;
-    q.x0[0] = q.x0[1] = 0;
-    q.d1 = d1;
-    q.ownTolerance = 1e-4;
-    q.d2min = d2min;
-    q.d2max = d2max;
-    q.shape = ComputeFilterShape(d1, fp, d2min, d2max, f.light, shape);
+    const FilterQuery q = LayerQuery(0, 0, d1, d2min, d2max, fp, f.light, shape);
     ASSERT_TRUE(q.shape.ownDepth);
     const double a = f.light.halfExtent[0];
     // The exact sums per fine cell.
