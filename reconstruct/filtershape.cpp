@@ -5,9 +5,22 @@
 
 namespace slf {
 
-FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
-                               const ShapeParams &params) {
+void FilterFootprints(const double footprint[2], double out[2]) {
+    const double larger = std::max(footprint[0], footprint[1]);
+    for (int k = 0; k < 2; ++k) out[k] = std::max(footprint[k], kMinFootprintRatio * larger);
+}
+
+double CapHalfWidth(double maxRadiusPixels, const double footprint[2], int k) {
+    double fp[2];
+    FilterFootprints(footprint, fp);
+    return maxRadiusPixels * fp[k];
+}
+
+FilterShape ComputeFilterShape(double d1, const double receiverFootprint[2], double d2min, double d2max,
+                               const Light &light, const ShapeParams &params) {
     FilterShape f;
+    double footprint[2];
+    FilterFootprints(receiverFootprint, footprint);
     if (!(d1 > d2max)) return f;  // near field: Monte Carlo only
     const double maxRadius = params.maxRadiusPixels > 0 ? params.maxRadiusPixels : AutoMaxRadius(1);
     f.useFilter = true;
@@ -31,7 +44,7 @@ FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2mi
             f.shear[k] = 0;
         } else {
             f.sheared[k] = true;
-            f.halfWidth[k] = std::min(0.5 * widthSheared, maxRadius * fp);
+            f.halfWidth[k] = std::min(0.5 * widthSheared, CapHalfWidth(maxRadius, footprint, k));
             f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
             // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
             // beyond that no sample can have weight (lossless for the mean

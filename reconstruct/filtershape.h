@@ -76,6 +76,26 @@ double AutoBandlimit(double raysPerPixel);
 constexpr double kAutoMaxRadiusAtOneRay = 22.6;
 double AutoMaxRadius(double raysPerPixel);
 
+// The footprints a filter is shaped with: the receiver's, each at least
+// kMinFootprintRatio of the larger. A surface that contains the light's
+// direction along one axis (a wall or a trunk's side under an overhead
+// light) has no lateral extent along it: footprint 0 there, and a filter
+// some footprints wide there held the receiver's own ray alone (complex at
+// 512x512, 1 spp: the three pixels in shadow that came out at 1, filters
+// of one to three samples, had footprint 0 on one axis and 0.07-0.25 on
+// the other). Measured at 512x512, RMSE 1 / 4 / 16 spp: complex 0.01976 /
+// 0.00942 / 0.00471 -> 0.01943 / 0.00934 / 0.00465 (none in shadow at 1),
+// the same at 0.05 and at 0.25; foliage 0.00894 / 0.00538 / 0.00320 ->
+// 0.00893 / 0.00533 / 0.00319; grids and trees the same. A half gave
+// complex 0.01957 at 1 spp with two pixels in shadow at 1 again, 1 gave
+// 0.02147 and 24 of them: a wider box on a grazing receiver's short axis
+// reaches what its own rays never meet.
+constexpr double kMinFootprintRatio = 0.25;
+void FilterFootprints(const double footprint[2], double out[2]);
+// The width cap's half-width in the scene along light axis k: maxRadius
+// times the filter's footprint there (FilterFootprints).
+double CapHalfWidth(double maxRadiusPixels, const double footprint[2], int k);
+
 struct FilterShape {
     bool useFilter = false;    // false: receiver in the near field (d1 <= d2max)
     bool sheared[2] = {false, false};
@@ -137,7 +157,8 @@ constexpr double kContradictionZ = 4;
 bool FilterContradictsOwnRays(double Vf, double filterSamples, double Vown, double ownRays);
 
 // Filter for a receiver at depth d1 with the given pixel footprint along the
-// light axes, for occluders in [d2min, d2max] (d2max >= d2min >= 0).
+// light axes (the receiver's: FilterFootprints applies), for occluders in
+// [d2min, d2max] (d2max >= d2min >= 0).
 FilterShape ComputeFilterShape(double d1, const double footprint[2], double d2min, double d2max, const Light &light,
                                const ShapeParams &params);
 

@@ -77,7 +77,9 @@ void AddOptions(CLI::App &app, Options *o) {
     app.add_option("--max-radius", maxRadius,
                    "Cap on the filter half-width, in pixels (the width of a thin layer's filter),\n"
                    "or auto: 22.6 n^(-1/6) within [2, 48] for n rays per pixel in the database\n"
-                   "(22.6 at 1 spp, 17.9 at 4, 14.2 at 16)")
+                   "(22.6 at 1 spp, 17.9 at 4, 14.2 at 16): this many footprints along each light\n"
+                   "axis, each footprint at least a quarter of the other (a wall under the light has\n"
+                   "none along one axis)")
         ->capture_default_str();
     app.add_option("--own-depth-spread", params.shape.ownDepthSpread,
                    "A depth layer whose inverse slopes s = d2 / (d1 - d2) span at most this fraction\n"

@@ -128,17 +128,18 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
         // until both reach it widens only the other axis: at 512x512, 4 spp,
         // foliage 8.2 -> 6.4 s and complex 7.6 -> 6.3 s for the same error
         // within 0.7% (trees, grids unchanged).
+        const double cap[2] = {CapHalfWidth(params.shape.maxRadiusPixels, fp, 0),
+                               CapHalfWidth(params.shape.maxRadiusPixels, fp, 1)};
         double slabSlopes = 0;
         if (params.layers.slabs > 0)
             for (int k = 0; k < 2; ++k)
-                slabSlopes = std::max(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 *
-                                                                   params.shape.maxRadiusPixels * fp[k]));
+                slabSlopes = std::max(slabSlopes, L.Diameter(k) / (params.shape.bandlimit * 2 * cap[k]));
         // Where the one filter is at its cap on both axes, a gap counts only
         // if that filter would misproject a sample at its edge across it by
         // kLayerGapMisprojection of the light bandlimit's half wavelength
         // D / (2 Omega) on some axis: it keeps a thin occluder's faces, 1e-4
         // apart, one layer. (Below the cap the split is as measured before.)
-        auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= params.shape.maxRadiusPixels * fp[k]; };
+        auto atCap = [&](int k) { return shape.sheared[k] && shape.halfWidth[k] >= cap[k]; };
         double minGapSlopes = 0;
         if (atCap(0) && atCap(1)) {
             minGapSlopes = INFINITY;

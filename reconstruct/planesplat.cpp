@@ -17,7 +17,7 @@ bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRa
     if (!f.useFilter) return false;
     for (int k = 0; k < 2; ++k) {
         if (!f.sheared[k] || !(f.shear[k] > 0) || f.shear[k] != f.shear[0]) return false;
-        if (!(f.halfWidth[k] >= (1 - 1e-9) * maxRadiusPixels * footprint[k])) return false;
+        if (!(f.halfWidth[k] >= (1 - 1e-9) * CapHalfWidth(maxRadiusPixels, footprint, k))) return false;
         // The theory's own half-width (primalScale footprints, halved) holds
         // every direction on the light: the layer is thin for this filter.
         if (!(0.5 * f.primalScale[k] * footprint[k] >= 2 * light.halfExtent[k] / f.shear[k])) return false;

@@ -1059,6 +1059,63 @@ TEST(FilterFlatland, QuadratureReferenceIsExact) {
     }
 }
 
+// Footprints floored at a quarter of the larger (FilterFootprints): a
+// receiver whose surface contains the light's direction along one axis
+// (footprint 0 there) still gets a box on both axes.
+TEST(FilterShape, FootprintsFlooredAtAQuarterOfTheLarger) {
+    double out[2];
+    const double wall[2] = {0, 0.08};
+    FilterFootprints(wall, out);
+    EXPECT_DOUBLE_EQ(out[0], kMinFootprintRatio * 0.08);
+    EXPECT_DOUBLE_EQ(out[1], 0.08);
+    const double grazing[2] = {0.01, 0.04};
+    FilterFootprints(grazing, out);
+    EXPECT_DOUBLE_EQ(out[0], 0.01);  // a quarter: not raised
+    EXPECT_DOUBLE_EQ(CapHalfWidth(10, wall, 0), 10 * kMinFootprintRatio * 0.08);
+    EXPECT_DOUBLE_EQ(CapHalfWidth(10, grazing, 1), 10 * 0.04);
+    Light L;
+    L.halfExtent[0] = L.halfExtent[1] = 0.5;
+    ShapeParams params;
+    params.bandlimit = 1.5;
+    params.maxRadiusPixels = 20;
+    // A thin layer: the theory's width is wider than the cap on both axes.
+    for (const double *fp : {wall, grazing}) {
+        const FilterShape f = ComputeFilterShape(4, fp, 2.0, 2.001, L, params);
+        ASSERT_TRUE(f.useFilter);
+        for (int k = 0; k < 2; ++k) {
+            EXPECT_TRUE(f.sheared[k]);
+            EXPECT_GT(f.halfWidth[k], 0);
+            EXPECT_DOUBLE_EQ(f.halfWidth[k], CapHalfWidth(20, fp, k)) << k;
+            EXPECT_TRUE(std::isfinite(f.primalScale[k]));
+        }
+    }
+}
+
+// Receivers with no lateral extent along one light axis (footprint 0
+// there: walls under the light) are filtered as well as the same receivers
+// with their footprint: before the floor, each filter held the receiver's
+// own ray alone along that axis. Measured (16 spp, 8 rows): footprints
+// given 0.0152, footprint 0 on axis 1 0.0155 (0.0789 without the floor).
+TEST(FilterFlatland, ReceiversWithoutLateralExtentStillFiltered) {
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    AddRandomSegments(f, 30, 1.0, 1.05, 21);
+    AddRandomSegments(f, 30, 2.95, 3.0, 22);
+    const double spp = 16;
+    auto db = MakeDatabase(f.Sparse(spp, 7));
+    Receivers rc = f.MakeReceivers();
+    ReconstructParams params;
+    ReconstructStats stats;
+    const ReconstructOutput given = Reconstruct(*db, rc, params, DetectParams(), &stats);
+    for (size_t p = 0; p < rc.footprint[1].size(); ++p) rc.footprint[1][p] = 0;
+    const ReconstructOutput wall = Reconstruct(*db, rc, params, DetectParams(), &stats);
+    const Errors g = ErrorsAgainstExact(f, [&](size_t p) { return double(given.V[p]); });
+    const Errors w = ErrorsAgainstExact(f, [&](size_t p) { return double(wall.V[p]); });
+    printf("receivers without lateral extent on axis 1, %g spp: footprints given %.4f, footprint 0 %.4f\n", spp,
+           g.rmse, w.rmse);
+    EXPECT_LT(w.rmse, 1.25 * g.rmse);
+    for (float v : wall.V) EXPECT_TRUE(std::isfinite(v) && v >= 0 && v <= 1);
+}
+
 // Degenerate filter shapes never give NaN or Inf (METHOD.md section 4).
 TEST(FilterShape, DegenerateCases) {
     Light L;
@@ -1072,7 +1129,7 @@ TEST(FilterShape, DegenerateCases) {
     ASSERT_TRUE(same.useFilter);
     for (int k = 0; k < 2; ++k) {
         EXPECT_TRUE(std::isfinite(same.halfWidth[k]));
-        EXPECT_LE(same.halfWidth[k], params.shape.maxRadiusPixels * fp[k] + 1e-12);
+        EXPECT_LE(same.halfWidth[k], CapHalfWidth(params.shape.maxRadiusPixels, fp, k) + 1e-12);
         EXPECT_TRUE(std::isfinite(same.primalScale[k]));
         EXPECT_DOUBLE_EQ(same.shear[k], 1.0);  // s = d2 / (d1 - d2)
     }
@@ -1080,7 +1137,7 @@ TEST(FilterShape, DegenerateCases) {
     ReconstructParams unresolved = params;
     unresolved.shape.maxRadiusPixels = 0;
     FilterShape autoCap = ComputeFilterShape(4, fp, 2, 2, L, unresolved.shape);
-    for (int k = 0; k < 2; ++k) EXPECT_NEAR(autoCap.halfWidth[k], AutoMaxRadius(1) * fp[k], 1e-12);
+    for (int k = 0; k < 2; ++k) EXPECT_NEAR(autoCap.halfWidth[k], CapHalfWidth(AutoMaxRadius(1), fp, k), 1e-12);
     EXPECT_DOUBLE_EQ(AutoMaxRadius(1), 22.6);
     EXPECT_NEAR(AutoMaxRadius(16), 22.6 / std::cbrt(4.0), 1e-12);  // n^(-1/6)
     EXPECT_EQ(AutoMaxRadius(1e9), 2.0);
