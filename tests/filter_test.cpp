@@ -1077,15 +1077,16 @@ TEST(FilterShape, FootprintsFlooredAtAQuarterOfTheLarger) {
     L.halfExtent[0] = L.halfExtent[1] = 0.5;
     ShapeParams params;
     params.bandlimit = 1.5;
-    params.maxRadiusPixels = 20;
-    // A thin layer: the theory's width is wider than the cap on both axes.
+    params.maxRadiusPixels = 5;
+    // A thin layer: the theory's width is wider than the cap on both axes
+    // (and 2 a / s = 1 wider still).
     for (const double *fp : {wall, grazing}) {
         const FilterShape f = ComputeFilterShape(4, fp, 2.0, 2.001, L, params);
         ASSERT_TRUE(f.useFilter);
         for (int k = 0; k < 2; ++k) {
             EXPECT_TRUE(f.sheared[k]);
             EXPECT_GT(f.halfWidth[k], 0);
-            EXPECT_DOUBLE_EQ(f.halfWidth[k], CapHalfWidth(20, fp, k)) << k;
+            EXPECT_DOUBLE_EQ(f.halfWidth[k], CapHalfWidth(5, fp, k)) << k;
             EXPECT_TRUE(std::isfinite(f.primalScale[k]));
         }
     }
