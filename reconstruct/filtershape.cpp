@@ -44,7 +44,7 @@ FilterShape ComputeFilterShape(double d1, const double receiverFootprint[2], dou
             f.shear[k] = 0;
         } else {
             f.sheared[k] = true;
-            f.halfWidth[k] = std::min(0.5 * widthSheared, CapHalfWidth(maxRadius, footprint, k));
+            f.halfWidth[k] = std::min(0.5 * widthSheared, maxRadius * fp);  // CapHalfWidth: fp is floored
             f.shear[k] = sAvg;  // eq. 10: primalShear = -s_avg (sign: y' = y + s dx)
             // Both y and y' = y + s dx lie on the light, so |dx| <= 2 a / s:
             // beyond that no sample can have weight (lossless for the mean

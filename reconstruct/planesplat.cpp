@@ -16,10 +16,10 @@ bool SplatEligible(const FilterQuery &q, const double footprint[2], double maxRa
     const FilterShape &f = q.shape;
     if (!f.useFilter) return false;
     double fp[2];
-    FilterFootprints(footprint, fp);  // the footprints primalScale is in
+    FilterFootprints(footprint, fp);  // the footprints the cap and primalScale are in
     for (int k = 0; k < 2; ++k) {
         if (!f.sheared[k] || !(f.shear[k] > 0) || f.shear[k] != f.shear[0]) return false;
-        if (!(f.halfWidth[k] >= (1 - 1e-9) * CapHalfWidth(maxRadiusPixels, footprint, k))) return false;
+        if (!(f.halfWidth[k] >= (1 - 1e-9) * maxRadiusPixels * fp[k])) return false;  // at CapHalfWidth
         // The theory's own half-width (primalScale footprints, halved) holds
         // every direction on the light: the layer is thin for this filter.
         if (!(0.5 * f.primalScale[k] * fp[k] >= 2 * light.halfExtent[k] / f.shear[k])) return false;
