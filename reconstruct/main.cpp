@@ -23,6 +23,7 @@ struct Options {
     int64_t threads = 0;
     bool quiet = false;
     bool pairChecks = true;  // formats/consistency.h before reconstructing
+    bool diagnostics = false;  // every diag.* channel, not only those other tools read
     // As given (auto or a value), for slf.method.
     std::string bandlimit = "auto", maxCandidates = "auto", maxRadius = "auto", minSamples = "auto";
     std::string bounds = "local", estimator = "table", slabs = "auto", depthLayers = "auto";
@@ -191,6 +192,14 @@ void AddOptions(CLI::App &app, Options *o) {
         ->capture_default_str();
     app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
     app.add_flag("-q,--quiet", quiet, "No statistics on stderr");
+    app.add_flag("--diagnostics", o->diagnostics,
+                 "Also write the per-pixel diagnostics diag.samples, diag.visited,\n"
+                 "diag.primalScale, diag.d2min, diag.d2max, diag.blend, diag.own, diag.widened,\n"
+                 "diag.layers and diag.interpolated (see the description above). Without it the\n"
+                 "output holds V R G B A and only the diag.* channels another tool reads:\n"
+                 "diag.suspect and diag.routed where failure detection is on (sample --refine),\n"
+                 "diag.raysWanted and diag.beta of the axis-aligned filter (sample --rays-from).\n"
+                 "The image is the same either way; the channels cost 40% of the write");
     app.add_flag("!--no-pair-checks", o->pairChecks,
                  "Skip the checks of the database against the receivers (formats/SAMPLES.md\n"
                  "section 4.1: records cast from their pixel's receiver, footprints in world\n"
@@ -286,11 +295,12 @@ int ParseOptions(int argc, char **argv, Options *o) {
         "For every receiver pixel computes the sheared filter from the receiver depth d1\n"
         "and the occluder depth range [d2min, d2max], gathers the ray database samples\n"
         "inside it and writes the visible light fraction V, the shaded diffuse image\n"
-        "R G B (albedo / pi * unshadowed irradiance * V), A, and diagnostics diag.*\n"
-        "(samples in the filter, candidates evaluated, primalScale, d2min, d2max, blend\n"
-        "weight of the filter against Monte Carlo, own rays, suspect and routed pixels of\n"
-        "the failure detection, bandlimit widening, depth layers, pixels interpolated on\n"
-        "the lattice instead of filtered: --lattice) as OpenEXR. With\n"
+        "R G B (albedo / pi * unshadowed irradiance * V), A, the failure detection's\n"
+        "suspect and routed pixels (diag.suspect, diag.routed) and, with --diagnostics,\n"
+        "diagnostics diag.* (samples in the filter, candidates evaluated, primalScale,\n"
+        "d2min, d2max, blend weight of the filter against Monte Carlo, own rays,\n"
+        "bandlimit widening, depth layers, pixels interpolated on the lattice instead of\n"
+        "filtered: --lattice) as OpenEXR. With\n"
         "--filter axis-aligned it runs instead the axis-aligned filter of Mehta et al.\n"
         "2012 on the pixels' own rays, and adds diag.raysWanted (its adaptive rays per\n"
         "pixel, for sample --rays-from) and diag.beta (its width in footprints).",
@@ -333,21 +343,29 @@ void WriteOutput(const Options &o, const RayDatabase &db, const Receivers &rc, c
     img.channels["G"] = std::move(r.G);
     img.channels["B"] = std::move(r.B);
     img.channels["A"] = std::move(r.A);
-    img.channels["diag.samples"] = std::move(r.samples);
-    img.channels["diag.visited"] = std::move(r.visited);
-    img.channels["diag.primalScale"] = std::move(r.primalScale);
-    img.channels["diag.d2min"] = std::move(r.d2min);
-    img.channels["diag.d2max"] = std::move(r.d2max);
-    img.channels["diag.blend"] = std::move(r.blend);
-    img.channels["diag.own"] = std::move(r.own);
-    img.channels["diag.suspect"] = std::move(r.suspect);
-    img.channels["diag.routed"] = std::move(r.routed);
-    img.channels["diag.widened"] = std::move(r.widened);
-    img.channels["diag.layers"] = std::move(r.layers);
-    if (st.params.filter == FilterKind::Sheared) img.channels["diag.interpolated"] = std::move(r.interpolated);
+    // What other tools read: sample --refine the detection's suspect pixels,
+    // sample --rays-from the axis-aligned filter's wanted rays.
+    if (o.detect.radius > 0 || o.diagnostics) {
+        img.channels["diag.suspect"] = std::move(r.suspect);
+        img.channels["diag.routed"] = std::move(r.routed);
+    }
     if (!r.raysWanted.empty()) {
         img.channels["diag.raysWanted"] = std::move(r.raysWanted);
         img.channels["diag.beta"] = std::move(r.beta);
+    }
+    // The rest, for people and scripts looking into a filter: 1024x1024 on
+    // grids, 1 spp, the write 0.38 -> 0.21 s without them (of a 2.7 s run).
+    if (o.diagnostics) {
+        img.channels["diag.samples"] = std::move(r.samples);
+        img.channels["diag.visited"] = std::move(r.visited);
+        img.channels["diag.primalScale"] = std::move(r.primalScale);
+        img.channels["diag.d2min"] = std::move(r.d2min);
+        img.channels["diag.d2max"] = std::move(r.d2max);
+        img.channels["diag.blend"] = std::move(r.blend);
+        img.channels["diag.own"] = std::move(r.own);
+        img.channels["diag.widened"] = std::move(r.widened);
+        img.channels["diag.layers"] = std::move(r.layers);
+        if (st.params.filter == FilterKind::Sheared) img.channels["diag.interpolated"] = std::move(r.interpolated);
     }
     WriteExr(o.outPath, img, &db.Header().light);
 }

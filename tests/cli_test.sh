@@ -299,6 +299,20 @@ expect "refine: a reconstruct output of another size is refused" 1 --err "$IN/v1
 expect "refine: probes and refinement with the 16x16 output" 0 -- \
     "$BIN/sample" "$SCENE" -q --resolution 16x16 --receivers "$O/r.exr" --spp 1 --samples "$O/s.bin" \
     --probe-spacing 4 --refine "$IN/v16.exr"
+# Diagnostics: by default only the channels other tools read; --diagnostics
+# adds the rest, and the image is the same.
+expect "reconstruct: no diag.samples without --diagnostics" 1 --err diag.samples --no-output -- \
+    "$BIN/slf-compare" "$IN/v16.exr" "$IN/v16.exr" --channel diag.samples
+expect "reconstruct: diag.suspect by default (sample --refine reads it)" 0 -- \
+    "$BIN/slf-compare" "$IN/v16.exr" "$IN/v16.exr" --channel diag.suspect
+make_input "reconstruct 16x16 --diagnostics" "$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" \
+    -o "$IN/v16diag.exr" --diagnostics || SETUP_OK=0
+for c in samples visited primalScale d2min d2max blend own widened layers interpolated suspect routed; do
+    expect "reconstruct --diagnostics: diag.$c" 0 -- \
+        "$BIN/slf-compare" "$IN/v16diag.exr" "$IN/v16diag.exr" --channel "diag.$c"
+done
+expect "reconstruct --diagnostics: the same V" 0 --out "rmse 0.00000  max 0.00000" -- \
+    "$BIN/slf-compare" "$IN/v16diag.exr" "$IN/v16.exr"
 # Adaptive rays: --rays-from takes a reconstruct --filter axis-aligned output.
 make_input "reconstruct 16x16 axis-aligned" "$BIN/reconstruct" -q "$IN/db16.raydb" --receivers "$IN/r16.exr" \
     -o "$IN/aa16.exr" --filter axis-aligned || SETUP_OK=0

@@ -201,7 +201,12 @@ class SceneReport:
                 V = channels["V"]
                 if spp == 1 and bl == DEFAULT_BANDLIMIT:
                     self.images["ours"] = V
-                    self.images["diag"] = channels
+                    # The panels' diagnostics, from a run of their own: the
+                    # timed run writes what a user gets by default.
+                    diag = os.path.join(self.dir, "ours%g-diag.exr" % spp)
+                    run([self.tool("reconstruct"), db_path, "--receivers", rc_path, "--diagnostics", "-q",
+                         "-o", diag], self.log)
+                    self.images["diag"], _ = slf.read_exr_channels(diag)
                 self.add("ours", spp, bl, ts, tb, tr, V, {
                     "rays": rays,
                     "rays_per_s": parse_float(r"\(([\d.]+) Mrays/s\)", err_s) * 1e6,
