@@ -1,11 +1,14 @@
 #include "depthbounds.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
+
+#include "exr.h"
 
 namespace slf {
 
@@ -563,6 +566,36 @@ void DepthBoundsMap::QueryIntervals(const GroupRuns &group, const double x0[2], 
         if (InFront(run, below, &z) && !skip(run.lo, z) && CellsMeet(run.c0, run.c1, 1, run.lo, z, frustum))
             AddInterval(out, run.lo, z, runGap_);
     }
+}
+
+void ClampGrazingFootprints(const Receivers &rc, std::vector<float> out[2]) {
+    const uint32_t W = rc.width, H = rc.height;
+    for (int k = 0; k < 2; ++k) out[k] = rc.footprint[k];
+    auto larger = [&](size_t i) { return std::max(rc.footprint[0][i], rc.footprint[1][i]); };
+    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, H, 16), [&](const tbb::blocked_range<uint32_t> &rows) {
+        for (uint32_t y = rows.begin(); y < rows.end(); ++y)
+            for (uint32_t x = 0; x < W; ++x) {
+                const size_t i = size_t(y) * W + x;
+                if (!rc.Hit(i)) continue;
+                std::array<float, 9> around;
+                size_t n = 0;
+                for (uint32_t yy = y > 0 ? y - 1 : 0; yy <= std::min(H - 1, y + 1); ++yy)
+                    for (uint32_t xx = x > 0 ? x - 1 : 0; xx <= std::min(W - 1, x + 1); ++xx) {
+                        const size_t j = size_t(yy) * W + xx;
+                        if (rc.Hit(j)) around[n++] = larger(j);
+                    }
+                // The lower median is element (n - 1) / 2 in ascending order:
+                // at least t when n - (n - 1) / 2 values are. Most pixels
+                // pass this count and sort nothing.
+                const float own = larger(i), t = float(own / kGrazingFootprintRatio);
+                size_t atLeast = 0;
+                for (size_t k = 0; k < n; ++k) atLeast += around[k] >= t;
+                if (atLeast >= n - (n - 1) / 2) continue;
+                std::nth_element(around.begin(), around.begin() + (n - 1) / 2, around.begin() + n);
+                const double scale = kGrazingFootprintRatio * around[(n - 1) / 2] / own;
+                for (int k = 0; k < 2; ++k) out[k][i] = float(rc.footprint[k][i] * scale);
+            }
+    });
 }
 
 }  // namespace slf

@@ -199,4 +199,19 @@ double OwnSurfaceTolerance(const Light &light, Vec3 receiverNormal);
 // neighbours (a dilation that keeps bounds from jumping between pixels).
 inline double PixelFrustumMargin(double footprint) { return 2 * footprint; }
 
+// The footprints both stages size a pixel's frustum and filter from: the
+// receivers' own (RECEIVERS.md section 2), except where one's larger
+// component is more than kGrazingFootprintRatio times the median of that
+// over the receivers of its 3x3 neighbourhood (itself included; of an even
+// count the lower): both components are then scaled down to that. The
+// tangent plane of a small facet seen nearly edge-on stretches its pixel
+// far beyond the facet (complex at 512x512: a footprint of 1.56 among
+// neighbours' 0.03, whose pixel filter took in a shadow 0.8 away from a lit
+// receiver: 0.889 for 1); a surface that is grazing over many pixels has
+// neighbours as large, and keeps its own. out[k] has one value per pixel
+// (rc.footprint[k]'s where nothing is clamped).
+constexpr double kGrazingFootprintRatio = 4;
+struct Receivers;
+void ClampGrazingFootprints(const Receivers &rc, std::vector<float> out[2]);
+
 }  // namespace slf

@@ -10,6 +10,7 @@ namespace slf {
 
 PixelContext::PixelContext(const RayDatabase &database, const Receivers &receivers, const ReconstructParams &p)
     : db(database), rc(receivers), params(p), anyOccluder(database.Header().d2max >= 0) {
+    ClampGrazingFootprints(rc, footprint);
     uint64_t hits = 0;
     for (size_t i = 0; i < size_t(rc.width) * rc.height; ++i) hits += rc.Hit(i);
     raysPerPixel = double(database.Header().indexedCount) / double(std::max<uint64_t>(hits, 1));
@@ -46,7 +47,7 @@ PixelPlan PlanPixel(const PixelContext &ctx, uint32_t x, uint32_t y, const Depth
     const double d1 = q.d1;
     q.x0[0] = L.Lateral(p, 0);
     q.x0[1] = L.Lateral(p, 1);
-    const double fp[2] = {ctx.rc.footprint[0][i], ctx.rc.footprint[1][i]};
+    const double fp[2] = {ctx.footprint[0][i], ctx.footprint[1][i]};
     q.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
     if (onOwnRays) {
         // Its own rays alone (FilterWorthBlending), bounds not computed.
@@ -175,7 +176,7 @@ DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i) {
     r.d1 = L.Depth(p);
     for (int a = 0; a < 2; ++a) {
         r.x0[a] = L.Lateral(p, a);
-        r.margin[a] = PixelFrustumMargin(ctx.rc.footprint[a][i]);
+        r.margin[a] = PixelFrustumMargin(ctx.footprint[a][i]);
     }
     r.ownTolerance = OwnSurfaceTolerance(L, ctx.rc.Normal(i));
     return r;

@@ -42,6 +42,10 @@ struct PixelContext {
     PixelContext(const RayDatabase &database, const Receivers &receivers, const ReconstructParams &p);
     const RayDatabase &db;
     const Receivers &rc;
+    // The receivers' footprints with grazing ones clamped
+    // (ClampGrazingFootprints, as sample's decisions use them): every
+    // frustum and filter is sized from these.
+    std::vector<float> footprint[2];
     // The caller's parameters with the automatic ones (bandlimit, width cap,
     // fewest samples, record cap) resolved from the database's rays per pixel.
     ReconstructParams params;

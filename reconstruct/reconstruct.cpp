@@ -100,7 +100,7 @@ bool LatticeResolves(const PixelContext &ctx, size_t i, double d1, double d2max,
     const double sMax = std::max(d2max, 0.0) / (d1 - d2max), omega = ctx.params.shape.bandlimit / widened;
     const Light &L = ctx.db.Header().light;
     for (int k = 0; k < 2; ++k)
-        if (!(2.0 * h * ctx.rc.footprint[k][i] * sMax * omega / L.Diameter(k) <= kLatticeCyclesPerSpacing))
+        if (!(2.0 * h * ctx.footprint[k][i] * sMax * omega / L.Diameter(k) <= kLatticeCyclesPerSpacing))
             return false;
     return true;
 }

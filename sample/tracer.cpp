@@ -334,6 +334,10 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
     const double mapSeconds = since(&phase);
     std::atomic<uint64_t> nearPixels{0}, extra{0}, probePixels{0}, refinedPixels{0}, adaptivePixels{0};
     const bool nearField = bounds.HitCount() > 0 && opt.nearSpp > 0;
+    // The frustums' footprints, grazing ones clamped as reconstruct clamps
+    // them (the G-buffer keeps the receivers' own).
+    std::vector<float> footprint[2];
+    if (nearField) ClampGrazingFootprints(rc, footprint);
     // Which receivers are in the near field, by tiles of kTile x kTile
     // pixels: a tile's frustums share almost all of their runs of the
     // bounds map (the same answers as alone). Foliage at 1024x1024, 1 spp:
@@ -377,8 +381,8 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
                             if (!hasRays[i]) continue;
                             const ReceiverPoint r = ReceiverAt(tracer, traced, i);
                             group.push_back({{r.x1, r.x2}, r.d1, OwnSurfaceTolerance(L, rc.Normal(i)),
-                                             {PixelFrustumMargin(rc.footprint[0][i]),
-                                              PixelFrustumMargin(rc.footprint[1][i])}});
+                                             {PixelFrustumMargin(footprint[0][i]),
+                                              PixelFrustumMargin(footprint[1][i])}});
                             pixels.push_back(uint32_t(i));
                         }
                     // d1 < nearFactor d2max (Query's d2max), from a walk

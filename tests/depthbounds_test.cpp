@@ -9,6 +9,7 @@
 
 #include "build.h"
 #include "depthbounds.h"
+#include "exr.h"
 
 namespace {
 
@@ -434,4 +435,58 @@ TEST(DepthBounds, FarLayerInTheSameCellStaysOut) {
     map.QueryIntervals(x0, 4, 1e-6, margin, &iv);
     ASSERT_EQ(iv.size(), 1u);
     EXPECT_EQ(iv[0].hi, 1.0);
+}
+
+// Grazing footprints (ClampGrazingFootprints): a footprint more than 4
+// times its 3x3 neighbourhood's (lower) median is scaled down to that, both
+// components alike; smooth growth, a lone receiver and pixels without a
+// receiver are left as they are.
+TEST(DepthBounds, GrazingFootprintsClampedToTheirNeighbours) {
+    Receivers rc;
+    rc.Resize(12, 8);
+    for (size_t i = 0; i < rc.mask.size(); ++i) {
+        rc.mask[i] = 1;
+        rc.footprint[0][i] = 0.03f;
+        rc.footprint[1][i] = 0.02f;
+    }
+    auto at = [&](uint32_t x, uint32_t y) { return size_t(y) * rc.width + x; };
+    // A spike inside a surface: 1.5 among 0.03 (the larger components).
+    rc.footprint[0][at(2, 2)] = 0.5f;
+    rc.footprint[1][at(2, 2)] = 1.5f;
+    // A spike at a silhouette: two receivers in the top right corner.
+    for (uint32_t x = 8; x < 12; ++x)
+        for (uint32_t y = 0; y < 2; ++y) rc.mask[at(x, y)] = 0;
+    rc.mask[at(10, 0)] = rc.mask[at(11, 0)] = 1;
+    rc.footprint[0][at(11, 0)] = 2.0f;
+    // A lone receiver with a large footprint: nothing to compare with.
+    for (uint32_t x = 8; x < 11; ++x)
+        for (uint32_t y = 3; y < 6; ++y) rc.mask[at(x, y)] = 0;
+    rc.mask[at(9, 4)] = 1;
+    rc.footprint[0][at(9, 4)] = 9.0f;
+    // Smooth growth over the bottom two rows, 1.5 times per pixel (a
+    // surface that turns away from the camera).
+    for (uint32_t x = 0; x < 12; ++x)
+        for (uint32_t y = 6; y < 8; ++y) rc.footprint[0][at(x, y)] = float(0.03 * std::pow(1.5, x));
+    std::vector<float> out[2];
+    ClampGrazingFootprints(rc, out);
+    ASSERT_EQ(out[0].size(), rc.mask.size());
+    ASSERT_EQ(out[1].size(), rc.mask.size());
+    const double scale = 4 * 0.03 / 1.5;  // kGrazingFootprintRatio times the median, over the larger
+    EXPECT_NEAR(out[0][at(2, 2)], 0.5 * scale, 1e-6);
+    EXPECT_NEAR(out[1][at(2, 2)], 1.5 * scale, 1e-6);
+    EXPECT_NEAR(out[0][at(11, 0)], 4 * 0.03, 1e-6);  // the lower median of two: 0.03
+    EXPECT_NEAR(out[1][at(11, 0)], 0.02 * 4 * 0.03 / 2.0, 1e-7);
+    for (size_t i = 0; i < rc.mask.size(); ++i) {
+        if (i == at(2, 2) || i == at(11, 0)) continue;
+        EXPECT_EQ(out[0][i], rc.footprint[0][i]) << "pixel " << i;
+        EXPECT_EQ(out[1][i], rc.footprint[1][i]) << "pixel " << i;
+    }
+    // Clamping the clamped changes nothing here.
+    Receivers again = rc;
+    again.footprint[0] = out[0];
+    again.footprint[1] = out[1];
+    std::vector<float> twice[2];
+    ClampGrazingFootprints(again, twice);
+    EXPECT_EQ(twice[0], out[0]);
+    EXPECT_EQ(twice[1], out[1]);
 }

@@ -1117,6 +1117,58 @@ TEST(FilterFlatland, ReceiversWithoutLateralExtentStillFiltered) {
     for (float v : wall.V) EXPECT_TRUE(std::isfinite(v) && v >= 0 && v <= 1);
 }
 
+// A receiver whose footprint the tangent plane of a grazing facet stretches
+// far beyond its neighbours' is filtered with at most 4 times theirs
+// (ClampGrazingFootprints): a lit receiver beside shadows stays lit. On
+// complex at 512x512, 1 spp, one pixel with a footprint of 1.56 among 0.03
+// came out 0.889 where the reference is 1 (its pixel filter took in a
+// shadow 0.8 away). Here: lit receivers 10 footprints or more from any
+// shadow, with one in 30 or more of the pixels within 50 in shadow, get a
+// footprint 100 times their neighbours': 1.000 with the clamp, 0.913 to
+// 0.962 without (kGrazingFootprintRatio 1e30).
+TEST(FilterFlatland, GrazingFootprintsClampedToTheirNeighbours) {
+    // A canopy over the left of the receivers: 40 leaves at depths 1.5 to
+    // 2.5 (one wide wedge, no gap to split it into layers) ending at -0.5,
+    // whose shadows end at about -0.5; lit receivers beyond.
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    std::mt19937 rng(36);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int k = 0; k < 40; ++k) {
+        const double depth = 1.5 + u(rng), w = 0.03 + 0.07 * u(rng), c = -3 + (2.5 - w / 2) * u(rng);
+        f.segments.push_back({depth, c - w / 2, c + w / 2});
+    }
+    auto db = MakeDatabase(f.Sparse(1, 7));
+    Receivers rc = f.MakeReceivers();
+    std::vector<double> exact(f.width);
+    for (uint32_t i = 0; i < f.width; ++i) exact[i] = f.ExactV(f.PixelX(i));
+    const int W = int(f.width);
+    std::vector<uint32_t> chosen;
+    for (int i = 50; i + 50 < W; ++i) {
+        bool lit = true;
+        double sum = 0;
+        for (int j = i - 10; j <= i + 10; ++j) lit &= exact[size_t(j)] == 1.0;
+        for (int j = i - 50; j <= i + 50; ++j) sum += exact[size_t(j)];
+        if (!lit || sum / 101 > 1 - 1.0 / 30) continue;
+        if (!chosen.empty() && i - int(chosen.back()) < 3) continue;
+        chosen.push_back(uint32_t(i));
+    }
+    ASSERT_GE(chosen.size(), 3u) << "the segments leave too few lit receivers beside shadows";
+    const uint32_t row = f.height / 2;
+    for (uint32_t i : chosen) {
+        const size_t p = size_t(row) * f.width + i;
+        rc.footprint[0][p] = rc.footprint[1][p] = float(100 * f.Footprint());
+    }
+    ReconstructStats stats;
+    const ReconstructOutput out = Reconstruct(*db, rc, ReconstructParams(), DetectParams(), &stats);
+    double lowest = 1;
+    for (uint32_t i : chosen) {
+        const float v = out.V[size_t(row) * f.width + i];
+        lowest = std::min(lowest, double(v));
+        EXPECT_GE(v, 0.98f) << "receiver " << i << " (exact V 1)";
+    }
+    printf("%zu lit receivers with footprints 100 times their neighbours': lowest V %.4f\n", chosen.size(), lowest);
+}
+
 // Degenerate filter shapes never give NaN or Inf (METHOD.md section 4).
 TEST(FilterShape, DegenerateCases) {
     Light L;
