@@ -123,15 +123,24 @@ double BlendWeight(double t, double filterSamples, double ownRays);
 // t (BlendWeight), is worth evaluating beside the pixel's own rays: below
 // kMinFilterBlend it is not, and the pixel takes its own rays alone, with
 // neither its filter nor its depth intervals. Leaving out a weight t raises
-// the own estimate's variance by at most 1 / (1 - t)^2 (11% at 0.05), and
-// only where an occluder lies within 0.5% of the receiver's depth (t =
-// (d1 - d2max) / ((blend - 1) d2max), blend 1.1). Measured at 512x512
-// against the mean of two 2048-ray references, 1 / 4 / 16 spp: RMSE within
-// 1e-5 on grids, trees, complex and foliage at 0.02, 0.05 and 0.1; foliage
-// at 1024x1024, 1 spp, whose canopy's leaves are near-field receivers (t
-// below 0.002 for half of them, their frustums through the whole canopy):
-// a third less CPU time (README, "Cost", fifteenth session).
-constexpr double kMinFilterBlend = 0.05;
+// the own estimate's variance by at most 1 / (1 - t)^2, and only where an
+// occluder lies within 3% of the receiver's depth (t = (d1 - d2max) /
+// ((blend - 1) d2max), blend 1.1); there the filter is starved (the wedge
+// reaches the receiver: a few samples, widened up to 8 times) and weighs
+// far less than t. Measured at 512x512 against the mean of two 2048-ray
+// references, 1 / 4 / 16 spp, 0.05 -> 0.3 (eighteenth session): grids,
+// trees, trees-large, parallel the same to 5 digits, complex 0.01942 /
+// 0.00932 / 0.00464 -> 0.01942 / 0.00932 / 0.00465, foliage 0.00893 /
+// 0.00533 / 0.00319 -> 0.00892 / 0.00535 / 0.00319 (second seed, 4 / 16
+// spp: 0.00523 / 0.00313 -> 0.00525 / 0.00314); foliage at 1024x1024,
+// whose canopy's leaves are near-field receivers, reconstruct 3.93 -> 2.65
+// s at 1 spp, 5.1 -> 4.0 s at 4, 11.7-13.1 -> 11.5-12.0 s at 16. At 0.5
+// trees-large lost 2% (4 spp 0.00429 -> 0.00436) and at 1 (no blend
+// where a pixel has rays of its own) 1-3% (trees-large 0.00863 / 0.00440 /
+// 0.00243), where foliage gained 3% (0.00863 at 1 spp). 0.02 to 0.1 were
+// the same as 0.05 (fifteenth session, which took 0.05 for a third less
+// CPU time on foliage than none).
+constexpr double kMinFilterBlend = 0.3;
 // t < kMinFilterBlend where d1 < OwnRaysFactor(blend) d2max: the one test
 // both a tile's pixels (NearFieldGroup, at this factor) and a lone pixel
 // make, so that they agree to the last bit (it takes in the near field
