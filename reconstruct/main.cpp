@@ -354,7 +354,7 @@ void WriteOutput(const Options &o, const RayDatabase &db, const Receivers &rc, c
         img.channels["diag.beta"] = std::move(r.beta);
     }
     // The rest, for people and scripts looking into a filter: 1024x1024 on
-    // grids, 1 spp, the write 0.38 -> 0.21 s without them (of a 2.7 s run).
+    // grids, 1 spp, the write 0.40 -> 0.23 s without them (of a 2.7 s run).
     if (o.diagnostics) {
         img.channels["diag.samples"] = std::move(r.samples);
         img.channels["diag.visited"] = std::move(r.visited);
