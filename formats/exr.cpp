@@ -12,9 +12,14 @@
 #include <ImfStringAttribute.h>
 #include <ImfThreading.h>
 #include <ImfVecAttribute.h>
+#include <tbb/blocked_range.h>
 #include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+#include <zlib.h>
 
+#include <atomic>
 #include <cmath>
+#include <cstring>
 #include <map>
 
 #include "io.h"
@@ -190,7 +195,7 @@ namespace {
 // way OpenEXR reads it, and refuse: a size that disagrees with the type, a
 // value larger than the file, a data window out of our limits, and the
 // file kinds we never read (tiled, deep, multi-part: RECEIVERS.md 1).
-void PreCheckHeader(const std::vector<uint8_t> &bytes, const std::string &name) {
+size_t PreCheckHeader(const std::vector<uint8_t> &bytes, const std::string &name) {
     const size_t size = bytes.size();
     const char *file = name.c_str();
     if (size < 8) Fail("%s: truncated OpenEXR header (%zu bytes)", file, size);
@@ -225,7 +230,7 @@ void PreCheckHeader(const std::vector<uint8_t> &bytes, const std::string &name) 
     for (;;) {
         const size_t at = pos;
         const std::string attr = cstring("attribute name", size);
-        if (attr.empty()) return;  // end of the header
+        if (attr.empty()) return pos;  // end of the header: the line offsets follow
         const std::string type = cstring("attribute type", size);
         if (pos + 4 > size) Fail("%s: offset 0x%zx: truncated OpenEXR header (attribute %s)", file, pos, attr.c_str());
         const int32_t n = int32_t(u32(pos));
@@ -265,13 +270,87 @@ void PreCheckHeader(const std::vector<uint8_t> &bytes, const std::string &name) 
 }
 }  // namespace
 
+namespace {
+uint32_t LoadU32(const uint8_t *p) { return uint32_t(p[0]) | uint32_t(p[1]) << 8 | uint32_t(p[2]) << 16 | uint32_t(p[3]) << 24; }
+
+// The pixels of a scanline file whose channels are all 32-bit float at full
+// resolution, stored uncompressed or ZIP (16 lines a chunk) or ZIPS (one),
+// lines in increasing y, decoded here, chunks in parallel, into image's
+// channels (each already width x height). OpenEXR 3.1's readPixels took
+// 0.20-0.22 s for the 13 channels of a 1024x1024 receivers G-buffer (0.12 s
+// uncompressed: its per-line conversion), this about 0.08 s, the same floats
+// to the bit (tests: Exr.FastDecodeMatchesOpenExr). False, with nothing
+// trusted, for any other file or anything unexpected in its offsets or
+// chunks: the caller then reads it with OpenEXR, which says what is wrong.
+// tableAt: where the header ends (PreCheckHeader).
+bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, const Imf::Header &h,
+                          FloatImage *image) {
+    const Imf::Compression compression = h.compression();
+    if (compression != Imf::NO_COMPRESSION && compression != Imf::ZIPS_COMPRESSION &&
+        compression != Imf::ZIP_COMPRESSION)
+        return false;
+    if (h.lineOrder() != Imf::INCREASING_Y) return false;
+    std::vector<std::vector<float> *> channels;  // in the file's (sorted) order
+    for (auto it = h.channels().begin(); it != h.channels().end(); ++it) {
+        if (it.channel().type != Imf::FLOAT || it.channel().xSampling != 1 || it.channel().ySampling != 1)
+            return false;
+        channels.push_back(&image->channels[it.name()]);
+    }
+    const size_t W = image->width, H = image->height, nc = channels.size();
+    if (nc == 0) return false;
+    const Imath::Box2i dw = h.dataWindow();
+    const size_t lines = compression == Imf::ZIP_COMPRESSION ? 16 : 1, chunks = (H + lines - 1) / lines;
+    const size_t size = bytes.size();
+    if (tableAt > size || chunks > (size - tableAt) / 8) return false;
+    std::atomic<bool> ok{true};
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks), [&](const tbb::blocked_range<size_t> &range) {
+        std::vector<uint8_t> packed, plain;
+        for (size_t c = range.begin(); c < range.end() && ok.load(std::memory_order_relaxed); ++c) {
+            uint64_t at = 0;
+            std::memcpy(&at, bytes.data() + tableAt + 8 * c, 8);  // little-endian, as the file
+            if (at > size || size - at < 8) return void(ok = false);
+            const int64_t y = int32_t(LoadU32(bytes.data() + at));
+            const uint32_t stored = LoadU32(bytes.data() + at + 4);
+            if (y != int64_t(dw.min.y) + int64_t(c * lines) || stored > size - at - 8) return void(ok = false);
+            const size_t rows = std::min(lines, H - c * lines), rowBytes = W * nc * sizeof(float);
+            const size_t raw = rows * rowBytes;
+            const uint8_t *src = bytes.data() + at + 8;
+            const uint8_t *data = src;
+            if (stored != raw) {
+                // Compressed only where that came out smaller (OpenEXR
+                // stores the chunk as it is otherwise): zlib, then the byte
+                // predictor and the two halves interleaved back.
+                if (compression == Imf::NO_COMPRESSION || stored > raw) return void(ok = false);
+                packed.resize(raw);
+                plain.resize(raw);
+                uLongf length = uLongf(raw);
+                if (uncompress(packed.data(), &length, src, uLong(stored)) != Z_OK || length != raw)
+                    return void(ok = false);
+                uint8_t *t = packed.data();
+                for (size_t i = 1; i < raw; ++i) t[i] = uint8_t(int(t[i - 1]) + int(t[i]) - 128);
+                const uint8_t *even = t, *odd = t + (raw + 1) / 2;
+                uint8_t *o = plain.data();
+                for (size_t i = 0; i + 1 < raw; i += 2) o[i] = *even++, o[i + 1] = *odd++;
+                if (raw % 2) o[raw - 1] = *even;
+                data = plain.data();
+            }
+            for (size_t r = 0; r < rows; ++r)
+                for (size_t k = 0; k < nc; ++k)
+                    std::memcpy(channels[k]->data() + (c * lines + r) * W, data + r * rowBytes + k * W * sizeof(float),
+                                W * sizeof(float));
+        }
+    });
+    return ok;
+}
+}  // namespace
+
 FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
     const std::string name = DisplayName(path, false);
     std::vector<uint8_t> bytes = ReadWholeFile(path);
     if (bytes.empty()) Fail("%s: empty file (expected OpenEXR)", name.c_str());
     if (bytes.size() < 4 || !(bytes[0] == 0x76 && bytes[1] == 0x2f && bytes[2] == 0x31 && bytes[3] == 0x01))
         Fail("%s: not an OpenEXR file (wrong magic number)", name.c_str());
-    PreCheckHeader(bytes, name);
+    const size_t tableAt = PreCheckHeader(bytes, name);
     FloatImage image;
     UseExrThreads();
     try {
@@ -310,8 +389,10 @@ FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
             char *base = (char *)data.data() - (int64_t(dw.min.x) + int64_t(dw.min.y) * w) * int64_t(sizeof(float));
             fb.insert(it.name(), Imf::Slice(Imf::FLOAT, base, sizeof(float), sizeof(float) * size_t(w)));
         }
-        file.setFrameBuffer(fb);
-        file.readPixels(dw.min.y, dw.max.y);
+        if (!DecodeFloatScanlines(bytes, tableAt, h, &image)) {
+            file.setFrameBuffer(fb);
+            file.readPixels(dw.min.y, dw.max.y);
+        }
     } catch (const Error &) {
         throw;
     } catch (const std::exception &e) {

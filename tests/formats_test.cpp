@@ -19,11 +19,19 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <map>
+#include <random>
 #include <limits>
 #include <set>
 #include <string>
 #include <thread>
 #include <vector>
+
+#include <ImfChannelList.h>
+#include <ImfFrameBuffer.h>
+#include <ImfHeader.h>
+#include <ImfInputFile.h>
+#include <ImfOutputFile.h>
 
 #include "exr.h"
 #include "io.h"
@@ -1831,3 +1839,115 @@ TEST(FormatsInput, MissingFileAndDirectory) {
 }
 
 }  // namespace
+
+// ReadExr decodes uncompressed, ZIP and ZIPS scanline files of float
+// channels itself (DecodeFloatScanlines, formats/exr.cpp): every value the
+// same, to the bit, as OpenEXR's own readPixels gives, at a size whose last
+// chunk is partial, with a data window that does not start at 0; a file it
+// does not decode (a half channel, PIZ) goes through OpenEXR; a corrupted
+// chunk is refused with the file named, never read as wrong pixels.
+namespace {
+std::map<std::string, std::vector<float>> ReadWithOpenExr(const std::string &path, int *w, int *h) {
+    Imf::InputFile in(path.c_str());
+    const Imath::Box2i dw = in.header().dataWindow();
+    *w = dw.max.x - dw.min.x + 1;
+    *h = dw.max.y - dw.min.y + 1;
+    std::map<std::string, std::vector<float>> out;
+    Imf::FrameBuffer fb;
+    for (auto it = in.header().channels().begin(); it != in.header().channels().end(); ++it) {
+        std::vector<float> &v = out[it.name()];
+        v.assign(size_t(*w) * *h, 0.0f);
+        char *base = (char *)v.data() - (int64_t(dw.min.x) + int64_t(dw.min.y) * *w) * int64_t(sizeof(float));
+        fb.insert(it.name(), Imf::Slice(Imf::FLOAT, base, sizeof(float), sizeof(float) * size_t(*w)));
+    }
+    in.setFrameBuffer(fb);
+    in.readPixels(dw.min.y, dw.max.y);
+    return out;
+}
+
+void WriteTestExr(const std::string &path, int w, int h, Imf::Compression compression, bool halfChannel,
+                  int originX, int originY, uint32_t seed) {
+    Imf::Header header(Imath::Box2i({originX, originY}, {originX + w - 1, originY + h - 1}),
+                       Imath::Box2i({originX, originY}, {originX + w - 1, originY + h - 1}));
+    header.compression() = compression;
+    std::mt19937 rng(seed);
+    std::normal_distribution<float> normal(0, 3);
+    std::map<std::string, std::vector<float>> data;
+    std::vector<uint16_t> halves(size_t(w) * h);
+    Imf::FrameBuffer fb;
+    const char *names[] = {"A", "P.X", "footprint.U", "zeros", "smooth"};
+    for (const char *name : names) {
+        std::vector<float> &v = data[name];
+        v.resize(size_t(w) * h);
+        for (size_t i = 0; i < v.size(); ++i)
+            v[i] = name[0] == 'A' ? float(i % 3 == 0) : name[0] == 'z' ? 0.0f : name[0] == 's' ? float(i) * 1e-3f : normal(rng);
+        header.channels().insert(name, Imf::Channel(Imf::FLOAT));
+        char *base = (char *)v.data() - (int64_t(originX) + int64_t(originY) * w) * int64_t(sizeof(float));
+        fb.insert(name, Imf::Slice(Imf::FLOAT, base, sizeof(float), sizeof(float) * size_t(w)));
+    }
+    if (halfChannel) {
+        for (size_t i = 0; i < halves.size(); ++i) halves[i] = uint16_t(0x3c00 + (i % 64));  // 1 to 1.06
+        header.channels().insert("half", Imf::Channel(Imf::HALF));
+        char *base = (char *)halves.data() - (int64_t(originX) + int64_t(originY) * w) * int64_t(sizeof(uint16_t));
+        fb.insert("half", Imf::Slice(Imf::HALF, base, sizeof(uint16_t), sizeof(uint16_t) * size_t(w)));
+    }
+    Imf::OutputFile out(path.c_str(), header);
+    out.setFrameBuffer(fb);
+    out.writePixels(h);
+}
+}  // namespace
+
+TEST(Exr, FastDecodeMatchesOpenExr) {
+    TempDir dir;
+    struct Case {
+        Imf::Compression compression;
+        bool half;
+        int x, y;
+    };
+    const Case cases[] = {{Imf::ZIP_COMPRESSION, false, 0, 0},  {Imf::ZIP_COMPRESSION, false, -5, 7},
+                          {Imf::ZIPS_COMPRESSION, false, 0, 0}, {Imf::NO_COMPRESSION, false, 3, -2},
+                          {Imf::ZIP_COMPRESSION, true, 0, 0},   {Imf::PIZ_COMPRESSION, false, 0, 0}};
+    int k = 0;
+    for (const Case &c : cases) {
+        const std::string path = dir / ("c" + std::to_string(k++) + ".exr");
+        WriteTestExr(path, 37, 41, c.compression, c.half, c.x, c.y, uint32_t(k));  // 41 = 2 x 16 + 9 lines
+        int w = 0, h = 0;
+        const auto want = ReadWithOpenExr(path, &w, &h);
+        const slf::FloatImage got = slf::ReadExr(path);
+        ASSERT_EQ(got.width, uint32_t(w));
+        ASSERT_EQ(got.height, uint32_t(h));
+        ASSERT_EQ(got.channels.size(), want.size());
+        for (const auto &[name, values] : want) {
+            const std::vector<float> &v = got.Channel(name, path);
+            ASSERT_EQ(v.size(), values.size());
+            EXPECT_EQ(std::memcmp(v.data(), values.data(), v.size() * sizeof(float)), 0)
+                << "channel " << name << " of case " << k - 1;
+        }
+    }
+    // The image's own writer (ZIP, level 1) through the reader: the same.
+    slf::FloatImage image;
+    image.width = 64;
+    image.height = 33;
+    for (const char *name : {"V", "R", "diag.samples"}) {
+        std::vector<float> &v = image.channels[name];
+        for (uint32_t i = 0; i < image.width * image.height; ++i) v.push_back(std::sin(0.01f * float(i)) + float(name[0]));
+    }
+    slf::WriteExr(dir / "own.exr", image);
+    const slf::FloatImage back = slf::ReadExr(dir / "own.exr");
+    EXPECT_EQ(back.channels, image.channels);
+    // A chunk's compressed bytes damaged: refused, naming the file.
+    std::vector<uint8_t> bytes = slf::ReadWholeFile(dir / "own.exr");
+    for (size_t i = bytes.size() - 200; i < bytes.size() - 100; ++i) bytes[i] ^= 0x5a;
+    {
+        FILE *f = std::fopen((dir / "bad.exr").c_str(), "wb");
+        ASSERT_TRUE(f);
+        std::fwrite(bytes.data(), 1, bytes.size(), f);
+        std::fclose(f);
+    }
+    try {
+        const slf::FloatImage bad = slf::ReadExr(dir / "bad.exr");
+        ADD_FAILURE() << "a damaged chunk was read";
+    } catch (const std::exception &e) {
+        EXPECT_NE(std::string(e.what()).find("bad.exr"), std::string::npos) << e.what();
+    }
+}
