@@ -381,12 +381,18 @@ FloatImage ReadExr(const std::string &path, Light *light, bool *hasLight) {
         if (channelCount > 256 || decoded > 4096.0 * double(bytes.size()) + double(1 << 20))
             Fail("%s: header claims %zu channels of %lldx%lld pixels (%.0f MB), more than a %zu-byte file can hold",
                  name.c_str(), channelCount, (long long)w, (long long)ht, decoded / 1e6, bytes.size());
+        std::vector<std::vector<float> *> channels;
         for (auto it = h.channels().begin(); it != h.channels().end(); ++it) {
             if (it.channel().xSampling != 1 || it.channel().ySampling != 1)
                 Fail("%s: channel %s is subsampled; only full-resolution channels are supported", name.c_str(), it.name());
-            std::vector<float> &data = image.channels[it.name()];
-            data.assign(n, 0.0f);
-            char *base = (char *)data.data() - (int64_t(dw.min.x) + int64_t(dw.min.y) * w) * int64_t(sizeof(float));
+            channels.push_back(&image.channels[it.name()]);
+        }
+        // Their pages first touched in parallel: the 13 channels of a
+        // 1024x1024 receivers G-buffer took 0.04 s in one thread.
+        tbb::parallel_for(size_t(0), channels.size(), [&](size_t k) { channels[k]->assign(n, 0.0f); });
+        size_t k = 0;
+        for (auto it = h.channels().begin(); it != h.channels().end(); ++it, ++k) {
+            char *base = (char *)channels[k]->data() - (int64_t(dw.min.x) + int64_t(dw.min.y) * w) * int64_t(sizeof(float));
             fb.insert(it.name(), Imf::Slice(Imf::FLOAT, base, sizeof(float), sizeof(float) * size_t(w)));
         }
         if (!DecodeFloatScanlines(bytes, tableAt, h, &image)) {

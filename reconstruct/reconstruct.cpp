@@ -216,12 +216,18 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     const uint32_t W = rc.width, H = rc.height;
     const size_t n = size_t(W) * H;
     ReconstructOutput out;
-    for (auto *c : {&out.V, &out.R, &out.G, &out.B, &out.A, &out.samples, &out.visited, &out.primalScale, &out.d2min,
-                    &out.d2max, &out.blend, &out.own, &out.suspect, &out.routed})
-        c->assign(n, 0.0f);
-    out.widened.assign(n, 1.0f);
-    out.layers.assign(n, 0.0f);
-    out.interpolated.assign(n, 0.0f);
+    {
+        // 17 channels of 4 MB at 1024x1024, their pages first touched here:
+        // 0.04 s in one thread on this machine, so in parallel.
+        std::vector<std::vector<float> *> zeros = {&out.V,       &out.R,           &out.G,     &out.B,
+                                                   &out.A,       &out.samples,     &out.visited, &out.primalScale,
+                                                   &out.d2min,   &out.d2max,       &out.blend, &out.own,
+                                                   &out.suspect, &out.routed,      &out.layers, &out.interpolated};
+        tbb::parallel_for(size_t(0), zeros.size() + 1, [&](size_t k) {
+            if (k < zeros.size()) zeros[k]->assign(n, 0.0f);
+            else out.widened.assign(n, 1.0f);
+        });
+    }
     if (params.filter == FilterKind::AxisAligned) {
         out.raysWanted.assign(n, 0.0f);
         out.beta.assign(n, 0.0f);
