@@ -41,7 +41,7 @@ RECON_LIB   := $(BUILD)/libslfreconstruct.a
 TOOLS_LIB   := $(BUILD)/libslftools.a
 
 LIBS_EMBREE := -lembree3 -ltbb
-LIBS_COMMON := $(EXR_LIBS) -ltbb -lz
+LIBS_COMMON := $(EXR_LIBS) -ltbb -ldeflate
 
 PROGRAMS := $(BIN)/sample $(BIN)/builddb $(BIN)/reconstruct $(BIN)/slf-compare $(BIN)/slf-png $(BIN)/slf-check
 

@@ -12,15 +12,20 @@
 #include <ImfStringAttribute.h>
 #include <ImfThreading.h>
 #include <ImfVecAttribute.h>
+#include <ImfVersion.h>
 #include <tbb/blocked_range.h>
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
-#include <zlib.h>
+#include <libdeflate.h>
 
 #include <atomic>
 #include <cmath>
 #include <cstring>
 #include <map>
+#include <memory>
 
 #include "io.h"
 
@@ -155,6 +160,140 @@ void UseExrThreads() {
 }
 }  // namespace
 
+namespace {
+// OpenEXR's ZIP transform of a chunk's bytes: the even bytes of `raw`
+// (bytes, a chunk's lines, each line every channel's floats) then the odd
+// ones, each byte then replaced by its difference to the one before plus
+// 128. Written as the pieces of raw: piece k of n bytes (n even) at offset
+// o (even) of the chunk.
+struct ZipSplitter {
+    uint8_t *even, *odd;
+    void Add(const uint8_t *p, size_t n, size_t o) {  // n, o even
+        uint8_t *e = even + o / 2, *d = odd + o / 2;
+        size_t i = 0;
+#ifdef __SSE2__
+        const __m128i low = _mm_set1_epi16(0x00ff);
+        for (; i + 32 <= n; i += 32) {
+            const __m128i a = _mm_loadu_si128(reinterpret_cast<const __m128i *>(p + i));
+            const __m128i b = _mm_loadu_si128(reinterpret_cast<const __m128i *>(p + i + 16));
+            _mm_storeu_si128(reinterpret_cast<__m128i *>(e + i / 2),
+                             _mm_packus_epi16(_mm_and_si128(a, low), _mm_and_si128(b, low)));
+            _mm_storeu_si128(reinterpret_cast<__m128i *>(d + i / 2),
+                             _mm_packus_epi16(_mm_srli_epi16(a, 8), _mm_srli_epi16(b, 8)));
+        }
+#endif
+        for (; i < n; i += 2) e[i / 2] = p[i], d[i / 2] = p[i + 1];
+    }
+};
+// out[i] = in[i] - in[i - 1] + 128 (out[0] = in[0]): OpenEXR's predictor.
+void ZipPredict(const uint8_t *in, size_t n, uint8_t *out) {
+    if (n == 0) return;
+    out[0] = in[0];
+    size_t i = 1;
+#ifdef __SSE2__
+    const __m128i bias = _mm_set1_epi8(char(-128));
+    for (; i + 16 <= n; i += 16) {
+        const __m128i x = _mm_loadu_si128(reinterpret_cast<const __m128i *>(in + i));
+        const __m128i before = _mm_loadu_si128(reinterpret_cast<const __m128i *>(in + i - 1));
+        _mm_storeu_si128(reinterpret_cast<__m128i *>(out + i), _mm_add_epi8(_mm_sub_epi8(x, before), bias));
+    }
+#endif
+    for (; i < n; ++i) out[i] = uint8_t(in[i] - in[i - 1] + 128);
+}
+
+// OpenEXR's ZIP encoding of a scanline file whose channels are all float,
+// done here: chunks in parallel, deflated by libdeflate (OpenEXR's writer
+// deflates with zlib on its thread pool: at 1024x1024, reconstruct's 7
+// channels took 0.32-0.39 s to write, 0.21-0.24 s this way; libdeflate's
+// level 1 measured 2.3 times as fast as zlib's, with files 0.4-5% smaller).
+// The file is OpenEXR's format (tests: Exr.FastEncodeMatchesOpenExr): its
+// header as OpenEXR writes it (Header::writeTo); the line offsets; each
+// chunk of 16 lines, its first y and size, then its bytes through
+// ZipSplitter and ZipPredict, deflated (zlib's stream format), or stored as
+// they are where that came out no smaller. Pieces of the file go to
+// `write` in order. False (and nothing written) for a header it does not
+// handle: OpenEXR writes those.
+template <class Write>
+bool EncodeFloatScanlines(const FloatImage &image, const Imf::Header &h, Write &&write) {
+    if (h.compression() != Imf::ZIP_COMPRESSION || h.lineOrder() != Imf::INCREASING_Y) return false;
+    // Names over 31 characters need the long-names flag: OpenEXR's writer.
+    for (auto it = h.begin(); it != h.end(); ++it)
+        if (std::strlen(it.name()) > 31 || std::strlen(it.attribute().typeName()) > 31) return false;
+    std::vector<const float *> channels;
+    for (auto it = h.channels().begin(); it != h.channels().end(); ++it) {
+        if (std::strlen(it.name()) > 31 || it.channel().type != Imf::FLOAT || it.channel().xSampling != 1 ||
+            it.channel().ySampling != 1)
+            return false;
+        auto c = image.channels.find(it.name());
+        if (c == image.channels.end()) return false;
+        channels.push_back(c->second.data());
+    }
+    const Imath::Box2i dw = h.dataWindow();
+    const size_t W = image.width, H = image.height, nc = channels.size();
+    if (nc == 0 || int64_t(dw.max.x) - dw.min.x + 1 != int64_t(W) || int64_t(dw.max.y) - dw.min.y + 1 != int64_t(H))
+        return false;
+    h.sanityCheck(false);
+    constexpr size_t kLines = 16;
+    const size_t chunks = (H + kLines - 1) / kLines, rowBytes = W * nc * sizeof(float);
+    const int level = std::clamp(h.zipCompressionLevel(), 1, 12);
+    std::vector<std::vector<uint8_t>> stored(chunks);
+    std::atomic<bool> ok{true};
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks), [&](const tbb::blocked_range<size_t> &range) {
+        std::unique_ptr<libdeflate_compressor, void (*)(libdeflate_compressor *)> deflate(
+            libdeflate_alloc_compressor(level), libdeflate_free_compressor);
+        if (!deflate) return void(ok = false);
+        std::vector<uint8_t> split, predicted, packed;
+        for (size_t c = range.begin(); c < range.end(); ++c) {
+            const size_t rows = std::min(kLines, H - c * kLines), raw = rows * rowBytes;
+            split.resize(raw);
+            predicted.resize(raw);
+            ZipSplitter splitter{split.data(), split.data() + (raw + 1) / 2};
+            for (size_t r = 0; r < rows; ++r)
+                for (size_t k = 0; k < nc; ++k)
+                    splitter.Add(reinterpret_cast<const uint8_t *>(channels[k] + (c * kLines + r) * W),
+                                 W * sizeof(float), r * rowBytes + k * W * sizeof(float));
+            ZipPredict(split.data(), raw, predicted.data());
+            packed.resize(libdeflate_zlib_compress_bound(deflate.get(), raw));
+            const size_t length =
+                libdeflate_zlib_compress(deflate.get(), predicted.data(), raw, packed.data(), packed.size());
+            const bool compressed = length > 0 && length < raw;
+            const int32_t y = int32_t(int64_t(dw.min.y) + int64_t(c * kLines));
+            const int32_t size = int32_t(compressed ? length : raw);
+            std::vector<uint8_t> &chunk = stored[c];
+            chunk.resize(8);
+            std::memcpy(chunk.data(), &y, 4);
+            std::memcpy(chunk.data() + 4, &size, 4);
+            if (compressed) {
+                chunk.insert(chunk.end(), packed.begin(), packed.begin() + long(length));
+            } else {  // the lines as they are
+                for (size_t r = 0; r < rows; ++r)
+                    for (size_t k = 0; k < nc; ++k) {
+                        const uint8_t *line = reinterpret_cast<const uint8_t *>(channels[k] + (c * kLines + r) * W);
+                        chunk.insert(chunk.end(), line, line + W * sizeof(float));
+                    }
+            }
+        }
+    });
+    if (!ok) Fail("internal: no memory for a deflate compressor");
+    MemoryOStream head;
+    const int32_t magic = Imf::MAGIC, version = Imf::EXR_VERSION;  // little-endian, as the file
+    head.write(reinterpret_cast<const char *>(&magic), 4);
+    head.write(reinterpret_cast<const char *>(&version), 4);
+    h.writeTo(head, false);
+    uint64_t at = head.tellp() + 8 * chunks;
+    for (size_t c = 0; c < chunks; ++c) {
+        head.write(reinterpret_cast<const char *>(&at), 8);
+        at += stored[c].size();
+    }
+    write(head.bytes.data(), head.bytes.size());
+    for (size_t c = 0; c < chunks; ++c) {
+        write(stored[c].data(), stored[c].size());
+        std::vector<uint8_t>().swap(stored[c]);
+    }
+    return true;
+}
+}  // namespace
+
 void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
     const std::string name = DisplayName(out.Path(), true);
     UseExrThreads();
@@ -162,8 +301,8 @@ void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
     const size_t n = size_t(image.width) * image.height;
     Imf::Header header(int(image.width), int(image.height));
     header.compression() = Imf::ZIP_COMPRESSION;
-    // zlib's fastest level: at 1024x1024 reconstruct's write 0.46-0.68 ->
-    // 0.35 s and sample's total 1.82 -> 1.69 s, for files 2-6% larger
+    // The fastest level: at 1024x1024 (zlib's) reconstruct's write 0.46-0.68
+    // -> 0.35 s and sample's total 1.82 -> 1.69 s, for files 2-6% larger
     // (OpenEXR's default is 4).
     header.zipCompressionLevel() = 1;
     for (const auto &[key, value] : image.stringAttributes) header.insert(key, Imf::StringAttribute(value));
@@ -174,15 +313,21 @@ void WriteExr(OutputFile &out, const FloatImage &image, const Light *light) {
         header.channels().insert(ch, Imf::Channel(Imf::FLOAT));
         fb.insert(ch, Imf::Slice(Imf::FLOAT, (char *)data.data(), sizeof(float), sizeof(float) * image.width));
     }
-    MemoryOStream mem;
     try {
-        Imf::OutputFile file(mem, header);
-        file.setFrameBuffer(fb);
-        file.writePixels(int(image.height));
+        if (EncodeFloatScanlines(image, header, [&](const void *data, size_t size) { out.Write(data, size); }))
+            return;
+        MemoryOStream mem;
+        {
+            Imf::OutputFile file(mem, header);
+            file.setFrameBuffer(fb);
+            file.writePixels(int(image.height));
+        }
+        out.Write(mem.bytes.data(), mem.bytes.size());
+    } catch (const Error &) {
+        throw;
     } catch (const std::exception &e) {
         Fail("%s: OpenEXR error: %s", name.c_str(), e.what());
     }
-    out.Write(mem.bytes.data(), mem.bytes.size());
 }
 
 namespace {
@@ -305,6 +450,8 @@ bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, con
     std::atomic<bool> ok{true};
     tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks), [&](const tbb::blocked_range<size_t> &range) {
         std::vector<uint8_t> packed, plain;
+        std::unique_ptr<libdeflate_decompressor, void (*)(libdeflate_decompressor *)> inflate(
+            libdeflate_alloc_decompressor(), libdeflate_free_decompressor);
         for (size_t c = range.begin(); c < range.end() && ok.load(std::memory_order_relaxed); ++c) {
             uint64_t at = 0;
             std::memcpy(&at, bytes.data() + tableAt + 8 * c, 8);  // little-endian, as the file
@@ -318,13 +465,16 @@ bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, con
             const uint8_t *data = src;
             if (stored != raw) {
                 // Compressed only where that came out smaller (OpenEXR
-                // stores the chunk as it is otherwise): zlib, then the byte
+                // stores the chunk as it is otherwise): inflated (libdeflate:
+                // 1.6-2.3 times as fast as zlib here), then the byte
                 // predictor and the two halves interleaved back.
                 if (compression == Imf::NO_COMPRESSION || stored > raw) return void(ok = false);
                 packed.resize(raw);
                 plain.resize(raw);
-                uLongf length = uLongf(raw);
-                if (uncompress(packed.data(), &length, src, uLong(stored)) != Z_OK || length != raw)
+                size_t length = 0;
+                if (!inflate || libdeflate_zlib_decompress(inflate.get(), src, stored, packed.data(), raw, &length) !=
+                                    LIBDEFLATE_SUCCESS ||
+                    length != raw)
                     return void(ok = false);
                 uint8_t *t = packed.data();
                 for (size_t i = 1; i < raw; ++i) t[i] = uint8_t(int(t[i - 1]) + int(t[i]) - 128);

@@ -31,6 +31,7 @@
 #include <ImfFrameBuffer.h>
 #include <ImfHeader.h>
 #include <ImfInputFile.h>
+#include <ImfStringAttribute.h>
 #include <ImfOutputFile.h>
 
 #include "exr.h"
@@ -1896,6 +1897,69 @@ void WriteTestExr(const std::string &path, int w, int h, Imf::Compression compre
     out.writePixels(h);
 }
 }  // namespace
+
+// The writer's own ZIP encoder (EncodeFloatScanlines) against OpenEXR's
+// reader: the same floats to the bit and the same attributes, for chunks
+// that compress, chunks stored as they are (noise: deflate gains nothing),
+// a partial last chunk, one line, odd widths; a name over 31 characters
+// goes through OpenEXR's writer, read back the same.
+TEST(Exr, FastEncodeMatchesOpenExr) {
+    TempDir dir;
+    std::mt19937 rng(17);
+    std::uniform_int_distribution<uint32_t> bits;
+    const int sizes[][2] = {{37, 41}, {1, 1}, {64, 16}, {5, 17}, {200, 33}};
+    int k = 0;
+    for (const auto &size : sizes)
+        for (const bool noise : {false, true})
+            for (const bool longName : {false, true}) {
+                slf::FloatImage image;
+                image.width = uint32_t(size[0]);
+                image.height = uint32_t(size[1]);
+                image.stringAttributes["slf.method"] = "test " + std::to_string(k);
+                const size_t n = image.width * size_t(image.height);
+                for (const char *name : {"V", "A", "diag.samples"}) {
+                    std::vector<float> &v = image.channels[name];
+                    for (size_t i = 0; i < n; ++i) {
+                        if (noise) {  // any bits but NaN's: compared by value below too
+                            uint32_t b = bits(rng) & 0xbf7fffffu;
+                            float f;
+                            std::memcpy(&f, &b, 4);
+                            v.push_back(f);
+                        } else {
+                            v.push_back(std::sin(0.01f * float(i)) + float(name[0]));
+                        }
+                    }
+                }
+                if (longName) image.channels["a.channel.name.longer.than.31.chars"] = image.channels["V"];
+                const std::string path = dir / ("e" + std::to_string(k++) + ".exr");
+                slf::WriteExr(path, image);
+                int w = 0, h = 0;
+                const auto got = ReadWithOpenExr(path, &w, &h);
+                ASSERT_EQ(w, size[0]);
+                ASSERT_EQ(h, size[1]);
+                ASSERT_EQ(got.size(), image.channels.size());
+                for (const auto &[name, values] : image.channels) {
+                    auto it = got.find(name);
+                    ASSERT_NE(it, got.end()) << name;
+                    ASSERT_EQ(it->second.size(), values.size());
+                    EXPECT_EQ(std::memcmp(it->second.data(), values.data(), values.size() * sizeof(float)), 0)
+                        << "channel " << name << " of " << path;
+                }
+                Imf::InputFile in(path.c_str());
+                EXPECT_EQ(in.header().compression(), Imf::ZIP_COMPRESSION);
+                const auto *method = in.header().findTypedAttribute<Imf::StringAttribute>("slf.method");
+                ASSERT_TRUE(method);
+                EXPECT_EQ(method->value(), image.stringAttributes["slf.method"]);
+                EXPECT_EQ(slf::ReadExr(path).channels, image.channels);
+            }
+    // The light's attributes, through OpenEXR's reader of the G-buffer.
+    slf::Receivers r = SomeReceivers();
+    slf::WriteReceivers(dir / "r.exr", r);
+    const slf::Receivers back = slf::ReadReceivers(dir / "r.exr");
+    EXPECT_EQ(back.light.centre.x, r.light.centre.x);
+    EXPECT_EQ(back.light.halfExtent[1], r.light.halfExtent[1]);
+    EXPECT_EQ(back.footprint[1], r.footprint[1]);
+}
 
 TEST(Exr, FastDecodeMatchesOpenExr) {
     TempDir dir;

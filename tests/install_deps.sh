@@ -11,7 +11,7 @@ set -euo pipefail
 
 PACKAGES=(
     libembree-dev libopenexr-dev libcgal-dev libtbb-dev
-    libtomlplusplus-dev libcli11-dev libgtest-dev libpng-dev libgmp-dev
+    libtomlplusplus-dev libcli11-dev libgtest-dev libpng-dev libgmp-dev libdeflate-dev
     pkg-config g++ make python3 python3-venv clang-14 libclang-rt-14-dev
     # Mitsuba 3's LLVM JIT (the interop test, tests/install_python_deps.sh)
     libllvm19
