@@ -152,10 +152,11 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
             else row[i] = size_t(iu) * stride, fy[i] = u - iu;
         }
     }
-    // (weight, visible weight) pairs.
+    // (weight, visible weight) pairs, read as such; the corners' sums kept
+    // apart (FW, FV) so the cells' loop below vectorizes.
     typedef double Pair __attribute__((vector_size(16)));
     const Pair *sat = reinterpret_cast<const Pair *>(s.sat.data());
-    Pair F[kCorners][kCorners];
+    double FW[kCorners][kCorners], FV[kCorners][kCorners];
     for (int j = 0; j < kCorners; ++j) {
         const Pair *__restrict r0 = sat + row[j];
         const Pair *__restrict r1 = r0 + stride;
@@ -164,25 +165,34 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void EvaluatePlaneSp
             const int32_t o = column[i];
             const Pair top = r0[o] + fx[i] * (r0[o + 1] - r0[o]);
             const Pair bottom = r1[o] + fx[i] * (r1[o + 1] - r1[o]);
-            F[j][i] = top + wy * (bottom - top);
+            const Pair f = top + wy * (bottom - top);
+            FW[j][i] = f[0];
+            FV[j][i] = f[1];
         }
     }
     // A cell with (rounding aside) no weight is empty; the samples' count
-    // is their weight over the table's mean weight.
+    // is their weight over the table's mean weight. Branch-free, and the
+    // count summed apart (four partial sums), so both loops vectorize:
+    // this function was a fifth of reconstruct's profile on grids at
+    // 1024x1024, 1 spp, half of it this loop in scalar code.
     const double empty = 1e-9 * s.meanWeight;
-    double weight = 0;
+    double counted[kFineStrata * kFineStrata];
     for (int c1 = 0; c1 < kFineStrata; ++c1)
         for (int c0 = 0; c0 < kFineStrata; ++c0) {
             const int f = c1 * kFineStrata + c0;
-            const Pair sum = F[c1 + 1][c0 + 1] - F[c1][c0 + 1] - F[c1 + 1][c0] + F[c1][c0];
+            const double sw = FW[c1 + 1][c0 + 1] - FW[c1][c0 + 1] - FW[c1 + 1][c0] + FW[c1][c0];
+            const double sv = FV[c1 + 1][c0 + 1] - FV[c1][c0 + 1] - FV[c1 + 1][c0] + FV[c1][c0];
             // Rounding of the differences: tiny negative or wv above w.
-            const double w = std::max(sum[0], 0.0), wv = std::min(std::max(sum[1], 0.0), w);
+            const double w = std::max(sw, 0.0), wv = std::min(std::max(sv, 0.0), w);
             const double p = w > empty ? s.profile[f] : 0.0;
             cells->w[f] = p * w;
             cells->wv[f] = p * wv;
-            weight += p > 0 ? w : 0.0;
+            counted[f] = p > 0 ? w : 0.0;
         }
-    const double count = weight / s.meanWeight;
+    double weight[4] = {0, 0, 0, 0};
+    for (int f = 0; f < kFineStrata * kFineStrata; f += 4)
+        for (int lane = 0; lane < 4; ++lane) weight[lane] += counted[f + lane];
+    const double count = ((weight[0] + weight[1]) + (weight[2] + weight[3])) / s.meanWeight;
     cells->inside = uint64_t(std::llround(count));
 }
 
