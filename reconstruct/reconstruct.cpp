@@ -164,14 +164,13 @@ bool InterpolatePixel(const PixelContext &ctx, const ReconstructOutput &out, con
     return true;
 }
 
-// Plans of the pixels (cx[k], cy[k]) of a sweep's tile into *plans, their
-// depth bounds queried by groups of one tile of every pixel (the group's
-// frustums overlap most where its receivers are close); reorders cx, cy to
-// the plans' order.
-void PlanByTiles(const PixelContext &ctx, std::vector<uint32_t> *cx, std::vector<uint32_t> *cy,
+// Plans of the pixels (cx[k], cy[k]) of a pass's tile into *plans, their
+// depth bounds queried by groups of T x T pixels; reorders cx, cy to the
+// plans' order.
+void PlanByTiles(const PixelContext &ctx, uint32_t T, std::vector<uint32_t> *cx, std::vector<uint32_t> *cy,
                  std::vector<PixelPlan> *plans, std::vector<uint32_t> *gx, std::vector<uint32_t> *gy,
                  std::vector<DepthBoundsMap::Receiver> *receivers, DepthBoundsMap::GroupRuns *runs) {
-    const uint32_t T = std::max<uint32_t>(1, ctx.params.gather.tileSize);
+    T = std::max<uint32_t>(1, T);
     std::vector<uint32_t> order(cx->size());
     for (size_t k = 0; k < order.size(); ++k) order[k] = uint32_t(k);
     auto group = [&](uint32_t k) { return std::pair((*cy)[k] / T, (*cx)[k] / T); };
@@ -413,10 +412,16 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
                         }
                         continue;
                     }
-                    // Planned by groups of a tile of every pixel (the first
-                    // pass's tiles are wider): the depth bounds' group query
-                    // pays where the group's frustums overlap most.
-                    PlanByTiles(ctx, &px, &py, &compute, &gx, &gy, &tileReceivers, &tileRuns);
+                    // The depth bounds queried by groups of the pass's tile:
+                    // as many receivers as a tile of every pixel holds, the
+                    // first pass's sparse ones too (a group's walk covers
+                    // the union of its frustums, each from the whole light,
+                    // so a wider group costs little more). Foliage at
+                    // 1024x1024, 1 spp: the first pass's planning 0.91-1.01
+                    // CPU seconds with groups of 8 x 8 pixels (4 of its
+                    // receivers), 0.25-0.29 with its 32 x 32 tiles (64),
+                    // 0.51 with 64 x 64 (256); the same bounds.
+                    PlanByTiles(ctx, T, &px, &py, &compute, &gx, &gy, &tileReceivers, &tileRuns);
                     const std::vector<TileGather::PlanResult> filteredV = tile.Run(compute, px, py);
                     for (size_t k = 0; k < compute.size(); ++k) {
                         const GatherStats &st = filteredV[k].stats;
