@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <cmath>
 
+#include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
 
 namespace slf {
 
@@ -39,19 +41,31 @@ void BuildSummedAreaTable(PlaneSplat *out) {
     // double: a table over the whole database sums a million samples'
     // weights, and float's rounding of such sums (6e-8 of them, 0.06 of a
     // sample's weight at 1024x1024) is as large as a light cell's share.
+    // Each row's own prefix sums first, the rows in parallel; then each
+    // row adds the one above, columns in parallel: the same additions, in
+    // the same order, as row by row.
     const size_t stride = size_t(n0) + 1;
     out->sat.assign(stride * (size_t(n1) + 1) * 2, 0.0);
-    for (uint32_t i1 = 0; i1 < n1; ++i1) {
-        double row[2] = {0, 0};
-        const double *h = hist + size_t(i1) * n0 * 2;
-        const double *above = out->sat.data() + size_t(i1) * stride * 2;
-        double *dst = out->sat.data() + (size_t(i1) + 1) * stride * 2;
-        for (uint32_t i0 = 0; i0 < n0; ++i0)
-            for (int v = 0; v < 2; ++v) {
-                row[v] += h[i0 * 2 + v];
-                dst[(i0 + 1) * 2 + v] = above[(i0 + 1) * 2 + v] + row[v];
-            }
-    }
+    double *sat = out->sat.data();
+    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, n1, 64), [&](const tbb::blocked_range<uint32_t> &rows) {
+        for (uint32_t i1 = rows.begin(); i1 < rows.end(); ++i1) {
+            double row[2] = {0, 0};
+            const double *h = hist + size_t(i1) * n0 * 2;
+            double *dst = sat + (size_t(i1) + 1) * stride * 2;
+            for (uint32_t i0 = 0; i0 < n0; ++i0)
+                for (int v = 0; v < 2; ++v) {
+                    row[v] += h[i0 * 2 + v];
+                    dst[(i0 + 1) * 2 + v] = row[v];
+                }
+        }
+    });
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, stride * 2, 512), [&](const tbb::blocked_range<size_t> &cols) {
+        for (uint32_t i1 = 1; i1 < n1; ++i1) {
+            const double *above = sat + size_t(i1) * stride * 2;
+            double *dst = sat + (size_t(i1) + 1) * stride * 2;
+            for (size_t c = cols.begin(); c < cols.end(); ++c) dst[c] = above[c] + dst[c];
+        }
+    });
 }
 
 // The fine light cells' light weights, the greatest 1.
@@ -74,15 +88,31 @@ void BuildGlobalPlaneSplat(const GatherContext &ctx, const PlaneKey &key, PlaneS
     const float valid = float(key.d2max) * (1 - 1e-6f), blockLo = float(key.d2min) * (1 - 1e-6f);
     const float visHi = float(key.d2max) * (1 + 1e-6f), Df = float(key.D);
     auto usable = [&](const GatherContext::Record &r) { return r.d1 >= valid && !(r.d2 >= 0 && r.d2 < blockLo); };
-    // The records' extent at depth D.
-    double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY};
-    for (size_t j = 0; j < N; ++j) {
-        const GatherContext::Record &r = rec[j];
-        if (!usable(r)) continue;
-        const double m0 = double(r.y1) + double(r.v1) * Df, m1 = double(r.y2) + double(r.v2) * Df;
-        lo[0] = std::min(lo[0], m0), hi[0] = std::max(hi[0], m0);
-        lo[1] = std::min(lo[1], m1), hi[1] = std::max(hi[1], m1);
-    }
+    // The records' extent at depth D (blocks of records in parallel: the
+    // largest table, grids' plane at depth 3.4 of 2046 x 2011 cells, took
+    // 0.22 s in one thread at 1024x1024, 1 spp, while the other planes
+    // took 0.09 s).
+    struct Extent {
+        double lo[2] = {INFINITY, INFINITY}, hi[2] = {-INFINITY, -INFINITY};
+    };
+    constexpr size_t kBlock = size_t(1) << 16;
+    const Extent extent = tbb::parallel_reduce(
+        tbb::blocked_range<size_t>(0, N, kBlock), Extent{},
+        [&](const tbb::blocked_range<size_t> &range, Extent e) {
+            for (size_t j = range.begin(); j < range.end(); ++j) {
+                const GatherContext::Record &r = rec[j];
+                if (!usable(r)) continue;
+                const double m0 = double(r.y1) + double(r.v1) * Df, m1 = double(r.y2) + double(r.v2) * Df;
+                e.lo[0] = std::min(e.lo[0], m0), e.hi[0] = std::max(e.hi[0], m0);
+                e.lo[1] = std::min(e.lo[1], m1), e.hi[1] = std::max(e.hi[1], m1);
+            }
+            return e;
+        },
+        [](Extent a, const Extent &b) {
+            for (int k = 0; k < 2; ++k) a.lo[k] = std::min(a.lo[k], b.lo[k]), a.hi[k] = std::max(a.hi[k], b.hi[k]);
+            return a;
+        });
+    double lo[2] = {extent.lo[0], extent.lo[1]}, hi[2] = {extent.hi[0], extent.hi[1]};
     out->D = key.D;
     out->splatted = 0;
     out->meanWeight = 1;
@@ -102,21 +132,50 @@ void BuildGlobalPlaneSplat(const GatherContext &ctx, const PlaneKey &key, PlaneS
     }
     const uint32_t n0 = out->n[0], n1 = out->n[1];
     out->hist.assign(size_t(n0) * n1 * 2, 0.0);
-    double *hist = out->hist.data(), total = 0;
-    uint64_t splatted = 0;
+    double *hist = out->hist.data();
     const double inv0 = 1 / cell[0], inv1 = 1 / cell[1];
-    for (size_t j = 0; j < N; ++j) {
-        const GatherContext::Record &r = rec[j];
-        if (!usable(r)) continue;
-        const double u0 = (double(r.y1) + double(r.v1) * Df - out->origin[0]) * inv0;
-        const double u1 = (double(r.y2) + double(r.v2) * Df - out->origin[1]) * inv1;
-        if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
-        double *h = hist + (size_t(u1) * n0 + size_t(u0)) * 2;
-        h[0] += r.w;
-        h[1] += (r.d2 < 0 || r.d2 > visHi) ? double(r.w) : 0.0;
-        total += r.w;
-        ++splatted;
-    }
+    // Each record's cell (twice it, plus 1 if visible; kNone: not in the
+    // table), blocks of records in parallel; then bands of the table's rows
+    // in parallel, each adding its records in record order: every cell's
+    // sums the same additions, in the same order, as one pass.
+    constexpr uint32_t kNone = UINT32_MAX;
+    std::vector<uint32_t> slot(N);
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, N, kBlock), [&](const tbb::blocked_range<size_t> &range) {
+        for (size_t j = range.begin(); j < range.end(); ++j) {
+            const GatherContext::Record &r = rec[j];
+            slot[j] = kNone;
+            if (!usable(r)) continue;
+            const double u0 = (double(r.y1) + double(r.v1) * Df - out->origin[0]) * inv0;
+            const double u1 = (double(r.y2) + double(r.v2) * Df - out->origin[1]) * inv1;
+            if (!(u0 >= 0 && u0 < n0 && u1 >= 0 && u1 < n1)) continue;
+            slot[j] = uint32_t((size_t(u1) * n0 + size_t(u0)) * 2) | uint32_t(r.d2 < 0 || r.d2 > visHi);
+        }
+    });
+    constexpr uint32_t kBands = 4;
+    const uint32_t bandRows = (n1 + kBands - 1) / kBands;
+    double bandTotal[kBands] = {};
+    uint64_t bandCount[kBands] = {};
+    tbb::parallel_for(uint32_t(0), kBands, [&](uint32_t b) {
+        const uint32_t from = uint32_t(std::min<uint64_t>(uint64_t(b) * bandRows * n0 * 2, uint64_t(n0) * n1 * 2));
+        const uint32_t to = uint32_t(std::min<uint64_t>(uint64_t(b + 1) * bandRows * n0 * 2, uint64_t(n0) * n1 * 2));
+        double total = 0;
+        uint64_t count = 0;
+        for (size_t j = 0; j < N; ++j) {
+            const uint32_t at = slot[j];
+            if (at < from || at >= to) continue;  // (kNone: never inside)
+            const double w = rec[j].w;
+            double *h = hist + (at & ~1u);
+            h[0] += w;
+            h[1] += (at & 1u) ? w : 0.0;
+            total += w;
+            ++count;
+        }
+        bandTotal[b] = total;
+        bandCount[b] = count;
+    });
+    double total = 0;
+    uint64_t splatted = 0;
+    for (uint32_t b = 0; b < kBands; ++b) total += bandTotal[b], splatted += bandCount[b];
     out->splatted = splatted;
     out->meanWeight = splatted > 0 ? total / double(splatted) : 1;
     BuildSummedAreaTable(out);
