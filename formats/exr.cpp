@@ -17,6 +17,9 @@
 #ifdef __SSE2__
 #include <emmintrin.h>
 #endif
+#ifdef __SSSE3__
+#include <tmmintrin.h>
+#endif
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
 #include <libdeflate.h>
@@ -199,6 +202,44 @@ void ZipPredict(const uint8_t *in, size_t n, uint8_t *out) {
     }
 #endif
     for (; i < n; ++i) out[i] = uint8_t(in[i] - in[i - 1] + 128);
+}
+
+// The inverses, for the reader: t[i] = t[i - 1] + t[i] - 128 in place
+// (a prefix sum of bytes: 16 at a time, in four shifted additions, then the
+// last one's carry), and the halves' bytes interleaved back, n of them
+// (n even) into out: these loops, one byte at a time, were a third of
+// reading a receivers G-buffer.
+void ZipUnpredict(uint8_t *t, size_t n) {
+    size_t i = 1;
+#ifdef __SSSE3__
+    if (n > 16) {
+        const __m128i bias = _mm_set1_epi8(char(-128)), last = _mm_set1_epi8(15);
+        __m128i carry = _mm_set1_epi8(char(t[0]));
+        for (; i + 16 <= n; i += 16) {
+            __m128i x = _mm_add_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i *>(t + i)), bias);
+            x = _mm_add_epi8(x, _mm_slli_si128(x, 1));
+            x = _mm_add_epi8(x, _mm_slli_si128(x, 2));
+            x = _mm_add_epi8(x, _mm_slli_si128(x, 4));
+            x = _mm_add_epi8(x, _mm_slli_si128(x, 8));
+            x = _mm_add_epi8(x, carry);
+            _mm_storeu_si128(reinterpret_cast<__m128i *>(t + i), x);
+            carry = _mm_shuffle_epi8(x, last);
+        }
+    }
+#endif
+    for (; i < n; ++i) t[i] = uint8_t(int(t[i - 1]) + int(t[i]) - 128);
+}
+void ZipInterleave(const uint8_t *even, const uint8_t *odd, size_t n, uint8_t *out) {
+    size_t i = 0;
+#ifdef __SSE2__
+    for (; i + 32 <= n; i += 32) {
+        const __m128i e = _mm_loadu_si128(reinterpret_cast<const __m128i *>(even + i / 2));
+        const __m128i d = _mm_loadu_si128(reinterpret_cast<const __m128i *>(odd + i / 2));
+        _mm_storeu_si128(reinterpret_cast<__m128i *>(out + i), _mm_unpacklo_epi8(e, d));
+        _mm_storeu_si128(reinterpret_cast<__m128i *>(out + i + 16), _mm_unpackhi_epi8(e, d));
+    }
+#endif
+    for (; i < n; i += 2) out[i] = even[i / 2], out[i + 1] = odd[i / 2];
 }
 
 // OpenEXR's ZIP encoding of a scanline file whose channels are all float,
@@ -449,7 +490,7 @@ bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, con
     if (tableAt > size || chunks > (size - tableAt) / 8) return false;
     std::atomic<bool> ok{true};
     tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks), [&](const tbb::blocked_range<size_t> &range) {
-        std::vector<uint8_t> packed, plain;
+        std::vector<uint8_t> packed;
         std::unique_ptr<libdeflate_decompressor, void (*)(libdeflate_decompressor *)> inflate(
             libdeflate_alloc_decompressor(), libdeflate_free_decompressor);
         for (size_t c = range.begin(); c < range.end() && ok.load(std::memory_order_relaxed); ++c) {
@@ -462,7 +503,6 @@ bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, con
             const size_t rows = std::min(lines, H - c * lines), rowBytes = W * nc * sizeof(float);
             const size_t raw = rows * rowBytes;
             const uint8_t *src = bytes.data() + at + 8;
-            const uint8_t *data = src;
             if (stored != raw) {
                 // Compressed only where that came out smaller (OpenEXR
                 // stores the chunk as it is otherwise): inflated (libdeflate:
@@ -470,23 +510,26 @@ bool DecodeFloatScanlines(const std::vector<uint8_t> &bytes, size_t tableAt, con
                 // predictor and the two halves interleaved back.
                 if (compression == Imf::NO_COMPRESSION || stored > raw) return void(ok = false);
                 packed.resize(raw);
-                plain.resize(raw);
                 size_t length = 0;
                 if (!inflate || libdeflate_zlib_decompress(inflate.get(), src, stored, packed.data(), raw, &length) !=
                                     LIBDEFLATE_SUCCESS ||
                     length != raw)
                     return void(ok = false);
-                uint8_t *t = packed.data();
-                for (size_t i = 1; i < raw; ++i) t[i] = uint8_t(int(t[i - 1]) + int(t[i]) - 128);
-                const uint8_t *even = t, *odd = t + (raw + 1) / 2;
-                uint8_t *o = plain.data();
-                for (size_t i = 0; i + 1 < raw; i += 2) o[i] = *even++, o[i + 1] = *odd++;
-                if (raw % 2) o[raw - 1] = *even;
-                data = plain.data();
+                ZipUnpredict(packed.data(), raw);
+                // raw is a multiple of 4 (floats): the halves are equal,
+                // and each line's channel starts at an even byte.
+                const uint8_t *even = packed.data(), *odd = packed.data() + raw / 2;
+                for (size_t r = 0; r < rows; ++r)
+                    for (size_t k = 0; k < nc; ++k) {
+                        const size_t o = r * rowBytes + k * W * sizeof(float);
+                        ZipInterleave(even + o / 2, odd + o / 2, W * sizeof(float),
+                                      reinterpret_cast<uint8_t *>(channels[k]->data() + (c * lines + r) * W));
+                    }
+                continue;
             }
             for (size_t r = 0; r < rows; ++r)
                 for (size_t k = 0; k < nc; ++k)
-                    std::memcpy(channels[k]->data() + (c * lines + r) * W, data + r * rowBytes + k * W * sizeof(float),
+                    std::memcpy(channels[k]->data() + (c * lines + r) * W, src + r * rowBytes + k * W * sizeof(float),
                                 W * sizeof(float));
         }
     });
