@@ -307,6 +307,26 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) bool CombineLayers(c
             *V = num / ctx.strata1;
             return true;
         }
+        // Every cell on the light holding enough at the finest level: each
+        // takes its own sums, as the refinement below would give it, and
+        // the coarser levels are not needed (cells off the light weigh 0 in
+        // V: (1, 0) there). The plane tables' filters, thousands of samples
+        // each, mostly are such (grids at 1024x1024, 1 spp: the refinement
+        // was half of this function's time).
+        if (layerFinest >= kFine) {
+            const double *fine = ctx.strata.fine;
+            int short_ = 0;  // vectorized apart
+            for (int f = 0; f < kFine * kFine; ++f) short_ += (fine[f] > 0) & !(c.w[f] >= enough);
+            if (short_ == 0) {
+                for (int f = 0; f < kFine * kFine; ++f) {
+                    const bool on = fine[f] > 0;
+                    const double w = on ? c.w[f] : 1.0, wv = on ? c.wv[f] : 0.0;
+                    productW[f] = l == 0 ? w : productW[f] * w;
+                    productV[f] = l == 0 ? wv : productV[f] * wv;
+                }
+                continue;
+            }
+        }
         Refine(w6, v6, W3, V3, 6, enoughAt(6), W6, V6);
         Refine(w12, v12, W6, V6, 12, enoughAt(12), W12, V12);
         if (l == 0) {
