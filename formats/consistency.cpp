@@ -207,9 +207,10 @@ std::vector<Finding> CheckFootprints(const Receivers &rc, const std::string &rcN
     const Light &L = rc.light;
     const uint32_t W = rc.width, H = rc.height;
     std::vector<Finding> out;
-    // At most about a million pixels: a subsample of rows suffices for a
-    // median.
-    const uint32_t rowStep = std::max<uint32_t>(1, uint32_t((uint64_t(W) * H) >> 20));
+    // At most about a quarter of a million pixels: a subsample of rows
+    // suffices for a median (this loop, over every pixel of a 1024x1024
+    // image, took 0.07-0.10 s of reconstruct's load in one thread).
+    const uint32_t rowStep = std::max<uint32_t>(1, uint32_t((uint64_t(W) * H) >> 18));
     std::vector<float> ratio[2], value[2];
     for (uint32_t y = 0; y + 1 < H; y += rowStep)
         for (uint32_t x = 0; x + 1 < W; ++x) {
@@ -302,15 +303,26 @@ std::vector<Finding> CheckHitConsistency(const RecordSource &records, const Rece
         windowLo[a] = (side - std::min(keep, side)) / 2;
         windowHi[a] = windowLo[a] + std::min(keep, side);
     }
+    // The window's records in record order, found by blocks in parallel
+    // (one thread took 0.03-0.06 s over a million records).
+    constexpr uint64_t kBlock = uint64_t(1) << 16;
+    const uint64_t blocks = (records.count + kBlock - 1) / kBlock;
+    std::vector<std::vector<uint64_t>> inWindow(blocks);
+    tbb::parallel_for(uint64_t(0), blocks, [&](uint64_t b) {
+        for (uint64_t k = b * kBlock; k < std::min(records.count, (b + 1) * kBlock); ++k) {
+            const SampleRecord r = records.get(k);
+            const uint32_t x = r.pixel % rc.width, y = r.pixel / rc.width;
+            if (x < windowLo[0] || x >= windowHi[0] || y < windowLo[1] || y >= windowHi[1]) continue;
+            inWindow[b].push_back(k);
+        }
+    });
     std::vector<CrossRay> rays;
     std::vector<uint64_t> rayRecord;
-    for (uint64_t k = 0; k < records.count; ++k) {
-        const SampleRecord r = records.get(k);
-        const uint32_t x = r.pixel % rc.width, y = r.pixel / rc.width;
-        if (x < windowLo[0] || x >= windowHi[0] || y < windowLo[1] || y >= windowHi[1]) continue;
-        rays.push_back(ToCrossRay(r));
-        rayRecord.push_back(k);
-    }
+    for (const std::vector<uint64_t> &block : inWindow)
+        for (uint64_t k : block) {
+            rays.push_back(ToCrossRay(records.get(k)));
+            rayRecord.push_back(k);
+        }
     uint64_t occluded = 0;
     for (const CrossRay &r : rays) occluded += r.d2 >= 0;
     std::vector<CrossHit> hits;
