@@ -339,7 +339,7 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
     std::vector<float> footprint[2];
     if (nearField) ClampGrazingFootprints(rc, footprint);
     // Which receivers are in the near field, by tiles of kTile x kTile
-    // pixels: a tile's frustums share almost all of their runs of the
+    // pixels: a tile's frustums share most of their runs of the
     // bounds map (the same answers as alone). Foliage at 1024x1024, 1 spp:
     // sample 12.8 -> 7.3 s with one query per tile; the decision itself
     // 2.5-3.0 -> 0.26 s (grids 0.39 -> 0.18 s) since the walk skips the
@@ -365,7 +365,10 @@ std::vector<std::vector<SampleRecord>> TraceSparseSamples(const Tracer &tracer, 
         return false;
     };
     if (nearField) {
-        constexpr uint32_t kTile = 8;
+        // 32 x 32 pixels: foliage at 1024x1024, 1 spp, the decision 0.26-0.36
+        // s by tiles of 8, 0.14-0.22 by 16, 0.13-0.14 by 32; grids 0.07-0.11
+        // s at each (the same answers: the same sample file).
+        constexpr uint32_t kTile = 32;
         const uint32_t tilesY = (H + kTile - 1) / kTile;
         tbb::parallel_for(tbb::blocked_range<uint32_t>(0, tilesY), [&](const tbb::blocked_range<uint32_t> &range) {
             std::vector<DepthBoundsMap::Receiver> group;
