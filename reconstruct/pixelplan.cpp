@@ -1,5 +1,7 @@
 #include "pixelplan.h"
 
+#include <tbb/parallel_for.h>
+
 #include "detect.h"
 #include "nearfield.h"
 
@@ -204,7 +206,17 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
     // Query's d2max). They need no bounds: the group's walk leaves them out
     // (foliage's canopy, whose leaves are such receivers, their frustums
     // through the whole canopy).
-    if (ctx.params.shape.blend > 1 && !receivers->empty()) {
+    if (ctx.params.shape.blend > 1 && !receivers->empty() && !ctx.ownRaysAlone.empty()) {
+        size_t kept = 0;
+        for (size_t j = 0; j < receivers->size(); ++j) {
+            if (ctx.ownRaysAlone[pixel[j]]) {
+                (*onOwnRays)[index[j]] = 1;
+                continue;
+            }
+            (*receivers)[kept++] = (*receivers)[j];
+        }
+        receivers->resize(kept);
+    } else if (ctx.params.shape.blend > 1 && !receivers->empty()) {
         thread_local std::vector<uint8_t> near;
         near.resize(receivers->size());
         ctx.boundsMap->NearFieldGroup(receivers->data(), receivers->size(), OwnRaysFactor(ctx.params.shape.blend),
@@ -223,6 +235,35 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
     // by their deepest hit only Query, which the depth layers do without.
     ctx.boundsMap->CollectGroupRuns(receivers->data(), receivers->size(), out, ctx.params.layers.maxLayers <= 1);
     return out;
+}
+
+void FindOwnRaysAlone(PixelContext *ctx) {
+    const uint32_t W = ctx->rc.width, H = ctx->rc.height;
+    ctx->ownRaysAlone.assign(size_t(W) * H, 0);
+    if (!ctx->boundsMap || !(ctx->params.shape.blend > 1)) return;
+    constexpr uint32_t kGroup = 32;
+    const uint32_t groupsY = (H + kGroup - 1) / kGroup;
+    tbb::parallel_for(uint32_t(0), groupsY, [&](uint32_t gy) {
+        std::vector<DepthBoundsMap::Receiver> receivers;
+        std::vector<uint32_t> pixels;
+        std::vector<uint8_t> near;
+        for (uint32_t x0 = 0; x0 < W; x0 += kGroup) {
+            receivers.clear();
+            pixels.clear();
+            for (uint32_t y = gy * kGroup; y < std::min(H, gy * kGroup + kGroup); ++y)
+                for (uint32_t x = x0; x < std::min(W, x0 + kGroup); ++x) {
+                    const size_t i = size_t(y) * W + x;
+                    if (!ctx->rc.Hit(i) || OwnRayCount(ctx->db, uint32_t(i)) == 0) continue;
+                    const DepthBoundsMap::Receiver r = PixelFrustum(*ctx, i);
+                    if (r.d1 > 0) receivers.push_back(r), pixels.push_back(uint32_t(i));
+                }
+            if (receivers.empty()) continue;
+            near.resize(receivers.size());
+            ctx->boundsMap->NearFieldGroup(receivers.data(), receivers.size(), OwnRaysFactor(ctx->params.shape.blend),
+                                           near.data());
+            for (size_t k = 0; k < receivers.size(); ++k) ctx->ownRaysAlone[pixels[k]] = near[k];
+        }
+    });
 }
 
 }  // namespace slf

@@ -59,7 +59,19 @@ struct PixelContext {
     const GatherContext &gather() const { return *gatherIndex; }
     uint64_t gatherHints = 0;
     PlaneTables planes;
+    // Per pixel: 1 where it has rays of its own and its filter would not
+    // be worth blending with them (FilterWorthBlending, d1 below
+    // OwnRaysFactor times Query's d2max): it takes its own rays alone
+    // (FindOwnRaysAlone). Empty: not computed (CollectTileRuns asks).
+    std::vector<uint8_t> ownRaysAlone;
 };
+
+// ctx->ownRaysAlone for every pixel with rays of its own, by groups of 32 x
+// 32 pixels of only those (NearFieldGroup: the same answer per receiver as
+// alone). Foliage at 1024x1024, 1 spp: 73,000 such pixels, whose decision
+// by each tile of the lattice's passes (8 x 8 pixels) was 4.8% of
+// reconstruct's profile.
+void FindOwnRaysAlone(PixelContext *ctx);
 
 enum class PixelKind { Unlit, Lit, Filtered, NearField };
 

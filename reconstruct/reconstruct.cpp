@@ -254,6 +254,7 @@ ReconstructOutput Reconstruct(const RayDatabase &db, const Receivers &rc, const 
     std::vector<uint8_t> filtered(n, 0);
     PixelContext context(db, rc, params);
     BuildGather(&context);
+    FindOwnRaysAlone(&context);
     const PixelContext &ctx = context;
     const Light &L = db.Header().light;
     std::atomic<uint64_t> counts[7] = {};  // pixels, filtered, near field, fallbacks, unlit, contradicted, interpolated
