@@ -201,29 +201,13 @@ const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const 
         if (r.d1 > 0) receivers->push_back(r), index.push_back(uint32_t(k)), pixel.push_back(uint32_t(i));
     }
     // The pixels whose filter would weigh too little beside their own rays
-    // (FilterWorthBlending): d1 < OwnRaysFactor(blend) d2max, which one
-    // walk of the runs deep enough answers for the tile (NearFieldGroup,
-    // Query's d2max). They need no bounds: the group's walk leaves them out
-    // (foliage's canopy, whose leaves are such receivers, their frustums
-    // through the whole canopy).
-    if (ctx.params.shape.blend > 1 && !receivers->empty() && !ctx.ownRaysAlone.empty()) {
+    // (FilterWorthBlending, decided once by FindOwnRaysAlone) need no
+    // bounds: the group's walk leaves them out (foliage's canopy, whose
+    // leaves are such receivers, their frustums through the whole canopy).
+    if (!ctx.ownRaysAlone.empty()) {
         size_t kept = 0;
         for (size_t j = 0; j < receivers->size(); ++j) {
             if (ctx.ownRaysAlone[pixel[j]]) {
-                (*onOwnRays)[index[j]] = 1;
-                continue;
-            }
-            (*receivers)[kept++] = (*receivers)[j];
-        }
-        receivers->resize(kept);
-    } else if (ctx.params.shape.blend > 1 && !receivers->empty()) {
-        thread_local std::vector<uint8_t> near;
-        near.resize(receivers->size());
-        ctx.boundsMap->NearFieldGroup(receivers->data(), receivers->size(), OwnRaysFactor(ctx.params.shape.blend),
-                                      near.data());
-        size_t kept = 0;
-        for (size_t j = 0; j < receivers->size(); ++j) {
-            if (near[j] && OwnRayCount(ctx.db, pixel[j]) > 0) {
                 (*onOwnRays)[index[j]] = 1;
                 continue;
             }

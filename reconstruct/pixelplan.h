@@ -62,7 +62,7 @@ struct PixelContext {
     // Per pixel: 1 where it has rays of its own and its filter would not
     // be worth blending with them (FilterWorthBlending, d1 below
     // OwnRaysFactor times Query's d2max): it takes its own rays alone
-    // (FindOwnRaysAlone). Empty: not computed (CollectTileRuns asks).
+    // (FindOwnRaysAlone, before any CollectTileRuns; empty: none).
     std::vector<uint8_t> ownRaysAlone;
 };
 
@@ -118,7 +118,7 @@ DepthBoundsMap::Receiver PixelFrustum(const PixelContext &ctx, size_t i);
 // (px[k], py[k]) of a tile (the same frustums PlanPixel queries), collected
 // once: every pixel's queries then test only these (the same bounds as
 // alone). (*onOwnRays)[k] = 1 where pixel k has rays of its own and its
-// filter would not be worth blending with them (FilterWorthBlending): the
+// filter would not be worth blending with them (ctx.ownRaysAlone): the
 // runs leave its frustum out, and PlanPixel plans it onOwnRays. Null
 // without a bounds map.
 const DepthBoundsMap::GroupRuns *CollectTileRuns(const PixelContext &ctx, const std::vector<uint32_t> &px,

@@ -1456,7 +1456,7 @@ TEST(FilterFlatland, UnprovenLitPixelTakesItsOwnRays) {
 // A near-field pixel whose filter would weigh less than kMinFilterBlend
 // beside its own rays (an occluder within 0.5% of its depth) takes its own
 // rays alone, its bounds not computed, the same pixels whether its tile
-// decides (CollectTileRuns, NearFieldGroup) or it plans alone (PlanPixel),
+// decides (FindOwnRaysAlone, NearFieldGroup) or it plans alone (PlanPixel),
 // the same image at every --tile; a pixel with a heavier filter, or
 // without rays of its own, keeps its filter. Flatland: strips 0.3% above
 // the receivers (t 0.03) beside strips 1% (t 0.1) and 7% (t 0.75) above
