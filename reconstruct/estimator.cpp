@@ -88,15 +88,21 @@ inline __attribute__((always_inline)) void WeightBlock(size_t len, const float *
     }
 }
 
-// One entry point per instance, compiled twice: for x86-64-v3 (AVX2 and
+// One entry point per instance, compiled three times: for x86-64-v4
+// (AVX-512: 16 lanes, and masks for the tests), for x86-64-v3 (AVX2 and
 // FMA: 8 lanes, 16 registers without spills) and for the baseline; the
-// loader picks the one the CPU runs (GCC function multiversioning).
+// loader picks the one the CPU runs (GCC function multiversioning). On
+// this machine's AMD EPYC the v4 build took this kernel's share of
+// foliage's profile at 1024x1024, 1 spp, from 1.17 to 0.79 of
+// CollectGroupRuns's, with the same image to the bit; EvaluatePlaneSplat
+// and CombineLayers measured slower in v4 builds (2.27 -> 2.42 and 1.58 ->
+// 1.73 of it on grids), so they keep v3.
 #define SLF_WEIGHT_BLOCK_ARGS                                                                                 \
     size_t len, const float *v1, const float *v2, const float *y1, const float *y2, const float *d1,       \
         const float *d2, const float *sampleWeight, const float *rank, const BlockConstants &k, float *w, float *wv, \
         int32_t *cell
 #define SLF_WEIGHT_BLOCK(name, disc, gaussian, ownDepth)                                                      \
-    __attribute__((target_clones("arch=x86-64-v3", "default"))) void name(SLF_WEIGHT_BLOCK_ARGS) {           \
+    __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"))) void name(SLF_WEIGHT_BLOCK_ARGS) { \
         WeightBlock<disc, gaussian, ownDepth>(len, v1, v2, y1, y2, d1, d2, sampleWeight, rank, k, w, wv, cell); \
     }
 SLF_WEIGHT_BLOCK(WeightBlockDiscGaussian, true, true, false)
