@@ -44,12 +44,20 @@ struct LatticeParams {
 constexpr int kMaxLatticeLevels = 4;
 // Highest frequency of the filtered V (cycles per pixel, from the filter's
 // light bandlimit and its deepest occluder) times the stencil's spacing
-// that the lattice interpolates: a quarter, half the stencil's Nyquist
-// limit.
-// Foliage and grids at 1024x1024, 1 spp (simulated on the filtered images):
-// 0.25 filters 9.5% / 24.6% of the pixels instead of 8.9% / 24.2% without it;
-// it keeps a tiny light's hard shadows (tests/hard_cases_test.sh).
-constexpr double kLatticeCyclesPerSpacing = 0.25;
+// that the lattice interpolates: a half, the stencil's Nyquist limit (the
+// second differences then judge what the samples show; above it they could
+// miss a thin line between them). It keeps a tiny light's hard shadows
+// (tests/hard_cases_test.sh), whose frequencies are thousands of times
+// higher. A quarter until the twentieth session; at 512x512 against two
+// 2048-ray references, 1 / 4 / 16 spp, a quarter -> a half: grids 0.00942 /
+// 0.00436 / 0.00241 -> 0.00941 / 0.00434 / 0.00241, foliage 0.00892 /
+// 0.00536 / 0.00319 -> 0.00889 / 0.00533 / 0.00317, trees 0.01343 / 0.00560
+// / 0.00287 -> 0.01340 / 0.00559 / 0.00287, complex the same to 5 digits;
+// the same maximum errors; grids with lights of radius 0.03 and 0.1 the
+// same to 4 digits. Filtered pixels at 16 spp: grids 52% -> 45%, foliage
+// 31% -> 20%; foliage at 1024x1024, 16 spp, 9.45 -> 6.97 s (medians of
+// three, alternated).
+constexpr double kLatticeCyclesPerSpacing = 0.5;
 // The default tolerance: kAutoLatticeToleranceAtOneRay n^(-1/4) for n rays
 // per pixel (0.002, 0.0014, 0.001 at 1, 4, 16 spp), below the filtered
 // estimate's error, which falls about as n^(-0.37) (0.6 per 4 times the

@@ -1932,6 +1932,38 @@ TEST(FilterLattice, InterpolationKeepsTheErrorAndTheLitPixels) {
     }
 }
 
+// A small light's hard shadows of thin occluders, two pixels wide: the
+// lattice's stencil (neighbours 2 and 6 pixels apart) does not resolve
+// them, so no pixel is interpolated from neighbours that may all miss a
+// shadow between them (kLatticeCyclesPerSpacing), and the image keeps every
+// pixel filtered's error. Measured: 0 of 3034 interpolated, both 0.0398;
+// with the frequency test loosened to 8 cycles per spacing, the second
+// differences alone: 661 interpolated, RMSE 0.0665 (fails).
+TEST(FilterLattice, KeepsThinHardShadows) {
+    Flatland f(LightShape::Disc, LightProfile::Uniform);
+    f.light.halfExtent[0] = f.light.halfExtent[1] = 0.01;
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<double> u(0, 1);
+    for (int i = 0; i < 60; ++i) {
+        const double depth = 1.6 + 0.8 * u(rng), c = -3 + 6 * u(rng), w = 0.004 + 0.008 * u(rng);
+        f.segments.push_back({depth, c - w / 2, c + w / 2});
+    }
+    f.height = 24;
+    auto db = MakeDatabase(f.Sparse(4, 3));
+    Receivers rc = f.MakeReceivers();
+    ReconstructParams every, lattice;
+    every.lattice.levels = 0;
+    ReconstructStats se, sl;
+    const ReconstructOutput a = Reconstruct(*db, rc, every, DetectParams(), &se);
+    const ReconstructOutput b = Reconstruct(*db, rc, lattice, DetectParams(), &sl);
+    const Errors ea = ErrorsAgainstExact(f, [&](size_t p) { return double(a.V[p]); });
+    const Errors eb = ErrorsAgainstExact(f, [&](size_t p) { return double(b.V[p]); });
+    printf("thin hard shadows: every pixel filtered %.4f, lattice %.4f (%llu of %llu interpolated)\n", ea.rmse,
+           eb.rmse, (unsigned long long)sl.interpolated, (unsigned long long)sl.filtered);
+    EXPECT_LT(eb.rmse, 1.01 * ea.rmse);
+    EXPECT_LT(sl.interpolated, sl.filtered / 100);
+}
+
 // Every level count, on an image whose sides are no multiple of the
 // lattice's spacing: every receiver is stored once (A = 1, the pixel count
 // the receivers'), some pixels are interpolated, and the image does not
