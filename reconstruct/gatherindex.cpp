@@ -1,6 +1,7 @@
 #include "gatherindex.h"
 
 #include <algorithm>
+#include <immintrin.h>
 #include <cstring>
 
 #include <tbb/blocked_range.h>
@@ -469,7 +470,86 @@ struct TileTest {
     float d1lo, d1hi, valid, blockedLo;
     float lo[2], hi[2], hw[2], sLo[2], sHi[2], a[2];
 };
+
+// The passing records of [b, e) appended at n to the eight arrays, in
+// record order, 8 at a time: each record is one 32-byte row, so 8 rows
+// transposed are the 8 arrays' next values; the test is the scalar loop's,
+// operation for operation (no fused multiply-adds), and the passing lanes
+// are compressed in registers and stored whole (the arrays have 8 floats
+// of slack past their capacity; a compress to memory is slow on AMD's Zen
+// 4). The scalar loop was a fifth of reconstruct's profile on foliage at
+// 1024x1024, 1 spp, and a quarter on grids at 16 spp. Returns the new n.
+__attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
+    const GatherContext::Record *rec, uint32_t b, uint32_t e, const TileTest &test, bool box, float maxRank,
+    float *const *to, size_t n) {
+    const __m256 vMaxRank = _mm256_set1_ps(maxRank), zero = _mm256_setzero_ps();
+    const __m256 d1lo = _mm256_set1_ps(test.d1lo), d1hi = _mm256_set1_ps(test.d1hi);
+    const __m256 valid = _mm256_set1_ps(test.valid), blockedLo = _mm256_set1_ps(test.blockedLo);
+    const __m256 lo0 = _mm256_set1_ps(test.lo[0]), lo1 = _mm256_set1_ps(test.lo[1]);
+    const __m256 hi0 = _mm256_set1_ps(test.hi[0]), hi1 = _mm256_set1_ps(test.hi[1]);
+    const __m256 hw0 = _mm256_set1_ps(test.hw[0]), hw1 = _mm256_set1_ps(test.hw[1]);
+    const __m256 nhw0 = _mm256_set1_ps(-test.hw[0]), nhw1 = _mm256_set1_ps(-test.hw[1]);
+    uint32_t i = b;
+    for (; i + 8 <= e; i += 8) {
+        const float *row = reinterpret_cast<const float *>(rec + i);
+        __m256 r[8];
+        for (int k = 0; k < 8; ++k) r[k] = _mm256_loadu_ps(row + 8 * k);
+        // 8 x 8 transpose: c[f] holds field f of the 8 records.
+        const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        const __m256 t4 = _mm256_unpacklo_ps(r[4], r[5]), t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        const __m256 t6 = _mm256_unpacklo_ps(r[6], r[7]), t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        const __m256 u0 = _mm256_shuffle_ps(t0, t2, 0x44), u1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+        const __m256 u2 = _mm256_shuffle_ps(t1, t3, 0x44), u3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+        const __m256 u4 = _mm256_shuffle_ps(t4, t6, 0x44), u5 = _mm256_shuffle_ps(t4, t6, 0xEE);
+        const __m256 u6 = _mm256_shuffle_ps(t5, t7, 0x44), u7 = _mm256_shuffle_ps(t5, t7, 0xEE);
+        __m256 c[8];
+        c[0] = _mm256_permute2f128_ps(u0, u4, 0x20);
+        c[1] = _mm256_permute2f128_ps(u1, u5, 0x20);
+        c[2] = _mm256_permute2f128_ps(u2, u6, 0x20);
+        c[3] = _mm256_permute2f128_ps(u3, u7, 0x20);
+        c[4] = _mm256_permute2f128_ps(u0, u4, 0x31);
+        c[5] = _mm256_permute2f128_ps(u1, u5, 0x31);
+        c[6] = _mm256_permute2f128_ps(u2, u6, 0x31);
+        c[7] = _mm256_permute2f128_ps(u3, u7, 0x31);
+        // Record fields: v1, v2, y1, y2, d1, d2, w, rank.
+        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ);
+        if (box) {
+            const __m256 a0 = _mm256_mul_ps(c[0], d1lo), b0 = _mm256_mul_ps(c[0], d1hi);
+            const __m256 a1 = _mm256_mul_ps(c[1], d1lo), b1 = _mm256_mul_ps(c[1], d1hi);
+            // std::max(a, b) is b where a < b, else a; std::min(a, b) is b
+            // where b < a, else a (the signs of equal zeros aside, which no
+            // comparison below sees).
+            const __m256 max0 = _mm256_blendv_ps(a0, b0, _mm256_cmp_ps(a0, b0, _CMP_LT_OQ));
+            const __m256 min0 = _mm256_blendv_ps(a0, b0, _mm256_cmp_ps(b0, a0, _CMP_LT_OQ));
+            const __m256 max1 = _mm256_blendv_ps(a1, b1, _mm256_cmp_ps(a1, b1, _CMP_LT_OQ));
+            const __m256 min1 = _mm256_blendv_ps(a1, b1, _mm256_cmp_ps(b1, a1, _CMP_LT_OQ));
+            pass &= _mm256_cmp_ps_mask(c[4], valid, _CMP_GE_OQ);
+            pass &= _mm256_cmp_ps_mask(c[5], zero, _CMP_LT_OQ) | _mm256_cmp_ps_mask(c[5], blockedLo, _CMP_GE_OQ);
+            pass &= _mm256_cmp_ps_mask(_mm256_sub_ps(_mm256_add_ps(c[2], max0), lo0), nhw0, _CMP_GE_OQ);
+            pass &= _mm256_cmp_ps_mask(_mm256_sub_ps(_mm256_add_ps(c[2], min0), hi0), hw0, _CMP_LE_OQ);
+            pass &= _mm256_cmp_ps_mask(_mm256_sub_ps(_mm256_add_ps(c[3], max1), lo1), nhw1, _CMP_GE_OQ);
+            pass &= _mm256_cmp_ps_mask(_mm256_sub_ps(_mm256_add_ps(c[3], min1), hi1), hw1, _CMP_LE_OQ);
+        }
+        if (!pass) continue;
+        // Arrays in the buffer's order: v1 v2 y1 y2 d1 d2 w rank.
+        for (int f = 0; f < 8; ++f) _mm256_storeu_ps(to[f] + n, _mm256_maskz_compress_ps(pass, c[f]));
+        n += size_t(__builtin_popcount(unsigned(pass)));
+    }
+    for (; i < e; ++i) {
+        const GatherContext::Record &x = rec[i];
+        const float v[8] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2, x.w, x.rank};
+        for (int f = 0; f < 8; ++f) to[f][n] = v[f];
+        bool pass = x.rank < maxRank;
+        if (box) pass &= test.PassesBox(x.v1, x.v2, x.y1, x.y2, x.d1, x.d2);
+        n += pass;
+    }
+    return n;
+}
+static_assert(sizeof(GatherContext::Record) == 32, "a record is one 32-byte row of 8 floats");
 }  // namespace
+
+bool gCollectAvx512 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl");
 
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const TileBounds *bounds,
                        CandidateBuffer *out) {
@@ -491,27 +571,29 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
     // reads all of it.
     const bool sortByRank = !bounds || bounds->keep < 1;
     const size_t capacity = size_t(total);
-    out->Grow(capacity);
+    // 8 floats of slack past each array's capacity: CollectRunAvx512 stores
+    // 8 lanes at a time.
+    constexpr size_t kSlack = 8;
+    out->Grow(capacity + kSlack);
     // Pass 1: the records that pass, in database order, into the buffer or
     // (to be sorted) into scratch.
     constexpr int kArrays = 8;
-    float *tv1 = out->v1.data(), *tv2 = out->v2.data(), *ty1 = out->y1.data(), *ty2 = out->y2.data(),
-          *td1 = out->d1.data(), *td2 = out->d2.data(), *tw = out->w.data(), *trank = out->rank.data();
+    float *to[kArrays] = {out->v1.data(), out->v2.data(), out->y1.data(), out->y2.data(),
+                          out->d1.data(), out->d2.data(), out->w.data(),  out->rank.data()};
     if (sortByRank) {
-        if (out->scratch.size() < capacity * kArrays) out->scratch.resize(capacity * kArrays);
+        const size_t stride = capacity + kSlack;
+        if (out->scratch.size() < stride * kArrays) out->scratch.resize(stride * kArrays);
         if (out->bucket.size() < capacity) out->bucket.resize(capacity);
-        float *t = out->scratch.data();
-        tv1 = t, tv2 = t + capacity, ty1 = t + 2 * capacity, ty2 = t + 3 * capacity, td1 = t + 4 * capacity;
-        td2 = t + 5 * capacity, tw = t + 6 * capacity, trank = t + 7 * capacity;
+        for (int f = 0; f < kArrays; ++f) to[f] = out->scratch.data() + f * stride;
     }
-    uint8_t *bucket = sortByRank ? out->bucket.data() : nullptr;
+    float *tv1 = to[0], *tv2 = to[1], *ty1 = to[2], *ty2 = to[3], *td1 = to[4], *td2 = to[5], *tw = to[6],
+          *trank = to[7];
     const GatherContext::Record *rec = ctx.records.data();
     // The tile's box, in float like the filters' own test (a little wider:
     // a record inside a filter must never fail it).
     const TileTest test(bounds ? *bounds : TileBounds{}, ctx.db.Header().light);
     const float maxRank = bounds ? float(bounds->keep) : 1.0f;
     size_t n = 0;
-    uint32_t histogram[kRankBuckets] = {0};
     const size_t runCount = out->runs.size();
     const std::array<uint32_t, 2> *runs = out->runs.data();
     constexpr size_t kAhead = 8;
@@ -521,6 +603,10 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             const GatherContext::Record *p = rec + runs[k + kAhead][0];
             __builtin_prefetch(p);
             __builtin_prefetch(p + 2);
+        }
+        if (gCollectAvx512) {
+            n = CollectRunAvx512(rec, runs[k][0], runs[k][1], test, bounds != nullptr, maxRank, to, n);
+            continue;
         }
         for (uint32_t i = runs[k][0]; i < runs[k][1]; ++i) {
             // Written unconditionally, kept by advancing n: about a third
@@ -535,13 +621,18 @@ void CollectCandidates(const GatherContext &ctx, const VisitRanges &r, const Til
             td2[n] = x.d2;
             tw[n] = x.w;
             trank[n] = rank;
-            const uint8_t bk = uint8_t(std::min(int(rank * kRankBuckets), kRankBuckets - 1));
-            if (sortByRank) bucket[n] = bk;
             bool pass = rank < maxRank;
             if (bounds) pass &= test.PassesBox(v1, v2, y1, y2, d1, d2);
-            histogram[bk] += pass;
             n += pass;
         }
+    }
+    // The kept candidates' rank buckets.
+    uint32_t histogram[kRankBuckets] = {0};
+    uint8_t *bucket = sortByRank ? out->bucket.data() : nullptr;
+    for (size_t j = 0; j < n; ++j) {
+        const uint8_t bk = uint8_t(std::min(int(trank[j] * kRankBuckets), kRankBuckets - 1));
+        if (sortByRank) bucket[j] = bk;
+        ++histogram[bk];
     }
     out->size = n;
     out->sorted = sortByRank;

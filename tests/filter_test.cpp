@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <vector>
 
@@ -687,6 +688,68 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
     // test is not vacuous).
     EXPECT_GT(dropped, kept / 4);
     EXPECT_GT(estimated, 500u);
+}
+
+// CollectCandidates' AVX-512 loop (8 records at a time, compressed) and its
+// scalar loop give the same buffer, bit for bit: the same candidates in the
+// same order, the same rank buckets, for tiles that keep all or a subset
+// of their records and without tile bounds. Skipped where the CPU has no
+// AVX-512 (the scalar loop is then the one that runs).
+TEST(FilterTiles, CollectionLoopsAgree) {
+    if (!(__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")))
+        GTEST_SKIP() << "no AVX-512 on this CPU";
+    Flatland f(LightShape::Disc, LightProfile::Gaussian);
+    std::mt19937 rng(23);
+    std::uniform_real_distribution<double> u(0, 1);
+    auto db = MakeDatabase(TileTestSamples(f.light, rng));
+    const GatherContext ctx(*db, {{3.2, {0.3, 0.3}}});
+    ReconstructParams params;
+    params.shape.bandlimit = 1.5;
+    const bool saved = gCollectAvx512;
+    size_t read = 0, kept = 0;
+    for (int trial = 0; trial < 40; ++trial) {
+        const double cx = -0.5 + u(rng), cy = -0.5 + u(rng), keepFraction = trial % 3 == 0 ? 1.0 : 0.3 + 0.6 * u(rng);
+        VisitRanges merged;
+        TileBounds tile;
+        for (int m = 0; m < 5; ++m) {
+            FilterQuery q;
+            q.x0[0] = cx + 0.05 * u(rng);
+            q.x0[1] = cy + 0.05 * u(rng);
+            q.d1 = 3 + 0.5 * u(rng);
+            q.ownTolerance = 1e-4;
+            const double fp[2] = {0.02, 0.02};
+            q.d2min = q.d1 * (0.2 + 0.3 * u(rng)), q.d2max = q.d1 * (0.6 + 0.3 * u(rng));
+            q.shape = ComputeFilterShape(q.d1, fp, q.d2min, q.d2max, f.light, params.shape);
+            if (m == 0) merged = ComputeVisitRanges(ctx, q), tile = BoundsOf(q, keepFraction);
+            MergeVisitRanges(&merged, ComputeVisitRanges(ctx, q), ctx.grid);
+            MergeTileBounds(&tile, BoundsOf(q, keepFraction));
+        }
+        const TileBounds *boundsList[2] = {&tile, nullptr};
+        for (const TileBounds *bounds : boundsList) {
+            CandidateBuffer vector, scalar;
+            gCollectAvx512 = true;
+            CollectCandidates(ctx, merged, bounds, &vector);
+            gCollectAvx512 = false;
+            CollectCandidates(ctx, merged, bounds, &scalar);
+            gCollectAvx512 = saved;
+            ASSERT_EQ(vector.size, scalar.size) << "trial " << trial;
+            ASSERT_EQ(vector.sorted, scalar.sorted);
+            ASSERT_EQ(vector.read, scalar.read);
+            for (int b = 0; b <= kRankBuckets; ++b) ASSERT_EQ(vector.bucketStart[b], scalar.bucketStart[b]);
+            for (size_t i = 0; i < scalar.size; ++i) {
+                const float a[8] = {vector.v1[i], vector.v2[i], vector.y1[i], vector.y2[i],
+                                    vector.d1[i], vector.d2[i], vector.w[i],  vector.rank[i]};
+                const float b[8] = {scalar.v1[i], scalar.v2[i], scalar.y1[i], scalar.y2[i],
+                                    scalar.d1[i], scalar.d2[i], scalar.w[i],  scalar.rank[i]};
+                ASSERT_EQ(std::memcmp(a, b, sizeof a), 0) << "trial " << trial << ", candidate " << i;
+            }
+            if (bounds) read += scalar.read, kept += scalar.size;
+        }
+    }
+    gCollectAvx512 = saved;
+    // The tiles' tests kept some records and dropped others.
+    EXPECT_GT(kept, 1000u);
+    EXPECT_LT(kept, read * 9 / 10);
 }
 
 // A tile's filters read its buffer by cells of lateral position
