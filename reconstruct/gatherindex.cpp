@@ -726,19 +726,42 @@ void SortIntoCells(const CandidateBuffer &in, double dRef, double width, Candida
     const uint32_t n0 = out->n[0], n1 = out->n[1];
     out->start.assign(size_t(n0) * n1 + 1, 0);
     out->cellOf.resize(n);
+    // Cells by a multiplication (a division cost more than the rest of
+    // this loop): a candidate within rounding of a cell's edge may land in
+    // the next cell, which CellRanges' slack (1e-5 of the extent) covers.
+    // Counted and filled by runs: consecutive candidates mostly share a
+    // cell (the buffer comes from the index's cells in order), and one
+    // counter per cell read, incremented and stored per candidate made each
+    // candidate wait on the last one's store.
+    const double inv = 1 / width;
+    uint32_t *start = out->start.data(), *cellOf = out->cellOf.data();
+    uint32_t run = UINT32_MAX, runCount = 0;
     for (size_t i = 0; i < n; ++i) {
         const double p0 = double(in.y1[i]) + double(in.v1[i]) * dRef, p1 = double(in.y2[i]) + double(in.v2[i]) * dRef;
-        const uint32_t c0 = std::min(n0 - 1, uint32_t(std::max(0.0, (p0 - lo[0]) / width)));
-        const uint32_t c1 = std::min(n1 - 1, uint32_t(std::max(0.0, (p1 - lo[1]) / width)));
-        out->cellOf[i] = c1 * n0 + c0;
-        ++out->start[out->cellOf[i] + 1];
+        const uint32_t c0 = std::min(n0 - 1, uint32_t(std::max(0.0, (p0 - lo[0]) * inv)));
+        const uint32_t c1 = std::min(n1 - 1, uint32_t(std::max(0.0, (p1 - lo[1]) * inv)));
+        const uint32_t cell = c1 * n0 + c0;
+        cellOf[i] = cell;
+        if (cell != run) {
+            if (run != UINT32_MAX) start[run + 1] += runCount;
+            run = cell, runCount = 0;
+        }
+        ++runCount;
     }
-    for (size_t c = 1; c < out->start.size(); ++c) out->start[c] += out->start[c - 1];
+    if (run != UINT32_MAX) start[run + 1] += runCount;
+    for (size_t c = 1; c < out->start.size(); ++c) start[c] += start[c - 1];
     CandidateBuffer &b = out->buffer;
     b.Grow(n);
     out->fill.assign(out->start.begin(), out->start.end() - 1);
+    uint32_t *fill = out->fill.data();
+    uint32_t next = 0;
+    run = UINT32_MAX;
     for (size_t i = 0; i < n; ++i) {
-        const uint32_t o = out->fill[out->cellOf[i]]++;
+        if (cellOf[i] != run) {
+            if (run != UINT32_MAX) fill[run] = next;
+            run = cellOf[i], next = fill[run];
+        }
+        const uint32_t o = next++;
         b.v1[o] = in.v1[i], b.v2[o] = in.v2[i], b.y1[o] = in.y1[i], b.y2[o] = in.y2[i];
         b.d1[o] = in.d1[i], b.d2[o] = in.d2[i], b.w[o] = in.w[i], b.rank[o] = in.rank[i];
     }
