@@ -546,6 +546,60 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
     }
     return n;
 }
+// std::min and std::max of floats lane by lane, as they are defined (b
+// where b < a, else a; b where a < b, else a): the same bits as the scalar
+// test's, signed zeros included.
+__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MinLikeStd(__m256 a, __m256 b) {
+    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(b, a, _CMP_LT_OQ));
+}
+__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MaxLikeStd(__m256 a, __m256 b) {
+    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(a, b, _CMP_LT_OQ));
+}
+// TileTest::PassesAxis, 8 lanes, operation for operation.
+__attribute__((target("avx512f,avx512vl,avx2"))) inline __mmask8 PassesAxisAvx512(const TileTest &t, int k, __m256 v,
+                                                                                  __m256 y) {
+    const __m256 a0 = _mm256_mul_ps(v, _mm256_set1_ps(t.d1lo)), b0 = _mm256_mul_ps(v, _mm256_set1_ps(t.d1hi));
+    const __m256 dxLo = MaxLikeStd(_mm256_sub_ps(_mm256_add_ps(y, MinLikeStd(a0, b0)), _mm256_set1_ps(t.hi[k])),
+                                   _mm256_set1_ps(-t.hw[k]));
+    const __m256 dxHi = MinLikeStd(_mm256_sub_ps(_mm256_add_ps(y, MaxLikeStd(a0, b0)), _mm256_set1_ps(t.lo[k])),
+                                   _mm256_set1_ps(t.hw[k]));
+    const __m256 sLo = _mm256_set1_ps(t.sLo[k]), sHi = _mm256_set1_ps(t.sHi[k]);
+    const __m256 p0 = _mm256_mul_ps(sLo, dxLo), p1 = _mm256_mul_ps(sLo, dxHi);
+    const __m256 p2 = _mm256_mul_ps(sHi, dxLo), p3 = _mm256_mul_ps(sHi, dxHi);
+    const __m256 sdxLo = MinLikeStd(MinLikeStd(p0, p1), MinLikeStd(p2, p3));
+    const __m256 sdxHi = MaxLikeStd(MaxLikeStd(p0, p1), MaxLikeStd(p2, p3));
+    return _mm256_cmp_ps_mask(dxLo, dxHi, _CMP_LE_OQ) &
+           _mm256_cmp_ps_mask(_mm256_add_ps(y, sdxLo), _mm256_set1_ps(t.a[k]), _CMP_LE_OQ) &
+           _mm256_cmp_ps_mask(_mm256_add_ps(y, sdxHi), _mm256_set1_ps(-t.a[k]), _CMP_GE_OQ);
+}
+// SelectCandidates' loop over [from, to) of a buffer's 8 arrays (v1 v2 y1
+// y2 d1 d2 w rank), 8 candidates at a time: TileTest::Passes and the rank
+// test, the passing lanes compressed and stored whole at n (8 floats of
+// slack past the output's capacity). Returns the new n.
+__attribute__((target("avx512f,avx512vl,avx2"))) size_t SelectRangeAvx512(const float *const *in, size_t from,
+                                                                           size_t to, const TileTest &t,
+                                                                           float maxRank, float *const *out,
+                                                                           size_t n) {
+    const __m256 vMaxRank = _mm256_set1_ps(maxRank), valid = _mm256_set1_ps(t.valid),
+                 blockedLo = _mm256_set1_ps(t.blockedLo), zero = _mm256_setzero_ps();
+    size_t i = from;
+    for (; i + 8 <= to; i += 8) {
+        __m256 c[8];
+        for (int f = 0; f < 8; ++f) c[f] = _mm256_loadu_ps(in[f] + i);
+        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ);
+        pass &= _mm256_cmp_ps_mask(c[4], valid, _CMP_GE_OQ);
+        pass &= _mm256_cmp_ps_mask(c[5], zero, _CMP_LT_OQ) | _mm256_cmp_ps_mask(c[5], blockedLo, _CMP_GE_OQ);
+        pass &= PassesAxisAvx512(t, 0, c[0], c[2]) & PassesAxisAvx512(t, 1, c[1], c[3]);
+        if (!pass) continue;
+        for (int f = 0; f < 8; ++f) _mm256_storeu_ps(out[f] + n, _mm256_maskz_compress_ps(pass, c[f]));
+        n += size_t(__builtin_popcount(unsigned(pass)));
+    }
+    for (; i < to; ++i) {
+        for (int f = 0; f < 8; ++f) out[f][n] = in[f][i];
+        n += (in[7][i] < maxRank) & t.Passes(in[0][i], in[1][i], in[2][i], in[3][i], in[4][i], in[5][i]);
+    }
+    return n;
+}
 static_assert(sizeof(GatherContext::Record) == 32, "a record is one 32-byte row of 8 floats");
 }  // namespace
 
@@ -673,18 +727,22 @@ void SelectCandidates(const GatherContext &ctx, const CandidateBuffer &in, const
     const TileTest test(bounds, ctx.db.Header().light);
     const float maxRank = float(bounds.keep);
     const size_t capacity = in.Prefix(bounds.keep);
-    out->Grow(capacity);
+    out->Grow(capacity + 8);  // SelectRangeAvx512 stores 8 lanes at a time
     const float *v1 = in.v1.data(), *v2 = in.v2.data(), *y1 = in.y1.data(), *y2 = in.y2.data(), *d1 = in.d1.data(),
                 *d2 = in.d2.data(), *w = in.w.data(), *rk = in.rank.data();
     float *ov1 = out->v1.data(), *ov2 = out->v2.data(), *oy1 = out->y1.data(), *oy2 = out->y2.data(),
           *od1 = out->d1.data(), *od2 = out->d2.data(), *ow = out->w.data(), *ork = out->rank.data();
+    const float *const inArrays[8] = {v1, v2, y1, y2, d1, d2, w, rk};
+    float *const outArrays[8] = {ov1, ov2, oy1, oy2, od1, od2, ow, ork};
     // Bucket by bucket, in order: the selection keeps the rank order.
     const int buckets = in.sorted ? kRankBuckets : 1;
     size_t n = 0;
     out->bucketStart[0] = 0;
     for (int b = 0; b < buckets; ++b) {
         const size_t from = in.sorted ? in.bucketStart[b] : 0, to = in.sorted ? in.bucketStart[b + 1] : in.size;
-        if (from < capacity)
+        if (from < capacity && gCollectAvx512)
+            n = SelectRangeAvx512(inArrays, from, std::min(to, capacity), test, maxRank, outArrays, n);
+        else if (from < capacity)
             for (size_t i = from; i < std::min(to, capacity); ++i) {
                 // Written unconditionally, kept by advancing n.
                 ov1[n] = v1[i], ov2[n] = v2[i], oy1[n] = y1[i], oy2[n] = y2[i];

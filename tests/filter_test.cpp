@@ -693,8 +693,9 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
 // CollectCandidates' AVX-512 loop (8 records at a time, compressed) and its
 // scalar loop give the same buffer, bit for bit: the same candidates in the
 // same order, the same rank buckets, for tiles that keep all or a subset
-// of their records and without tile bounds. Skipped where the CPU has no
-// AVX-512 (the scalar loop is then the one that runs).
+// of their records and without tile bounds; and so do SelectCandidates'
+// two loops, selecting one filter's candidates from a tile's buffer.
+// Skipped where the CPU has no AVX-512 (the scalar loops then run).
 TEST(FilterTiles, CollectionLoopsAgree) {
     if (!(__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")))
         GTEST_SKIP() << "no AVX-512 on this CPU";
@@ -706,11 +707,11 @@ TEST(FilterTiles, CollectionLoopsAgree) {
     ReconstructParams params;
     params.shape.bandlimit = 1.5;
     const bool saved = gCollectAvx512;
-    size_t read = 0, kept = 0;
+    size_t read = 0, kept = 0, selected = 0, selectedFrom = 0;
     for (int trial = 0; trial < 40; ++trial) {
         const double cx = -0.5 + u(rng), cy = -0.5 + u(rng), keepFraction = trial % 3 == 0 ? 1.0 : 0.3 + 0.6 * u(rng);
         VisitRanges merged;
-        TileBounds tile;
+        TileBounds tile, first;
         for (int m = 0; m < 5; ++m) {
             FilterQuery q;
             q.x0[0] = cx + 0.05 * u(rng);
@@ -720,7 +721,7 @@ TEST(FilterTiles, CollectionLoopsAgree) {
             const double fp[2] = {0.02, 0.02};
             q.d2min = q.d1 * (0.2 + 0.3 * u(rng)), q.d2max = q.d1 * (0.6 + 0.3 * u(rng));
             q.shape = ComputeFilterShape(q.d1, fp, q.d2min, q.d2max, f.light, params.shape);
-            if (m == 0) merged = ComputeVisitRanges(ctx, q), tile = BoundsOf(q, keepFraction);
+            if (m == 0) merged = ComputeVisitRanges(ctx, q), tile = first = BoundsOf(q, keepFraction);
             MergeVisitRanges(&merged, ComputeVisitRanges(ctx, q), ctx.grid);
             MergeTileBounds(&tile, BoundsOf(q, keepFraction));
         }
@@ -744,9 +745,33 @@ TEST(FilterTiles, CollectionLoopsAgree) {
                 ASSERT_EQ(std::memcmp(a, b, sizeof a), 0) << "trial " << trial << ", candidate " << i;
             }
             if (bounds) read += scalar.read, kept += scalar.size;
+            // SelectCandidates' two loops, with one filter's bounds (its
+            // shears on the light too) from the tile's buffer.
+            if (!bounds) continue;
+            CandidateBuffer selectedVector, selectedScalar;
+            gCollectAvx512 = true;
+            SelectCandidates(ctx, scalar, first, &selectedVector);
+            gCollectAvx512 = false;
+            SelectCandidates(ctx, scalar, first, &selectedScalar);
+            gCollectAvx512 = saved;
+            ASSERT_EQ(selectedVector.size, selectedScalar.size) << "trial " << trial;
+            for (int b = 0; b <= kRankBuckets; ++b)
+                ASSERT_EQ(selectedVector.bucketStart[b], selectedScalar.bucketStart[b]);
+            for (size_t i = 0; i < selectedScalar.size; ++i) {
+                const float a[8] = {selectedVector.v1[i], selectedVector.v2[i], selectedVector.y1[i],
+                                    selectedVector.y2[i], selectedVector.d1[i], selectedVector.d2[i],
+                                    selectedVector.w[i],  selectedVector.rank[i]};
+                const float b[8] = {selectedScalar.v1[i], selectedScalar.v2[i], selectedScalar.y1[i],
+                                    selectedScalar.y2[i], selectedScalar.d1[i], selectedScalar.d2[i],
+                                    selectedScalar.w[i],  selectedScalar.rank[i]};
+                ASSERT_EQ(std::memcmp(a, b, sizeof a), 0) << "trial " << trial << ", selected " << i;
+            }
+            selected += selectedScalar.size, selectedFrom += scalar.Prefix(keepFraction);
         }
     }
     gCollectAvx512 = saved;
+    EXPECT_GT(selected, 200u);
+    EXPECT_LT(selected, selectedFrom * 9 / 10);
     // The tiles' tests kept some records and dropped others.
     EXPECT_GT(kept, 1000u);
     EXPECT_LT(kept, read * 9 / 10);
