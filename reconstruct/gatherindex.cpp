@@ -489,11 +489,13 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
     const __m256 hi0 = _mm256_set1_ps(test.hi[0]), hi1 = _mm256_set1_ps(test.hi[1]);
     const __m256 hw0 = _mm256_set1_ps(test.hw[0]), hw1 = _mm256_set1_ps(test.hw[1]);
     const __m256 nhw0 = _mm256_set1_ps(-test.hw[0]), nhw1 = _mm256_set1_ps(-test.hw[1]);
-    uint32_t i = b;
-    for (; i + 8 <= e; i += 8) {
+    for (uint32_t i = b; i < e; i += 8) {
+        // The last group of a run: the rows past its end are zeros, and
+        // their lanes fail.
+        const uint32_t rows = std::min<uint32_t>(8, e - i);
         const float *row = reinterpret_cast<const float *>(rec + i);
         __m256 r[8];
-        for (int k = 0; k < 8; ++k) r[k] = _mm256_loadu_ps(row + 8 * k);
+        for (uint32_t k = 0; k < 8; ++k) r[k] = k < rows ? _mm256_loadu_ps(row + 8 * k) : _mm256_setzero_ps();
         // 8 x 8 transpose: c[f] holds field f of the 8 records.
         const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
         const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
@@ -513,7 +515,7 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
         c[6] = _mm256_permute2f128_ps(u2, u6, 0x31);
         c[7] = _mm256_permute2f128_ps(u3, u7, 0x31);
         // Record fields: v1, v2, y1, y2, d1, d2, w, rank.
-        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ);
+        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ) & __mmask8((1u << rows) - 1);
         if (box) {
             const __m256 a0 = _mm256_mul_ps(c[0], d1lo), b0 = _mm256_mul_ps(c[0], d1hi);
             const __m256 a1 = _mm256_mul_ps(c[1], d1lo), b1 = _mm256_mul_ps(c[1], d1hi);
@@ -535,14 +537,6 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
         // Arrays in the buffer's order: v1 v2 y1 y2 d1 d2 w rank.
         for (int f = 0; f < 8; ++f) _mm256_storeu_ps(to[f] + n, _mm256_maskz_compress_ps(pass, c[f]));
         n += size_t(__builtin_popcount(unsigned(pass)));
-    }
-    for (; i < e; ++i) {
-        const GatherContext::Record &x = rec[i];
-        const float v[8] = {x.v1, x.v2, x.y1, x.y2, x.d1, x.d2, x.w, x.rank};
-        for (int f = 0; f < 8; ++f) to[f][n] = v[f];
-        bool pass = x.rank < maxRank;
-        if (box) pass &= test.PassesBox(x.v1, x.v2, x.y1, x.y2, x.d1, x.d2);
-        n += pass;
     }
     return n;
 }
@@ -582,21 +576,19 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t SelectRangeAvx512(const 
                                                                            size_t n) {
     const __m256 vMaxRank = _mm256_set1_ps(maxRank), valid = _mm256_set1_ps(t.valid),
                  blockedLo = _mm256_set1_ps(t.blockedLo), zero = _mm256_setzero_ps();
-    size_t i = from;
-    for (; i + 8 <= to; i += 8) {
+    for (size_t i = from; i < to; i += 8) {
+        // The last group: masked loads (no read past the end), its missing
+        // lanes fail.
+        const __mmask8 lanes = __mmask8((1u << std::min<size_t>(8, to - i)) - 1);
         __m256 c[8];
-        for (int f = 0; f < 8; ++f) c[f] = _mm256_loadu_ps(in[f] + i);
-        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ);
+        for (int f = 0; f < 8; ++f) c[f] = _mm256_maskz_loadu_ps(lanes, in[f] + i);
+        __mmask8 pass = _mm256_cmp_ps_mask(c[7], vMaxRank, _CMP_LT_OQ) & lanes;
         pass &= _mm256_cmp_ps_mask(c[4], valid, _CMP_GE_OQ);
         pass &= _mm256_cmp_ps_mask(c[5], zero, _CMP_LT_OQ) | _mm256_cmp_ps_mask(c[5], blockedLo, _CMP_GE_OQ);
         pass &= PassesAxisAvx512(t, 0, c[0], c[2]) & PassesAxisAvx512(t, 1, c[1], c[3]);
         if (!pass) continue;
         for (int f = 0; f < 8; ++f) _mm256_storeu_ps(out[f] + n, _mm256_maskz_compress_ps(pass, c[f]));
         n += size_t(__builtin_popcount(unsigned(pass)));
-    }
-    for (; i < to; ++i) {
-        for (int f = 0; f < 8; ++f) out[f][n] = in[f][i];
-        n += (in[7][i] < maxRank) & t.Passes(in[0][i], in[1][i], in[2][i], in[3][i], in[4][i], in[5][i]);
     }
     return n;
 }
