@@ -471,6 +471,15 @@ struct TileTest {
     float lo[2], hi[2], hw[2], sLo[2], sHi[2], a[2];
 };
 
+// std::min and std::max of floats lane by lane, as they are defined (b
+// where b < a, else a; b where a < b, else a): the same bits as the scalar
+// test's, signed zeros included.
+__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MinLikeStd(__m256 a, __m256 b) {
+    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(b, a, _CMP_LT_OQ));
+}
+__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MaxLikeStd(__m256 a, __m256 b) {
+    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(a, b, _CMP_LT_OQ));
+}
 // The passing records of [b, e) appended at n to the eight arrays, in
 // record order, 8 at a time: each record is one 32-byte row, so 8 rows
 // transposed are the 8 arrays' next values; the test is the scalar loop's,
@@ -519,13 +528,8 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
         if (box) {
             const __m256 a0 = _mm256_mul_ps(c[0], d1lo), b0 = _mm256_mul_ps(c[0], d1hi);
             const __m256 a1 = _mm256_mul_ps(c[1], d1lo), b1 = _mm256_mul_ps(c[1], d1hi);
-            // std::max(a, b) is b where a < b, else a; std::min(a, b) is b
-            // where b < a, else a (the signs of equal zeros aside, which no
-            // comparison below sees).
-            const __m256 max0 = _mm256_blendv_ps(a0, b0, _mm256_cmp_ps(a0, b0, _CMP_LT_OQ));
-            const __m256 min0 = _mm256_blendv_ps(a0, b0, _mm256_cmp_ps(b0, a0, _CMP_LT_OQ));
-            const __m256 max1 = _mm256_blendv_ps(a1, b1, _mm256_cmp_ps(a1, b1, _CMP_LT_OQ));
-            const __m256 min1 = _mm256_blendv_ps(a1, b1, _mm256_cmp_ps(b1, a1, _CMP_LT_OQ));
+            const __m256 max0 = MaxLikeStd(a0, b0), min0 = MinLikeStd(a0, b0);
+            const __m256 max1 = MaxLikeStd(a1, b1), min1 = MinLikeStd(a1, b1);
             pass &= _mm256_cmp_ps_mask(c[4], valid, _CMP_GE_OQ);
             pass &= _mm256_cmp_ps_mask(c[5], zero, _CMP_LT_OQ) | _mm256_cmp_ps_mask(c[5], blockedLo, _CMP_GE_OQ);
             pass &= _mm256_cmp_ps_mask(_mm256_sub_ps(_mm256_add_ps(c[2], max0), lo0), nhw0, _CMP_GE_OQ);
@@ -539,15 +543,6 @@ __attribute__((target("avx512f,avx512vl,avx2"))) size_t CollectRunAvx512(
         n += size_t(__builtin_popcount(unsigned(pass)));
     }
     return n;
-}
-// std::min and std::max of floats lane by lane, as they are defined (b
-// where b < a, else a; b where a < b, else a): the same bits as the scalar
-// test's, signed zeros included.
-__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MinLikeStd(__m256 a, __m256 b) {
-    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(b, a, _CMP_LT_OQ));
-}
-__attribute__((target("avx512f,avx512vl,avx2"))) inline __m256 MaxLikeStd(__m256 a, __m256 b) {
-    return _mm256_blendv_ps(a, b, _mm256_cmp_ps(a, b, _CMP_LT_OQ));
 }
 // TileTest::PassesAxis, 8 lanes, operation for operation.
 __attribute__((target("avx512f,avx512vl,avx2"))) inline __mmask8 PassesAxisAvx512(const TileTest &t, int k, __m256 v,

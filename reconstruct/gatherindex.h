@@ -266,9 +266,9 @@ void MergeTileBounds(TileBounds *into, const TileBounds &b);
 // bounds' keep.
 void CollectCandidates(const GatherContext &ctx, const VisitRanges &ranges, const TileBounds *bounds,
                        CandidateBuffer *out);
-// Whether CollectCandidates copies and tests 8 records at a time with
-// AVX-512 (set at start-up where the CPU has it; tests also run the
-// scalar loop): the same buffer either way.
+// Whether CollectCandidates and SelectCandidates copy and test 8 records
+// at a time with AVX-512 (set at start-up where the CPU has it; tests also
+// run the scalar loops): the same buffers either way.
 extern bool gCollectAvx512;
 // The candidates of `in` (collected for bounds that contain these) that
 // pass these bounds, in the same rank order: a group of a tile's filters
