@@ -696,6 +696,23 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
 // of their records and without tile bounds; and so do SelectCandidates'
 // two loops, selecting one filter's candidates from a tile's buffer.
 // Skipped where the CPU has no AVX-512 (the scalar loops then run).
+// Two candidate buffers hold the same candidates, bit for bit, in the same
+// order and rank buckets.
+::testing::AssertionResult SameCandidates(const CandidateBuffer &a, const CandidateBuffer &b) {
+    if (a.size != b.size || a.sorted != b.sorted)
+        return ::testing::AssertionFailure() << "sizes " << a.size << " and " << b.size;
+    for (int k = 0; k <= kRankBuckets; ++k)
+        if (a.bucketStart[k] != b.bucketStart[k]) return ::testing::AssertionFailure() << "rank bucket " << k;
+    const std::vector<float> CandidateBuffer::*arrays[8] = {&CandidateBuffer::v1, &CandidateBuffer::v2,
+                                                            &CandidateBuffer::y1, &CandidateBuffer::y2,
+                                                            &CandidateBuffer::d1, &CandidateBuffer::d2,
+                                                            &CandidateBuffer::w,  &CandidateBuffer::rank};
+    for (const auto array : arrays)
+        if (a.size > 0 && std::memcmp((a.*array).data(), (b.*array).data(), a.size * sizeof(float)) != 0)
+            return ::testing::AssertionFailure() << "an array differs";
+    return ::testing::AssertionSuccess();
+}
+
 TEST(FilterTiles, CollectionLoopsAgree) {
     if (!(__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")))
         GTEST_SKIP() << "no AVX-512 on this CPU";
@@ -733,17 +750,8 @@ TEST(FilterTiles, CollectionLoopsAgree) {
             gCollectAvx512 = false;
             CollectCandidates(ctx, merged, bounds, &scalar);
             gCollectAvx512 = saved;
-            ASSERT_EQ(vector.size, scalar.size) << "trial " << trial;
-            ASSERT_EQ(vector.sorted, scalar.sorted);
             ASSERT_EQ(vector.read, scalar.read);
-            for (int b = 0; b <= kRankBuckets; ++b) ASSERT_EQ(vector.bucketStart[b], scalar.bucketStart[b]);
-            for (size_t i = 0; i < scalar.size; ++i) {
-                const float a[8] = {vector.v1[i], vector.v2[i], vector.y1[i], vector.y2[i],
-                                    vector.d1[i], vector.d2[i], vector.w[i],  vector.rank[i]};
-                const float b[8] = {scalar.v1[i], scalar.v2[i], scalar.y1[i], scalar.y2[i],
-                                    scalar.d1[i], scalar.d2[i], scalar.w[i],  scalar.rank[i]};
-                ASSERT_EQ(std::memcmp(a, b, sizeof a), 0) << "trial " << trial << ", candidate " << i;
-            }
+            ASSERT_TRUE(SameCandidates(vector, scalar)) << "collected, trial " << trial;
             if (bounds) read += scalar.read, kept += scalar.size;
             // SelectCandidates' two loops, with one filter's bounds (its
             // shears on the light too) from the tile's buffer.
@@ -754,18 +762,7 @@ TEST(FilterTiles, CollectionLoopsAgree) {
             gCollectAvx512 = false;
             SelectCandidates(ctx, scalar, first, &selectedScalar);
             gCollectAvx512 = saved;
-            ASSERT_EQ(selectedVector.size, selectedScalar.size) << "trial " << trial;
-            for (int b = 0; b <= kRankBuckets; ++b)
-                ASSERT_EQ(selectedVector.bucketStart[b], selectedScalar.bucketStart[b]);
-            for (size_t i = 0; i < selectedScalar.size; ++i) {
-                const float a[8] = {selectedVector.v1[i], selectedVector.v2[i], selectedVector.y1[i],
-                                    selectedVector.y2[i], selectedVector.d1[i], selectedVector.d2[i],
-                                    selectedVector.w[i],  selectedVector.rank[i]};
-                const float b[8] = {selectedScalar.v1[i], selectedScalar.v2[i], selectedScalar.y1[i],
-                                    selectedScalar.y2[i], selectedScalar.d1[i], selectedScalar.d2[i],
-                                    selectedScalar.w[i],  selectedScalar.rank[i]};
-                ASSERT_EQ(std::memcmp(a, b, sizeof a), 0) << "trial " << trial << ", selected " << i;
-            }
+            ASSERT_TRUE(SameCandidates(selectedVector, selectedScalar)) << "selected, trial " << trial;
             selected += selectedScalar.size, selectedFrom += scalar.Prefix(keepFraction);
         }
     }
