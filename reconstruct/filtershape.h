@@ -119,6 +119,38 @@ struct FilterShape {
 // the blend). t = 0 and t = 1 are kept.
 double BlendWeight(double t, double filterSamples, double ownRays);
 
+// The filtered estimate's weight that minimizes the blend's expected squared
+// error, with the filter's bias estimated from the two estimates
+// themselves: var_own / (var_own + var_f + b^2), the variances binomial at
+// their pooled mean (as FilterContradictsOwnRays), b^2 the squared
+// difference (Vf - Vown)^2 beyond kBiasSignificance times its variance
+// var_own + var_f (the squared difference's expectation is b^2 plus that
+// variance). Agreeing estimates keep the inverse-variance share, nf / (nf
+// + nown); a filter off by more than the noise allows leans on the own
+// rays in proportion. The pixel takes min(BlendWeight, this). Why: a
+// starved filter in the near field (foliage's leaves: 44 samples after
+// widening 8 times) was blended by its count as if unbiased, and those
+// pixels came out worse than either estimate alone (foliage 512x512, 1
+// spp: RMSE 0.0303 over the blended pixels, 0.0241 with their own rays
+// alone; mean error +0.0114). Measured at 512x512 against the mean of two
+// 2048-ray references, 1 / 4 / 16 spp (README "Convergence", twenty-first
+// session): foliage 0.00889 / 0.00533 / 0.00317 -> 0.00865 / 0.00528 /
+// 0.00317, complex 0.01941 / 0.00932 / 0.00465 -> 0.01921 / 0.00931 /
+// 0.00464, trees-large 0.00854 / 0.00428 / 0.00237 -> 0.00853 / 0.00428 /
+// 0.00237; a second database seed, foliage 0.00936 / 0.00524 / 0.00313 ->
+// 0.00902 / 0.00517 / 0.00312, trees-large 0.00845 / 0.00415 / 0.00217 ->
+// 0.00843 / 0.00415 / 0.00217.
+// Tried: the excess over 1 and over 4 times the variance (foliage 1 spp
+// 0.00851 and 0.00852; but on trees-large, whose near-field filters hold
+// hundreds to thousands of samples and are good, the pixels it changed got
+// worse: 4 times, 172 pixels at 4 spp, RMSE 0.0142 -> 0.0175 over them:
+// chance deviations of the own rays moved weight to them), and own rays
+// alone wherever the filter was widened (trees-large lost 1-3%).
+double ErrorWeightedShare(double Vf, double filterSamples, double Vown, double ownRays);
+// Three standard deviations of the difference, squared: a chance deviation
+// moves the weight in 0.3% of the pixels.
+constexpr double kBiasSignificance = 9;
+
 // Whether a near-field pixel's filter, of weight at most its geometric blend
 // t (BlendWeight), is worth evaluating beside the pixel's own rays: below
 // kMinFilterBlend it is not, and the pixel takes its own rays alone, with

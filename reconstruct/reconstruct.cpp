@@ -66,7 +66,8 @@ PixelResult FinishPixel(const PixelContext &ctx, const DetectParams &detect, uin
             if (haveFilter) t = 1;
             else Vmc = 1;  // no ray reached this receiver's neighbourhood at all
         } else if (!borrowed) {
-            t = BlendWeight(t, double(one.inside), double(own));
+            t = std::min(BlendWeight(t, double(one.inside), double(own)),
+                         ErrorWeightedShare(Vf, double(one.inside), Vmc, double(own)));
             if (t > 0 && FilterContradictsOwnRays(Vf, double(one.inside), Vmc, double(own))) {
                 t = 0;
                 r.contradicted = true;

@@ -1350,6 +1350,57 @@ TEST(FilterShape, BlendWeighsAStarvedFilterDown) {
             }
 }
 
+// The blend's share by estimated error: agreeing estimates keep their
+// inverse-variance share, a filter off by more than three standard deviations
+// of the difference leans on the own rays, more the farther off; simulated
+// with binomial estimates, the near field's starved filter (foliage's
+// leaves: V about 0.03, 44 samples against 64 own rays, geometric blend
+// 0.4) blends with less squared error where it is biased, and with about
+// the same where it is not.
+TEST(FilterShape, ErrorWeightedShareLeansOnOwnRaysOnlyBeyondTheNoise) {
+    EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.3, 64), 44.0 / 108.0);
+    EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.32, 64), 44.0 / 108.0);  // within the noise
+    EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.45, 64), 44.0 / 108.0);  // 1.6 sd apart: still
+    EXPECT_EQ(ErrorWeightedShare(0, 44, 0, 64), 1);                         // both dark: any weight
+    EXPECT_EQ(ErrorWeightedShare(1, 44, 1, 64), 1);
+    EXPECT_EQ(ErrorWeightedShare(0.3, 0, 0.5, 64), 1);                       // nothing to weigh
+    EXPECT_EQ(ErrorWeightedShare(0.3, 44, 0.5, 0), 1);
+    double last = ErrorWeightedShare(0.5, 500, 0.5, 512);
+    for (double d : {0.02, 0.06, 0.1, 0.2, 0.4}) {
+        const double w = ErrorWeightedShare(0.5 + d / 2, 500, 0.5 - d / 2, 512);
+        EXPECT_LE(w, last + 1e-12) << d;
+        last = w;
+    }
+    EXPECT_LT(last, 0.05);  // 0.4 apart with 500 and 512 samples: the own rays
+    auto blendError = [](double V, double bias, int nf, int no, double t, bool byError) {
+        std::mt19937 rng(7);
+        std::binomial_distribution<int> filter(nf, V + bias), own(no, V);
+        double sum = 0;
+        constexpr int kTrials = 20000;
+        for (int k = 0; k < kTrials; ++k) {
+            const double Vf = filter(rng) / double(nf), Vo = own(rng) / double(no);
+            double w = BlendWeight(t, nf, no);
+            if (byError) w = std::min(w, ErrorWeightedShare(Vf, nf, Vo, no));
+            sum += (w * Vf + (1 - w) * Vo - V) * (w * Vf + (1 - w) * Vo - V);
+        }
+        return sum / kTrials;
+    };
+    // Biased: less error, the more so the larger the bias.
+    EXPECT_LT(blendError(0.03, 0.1, 44, 64, 0.4, true), 0.95 * blendError(0.03, 0.1, 44, 64, 0.4, false));
+    EXPECT_LT(blendError(0.03, 0.2, 44, 64, 0.4, true), 0.6 * blendError(0.03, 0.2, 44, 64, 0.4, false));
+    EXPECT_LT(blendError(0.3, 0.05, 500, 512, 0.7, true), 0.7 * blendError(0.3, 0.05, 500, 512, 0.7, false));
+    // Unbiased: about the same error.
+    for (double V : {0.03, 0.3}) {
+        EXPECT_LT(blendError(V, 0, 44, 64, 0.4, true), 1.05 * blendError(V, 0, 44, 64, 0.4, false)) << V;
+        EXPECT_LE(blendError(V, 0, 500, 512, 0.7, true), blendError(V, 0, 500, 512, 0.7, false)) << V;
+        // A filter of 5000 samples beside 64 own rays: the own rays' rare
+        // strays (their binomial tail at V = 0.03) move some weight, 1.7 to
+        // 4 times the blend's small error, which stays a tenth of the own
+        // rays' alone.
+        EXPECT_LT(blendError(V, 0, 5000, 64, 0.95, true), 0.1 * V * (1 - V) / 64) << V;
+    }
+}
+
 // The own rays' veto of a biased filter: the measured case flags, agreement
 // within the noise does not, and an unbiased filter is flagged about as
 // rarely as a 4-sigma deviation (binomial own rays, the worst case: bin/
