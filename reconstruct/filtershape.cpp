@@ -130,12 +130,13 @@ double ErrorWeightedShare(double Vf, double filterSamples, double Vown, double o
     const double p = (Vf * filterSamples + Vown * ownRays) / (filterSamples + ownRays);
     const double varOwn = p * (1 - p) / ownRays, varFilter = p * (1 - p) / filterSamples;
     // The squared difference's excess over kBiasSignificance times its
-    // variance: beyond 3 standard deviations of the difference (a filter
+    // variance: beyond 2 standard deviations of the difference (a filter
     // of many samples, unbiased, would otherwise lose weight to the own
     // rays' noise whenever they stray: simulated with binomial estimates,
     // 5000 filter samples against 64 own rays, the blend's squared error
     // grew by a median 3.3 times with the plain excess over one variance,
-    // 1.6 over four, 1.07 over nine).
+    // 1.6 over four, 1.07 over nine; the scenes' blended pixels in
+    // ErrorWeightedShare's comment).
     const double bias2 =
         std::max(0.0, (Vf - Vown) * (Vf - Vown) - kBiasSignificance * (varOwn + varFilter));
     const double total = varOwn + varFilter + bias2;

@@ -132,24 +132,30 @@ double BlendWeight(double t, double filterSamples, double ownRays);
 // widening 8 times) was blended by its count as if unbiased, and those
 // pixels came out worse than either estimate alone (foliage 512x512, 1
 // spp: RMSE 0.0303 over the blended pixels, 0.0241 with their own rays
-// alone; mean error +0.0114). Measured at 512x512 against the mean of two
-// 2048-ray references, 1 / 4 / 16 spp (README "Convergence", twenty-first
-// session): foliage 0.00889 / 0.00533 / 0.00317 -> 0.00865 / 0.00528 /
+// alone; mean error +0.0114), and Monte Carlo with their 64 rays gives
+// 0.0233. Measured at 512x512 against the mean of two 2048-ray
+// references, 1 / 4 / 16 spp (README "Convergence", twenty-first
+// session): foliage 0.00889 / 0.00533 / 0.00317 -> 0.00852 / 0.00525 /
 // 0.00317, complex 0.01941 / 0.00932 / 0.00465 -> 0.01921 / 0.00931 /
-// 0.00464, trees-large 0.00854 / 0.00428 / 0.00237 -> 0.00853 / 0.00428 /
+// 0.00464, trees-large 0.00854 / 0.00428 / 0.00237 -> 0.00853 / 0.00429 /
 // 0.00237; a second database seed, foliage 0.00936 / 0.00524 / 0.00313 ->
-// 0.00902 / 0.00517 / 0.00312, trees-large 0.00845 / 0.00415 / 0.00217 ->
-// 0.00843 / 0.00415 / 0.00217.
-// Tried: the excess over 1 and over 4 times the variance (foliage 1 spp
-// 0.00851 and 0.00852; but on trees-large, whose near-field filters hold
-// hundreds to thousands of samples and are good, the pixels it changed got
-// worse: 4 times, 172 pixels at 4 spp, RMSE 0.0142 -> 0.0175 over them:
-// chance deviations of the own rays moved weight to them), and own rays
-// alone wherever the filter was widened (trees-large lost 1-3%).
+// 0.00889 / 0.00515 / 0.00312, trees-large 0.00845 / 0.00415 / 0.00217 ->
+// 0.00842 / 0.00416 / 0.00217. Over the blended pixels against Monte Carlo
+// with the pixels' own ray counts (64 / 181 / 512): foliage 0.0303 /
+// 0.0206 / 0.0093 -> 0.0221 / 0.0144 / 0.0078 (Monte Carlo 0.0233 /
+// 0.0146 / 0.0084), trees-large 0.0242 / 0.0141 / 0.0072 -> 0.0239 /
+// 0.0144 / 0.0073 (Monte Carlo 0.0310 / 0.0183 / 0.0099).
+// Tried: the excess over 9 times the variance (3 standard deviations):
+// trees-large's blended pixels as before, but foliage's 0.0252 / 0.0167 /
+// 0.0085, above Monte Carlo with their rays; over 1: foliage 0.0219 / 0.0138
+// / 0.0076, but trees-large's 0.0245 / 0.0150 / 0.0078 (their filters hold
+// hundreds to thousands of good samples: chance deviations of the own rays
+// moved weight to them); the excess over 1 only for widened filters: the
+// same as over 1 (trees-large's blended filters are widened too); own rays
+// alone wherever the filter was widened: trees-large lost 1-3%.
 double ErrorWeightedShare(double Vf, double filterSamples, double Vown, double ownRays);
-// Three standard deviations of the difference, squared: a chance deviation
-// moves the weight in 0.3% of the pixels.
-constexpr double kBiasSignificance = 9;
+// Two standard deviations of the difference, squared.
+constexpr double kBiasSignificance = 4;
 
 // Whether a near-field pixel's filter, of weight at most its geometric blend
 // t (BlendWeight), is worth evaluating beside the pixel's own rays: below

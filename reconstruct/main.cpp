@@ -73,7 +73,7 @@ void AddOptions(CLI::App &app, Options *o) {
                    "Near field: Monte Carlo at d1 <= d2max, blended to the filter at\n"
                    "d1 = blend * d2max (1 = no blend); the filter weighs at most the share that\n"
                    "minimizes the blend's expected squared error, its bias estimated from how far it\n"
-                   "is from the pixel's own rays beyond 3 standard deviations; a blended pixel whose\n"
+                   "is from the pixel's own rays beyond 2 standard deviations; a blended pixel whose\n"
                    "own rays differ from its filter by more than 4 takes its own rays alone")
         ->capture_default_str();
     std::string &maxRadius = o->maxRadius;

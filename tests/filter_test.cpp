@@ -1351,7 +1351,7 @@ TEST(FilterShape, BlendWeighsAStarvedFilterDown) {
 }
 
 // The blend's share by estimated error: agreeing estimates keep their
-// inverse-variance share, a filter off by more than three standard deviations
+// inverse-variance share, a filter off by more than two standard deviations
 // of the difference leans on the own rays, more the farther off; simulated
 // with binomial estimates, the near field's starved filter (foliage's
 // leaves: V about 0.03, 44 samples against 64 own rays, geometric blend
@@ -1361,6 +1361,7 @@ TEST(FilterShape, ErrorWeightedShareLeansOnOwnRaysOnlyBeyondTheNoise) {
     EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.3, 64), 44.0 / 108.0);
     EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.32, 64), 44.0 / 108.0);  // within the noise
     EXPECT_DOUBLE_EQ(ErrorWeightedShare(0.3, 44, 0.45, 64), 44.0 / 108.0);  // 1.6 sd apart: still
+    EXPECT_LT(ErrorWeightedShare(0.3, 44, 0.55, 64), 44.0 / 108.0);         // 2.6 sd apart: less
     EXPECT_EQ(ErrorWeightedShare(0, 44, 0, 64), 1);                         // both dark: any weight
     EXPECT_EQ(ErrorWeightedShare(1, 44, 1, 64), 1);
     EXPECT_EQ(ErrorWeightedShare(0.3, 0, 0.5, 64), 1);                       // nothing to weigh
@@ -1389,15 +1390,16 @@ TEST(FilterShape, ErrorWeightedShareLeansOnOwnRaysOnlyBeyondTheNoise) {
     EXPECT_LT(blendError(0.03, 0.1, 44, 64, 0.4, true), 0.95 * blendError(0.03, 0.1, 44, 64, 0.4, false));
     EXPECT_LT(blendError(0.03, 0.2, 44, 64, 0.4, true), 0.6 * blendError(0.03, 0.2, 44, 64, 0.4, false));
     EXPECT_LT(blendError(0.3, 0.05, 500, 512, 0.7, true), 0.7 * blendError(0.3, 0.05, 500, 512, 0.7, false));
-    // Unbiased: about the same error.
+    // Unbiased: about the same error where the filter is starved, and
+    // where it holds many samples the own rays' strays beyond 2 standard
+    // deviations (one pixel in 20) cost some: a filter of 5000 samples
+    // beside 64 own rays keeps the blend under a fifth of the own rays'
+    // error alone (the former weight: under a fiftieth).
     for (double V : {0.03, 0.3}) {
-        EXPECT_LT(blendError(V, 0, 44, 64, 0.4, true), 1.05 * blendError(V, 0, 44, 64, 0.4, false)) << V;
+        EXPECT_LT(blendError(V, 0, 44, 64, 0.4, true), 1.1 * blendError(V, 0, 44, 64, 0.4, false)) << V;
         EXPECT_LE(blendError(V, 0, 500, 512, 0.7, true), blendError(V, 0, 500, 512, 0.7, false)) << V;
-        // A filter of 5000 samples beside 64 own rays: the own rays' rare
-        // strays (their binomial tail at V = 0.03) move some weight, 1.7 to
-        // 4 times the blend's small error, which stays a tenth of the own
-        // rays' alone.
-        EXPECT_LT(blendError(V, 0, 5000, 64, 0.95, true), 0.1 * V * (1 - V) / 64) << V;
+        EXPECT_LT(blendError(V, 0, 5000, 64, 0.95, true), 0.2 * V * (1 - V) / 64) << V;
+        EXPECT_LT(blendError(V, 0, 5000, 64, 0.95, false), 0.02 * V * (1 - V) / 64) << V;
     }
 }
 
