@@ -130,10 +130,10 @@ double BlendWeight(double t, double filterSamples, double ownRays);
 // rays in proportion. The pixel takes min(BlendWeight, this). Why: a
 // starved filter in the near field (foliage's leaves: 44 samples after
 // widening 8 times) was blended by its count as if unbiased, and those
-// pixels came out worse than either estimate alone (foliage 512x512, 1
-// spp: RMSE 0.0303 over the blended pixels, 0.0241 with their own rays
-// alone; mean error +0.0114), and Monte Carlo with their 64 rays gives
-// 0.0233. Measured at 512x512 against the mean of two 2048-ray
+// pixels came out worse than Monte Carlo with their own rays (foliage
+// 512x512, 1 spp: RMSE 0.0303 over the blended pixels, mean error +0.0114,
+// where Monte Carlo with their 64 rays gives 0.0233). Measured at 512x512
+// against the mean of two 2048-ray
 // references, 1 / 4 / 16 spp (README "Convergence", twenty-first
 // session): foliage 0.00889 / 0.00533 / 0.00317 -> 0.00852 / 0.00525 /
 // 0.00317, complex 0.01941 / 0.00932 / 0.00465 -> 0.01921 / 0.00931 /
