@@ -620,6 +620,18 @@ SampleFile TileTestSamples(const Light &light, std::mt19937 &rng) {
     return sf;
 }
 
+// A receiver of a tile around (cx, cy) of TileTestSamples' database: within
+// 0.05 of it laterally, 3 to 3.5 deep (its bounds and shape the caller's).
+FilterQuery TileTestReceiver(double cx, double cy, std::mt19937 &rng) {
+    std::uniform_real_distribution<double> u(0, 1);
+    FilterQuery q;
+    q.x0[0] = cx + 0.05 * u(rng);
+    q.x0[1] = cy + 0.05 * u(rng);
+    q.d1 = 3 + 0.5 * u(rng);
+    q.ownTolerance = 1e-4;
+    return q;
+}
+
 // A depth layer's filters select their candidates from their tile's buffer
 // (SelectCandidates, with the layer's bounds: box, shears on the light,
 // blocked before the layer): every filter of the layer must find each
@@ -641,11 +653,7 @@ TEST(FilterTiles, LayerSelectionMissesNoRecord) {
         const double cx = -0.5 + u(rng), cy = -0.5 + u(rng), keepFraction = trial % 2 ? 1.0 : 0.5;
         std::vector<FilterQuery> front, back;
         for (int m = 0; m < 6; ++m) {
-            FilterQuery q;
-            q.x0[0] = cx + 0.05 * u(rng);
-            q.x0[1] = cy + 0.05 * u(rng);
-            q.d1 = 3 + 0.5 * u(rng);
-            q.ownTolerance = 1e-4;
+            FilterQuery q = TileTestReceiver(cx, cy, rng);
             const double fp[2] = {0.02, 0.02}, lo = q.d1 * 0.3, mid = q.d1 * (0.5 + 0.2 * u(rng)), hi = q.d1 * 0.9;
             q.d2min = lo, q.d2max = mid;
             q.shape = ComputeFilterShape(q.d1, fp, lo, mid, h.light, params.shape);
@@ -730,11 +738,7 @@ TEST(FilterTiles, CollectionLoopsAgree) {
         VisitRanges merged;
         TileBounds tile, first;
         for (int m = 0; m < 5; ++m) {
-            FilterQuery q;
-            q.x0[0] = cx + 0.05 * u(rng);
-            q.x0[1] = cy + 0.05 * u(rng);
-            q.d1 = 3 + 0.5 * u(rng);
-            q.ownTolerance = 1e-4;
+            FilterQuery q = TileTestReceiver(cx, cy, rng);
             const double fp[2] = {0.02, 0.02};
             q.d2min = q.d1 * (0.2 + 0.3 * u(rng)), q.d2max = q.d1 * (0.6 + 0.3 * u(rng));
             q.shape = ComputeFilterShape(q.d1, fp, q.d2min, q.d2max, f.light, params.shape);
